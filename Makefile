@@ -1,0 +1,38 @@
+# Reverie: the two commands of the quick start are `make train` and `make test`.
+PY ?= python3
+VENV := .venv
+BIN := $(VENV)/bin
+RECIPE ?= dqn_crafter_cpu
+ARGS ?=
+
+.PHONY: setup train test lint format bench clean
+
+# torch goes in first, from the CPU build; the package then finds it satisfied.
+$(BIN)/reverie: pyproject.toml
+	test -x $(BIN)/python || $(PY) -m venv $(VENV)
+	$(BIN)/pip install --quiet --upgrade pip
+	$(BIN)/pip install --quiet torch==2.13.0
+	$(BIN)/pip install --quiet -e '.[dev]'
+	touch $@
+
+setup: $(BIN)/reverie
+
+train: setup
+	$(BIN)/reverie train recipe=$(RECIPE) $(ARGS)
+
+lint: setup
+	$(BIN)/ruff check .
+	$(BIN)/ruff format --check .
+
+format: setup
+	$(BIN)/ruff format .
+	$(BIN)/ruff check --fix .
+
+test: lint
+	$(BIN)/python -m pytest -q
+
+bench: setup
+	$(BIN)/python benchmarks/envs.py
+
+clean:
+	rm -rf runs outputs .pytest_cache
