@@ -1,0 +1,41 @@
+"""The one place that touches private TorchRL attributes, so a TorchRL upgrade breaks here only.
+
+Pinned to torchrl 0.14.1.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+from tensordict import TensorDict
+from torchrl.data import ReplayBuffer
+
+__all__ = ["buffer_state", "reopen_buffer"]
+
+
+def buffer_state(rb: ReplayBuffer) -> dict[str, int]:
+    """The small state that, with the memmap files on disk, restores ``rb``."""
+    writer = rb._writer.state_dict()
+    return {
+        "len": len(rb),
+        "cursor": int(writer["_cursor"]),
+        "write_count": int(writer.get("_write_count", len(rb))),
+    }
+
+
+def reopen_buffer(rb: ReplayBuffer, folder: str | os.PathLike, state: dict[str, int]) -> None:
+    """Point ``rb`` back at its memmap files in ``folder`` and restore its cursor and length.
+
+    Transitions written after the checkpoint sit past the restored cursor; they are overwritten
+    in place as collection resumes, so the buffer matches an uninterrupted run's layout.
+    """
+    if state["len"] == 0:
+        return
+    if not (Path(folder) / "meta.json").exists():
+        raise FileNotFoundError(f"No replay buffer to resume in {folder}.")
+    storage = rb._storage
+    storage._storage = TensorDict.load_memmap(folder)
+    storage.initialized = True
+    storage._len = int(state["len"])
+    rb._writer.load_state_dict({"_cursor": state["cursor"], "_write_count": state["write_count"]})

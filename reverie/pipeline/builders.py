@@ -1,0 +1,204 @@
+"""Builders from config nodes: env, collector, replay buffer, logger, optimiser and loss.
+
+Each builder takes its own config node (``cfg.env``, ``cfg.collector``, ...), so recipes stay
+declarative and a user can call any builder from their own code.
+"""
+
+from __future__ import annotations
+
+import functools
+import os
+from collections.abc import Callable, Iterable, Sequence
+from pathlib import Path
+from typing import Any
+
+import torch
+from omegaconf import DictConfig, OmegaConf
+from tensordict.nn import TensorDictSequential
+from torchrl.collectors import Collector, MultiSyncCollector
+from torchrl.data import LazyMemmapStorage, ReplayBuffer
+from torchrl.envs import Compose, EnvBase, Transform, TransformedEnv
+from torchrl.modules import EGreedyModule, QValueActor
+from torchrl.objectives import DQNLoss, SoftUpdate
+
+from reverie import envs
+from reverie.modules.encoders import PixelQNetwork
+
+__all__ = [
+    "make_env",
+    "env_factory",
+    "make_collector",
+    "make_replay_buffer",
+    "make_logger",
+    "make_optimizer",
+    "make_dqn",
+]
+
+
+def _as_dict(node: Any) -> dict[str, Any]:
+    if isinstance(node, DictConfig):
+        return OmegaConf.to_container(node, resolve=True, enum_to_str=True)
+    return dict(node)
+
+
+def make_env(
+    env_cfg: Any, *, seed: int | None = None, transforms: Sequence[Transform] = ()
+) -> EnvBase:
+    """Build the env that ``env_cfg`` names, with ``transforms`` appended.
+
+    Args:
+        env_cfg: a node with ``name`` and the env's keyword arguments (``cfg.env``).
+        seed: the env seed.
+        transforms: transforms to append; with none the bare env is returned, since every
+            transform costs time on each step.
+    """
+    kwargs = _as_dict(env_cfg)
+    name = kwargs.pop("name")
+    env = envs.make_env(name, seed=seed, **kwargs)
+    if transforms:
+        env = TransformedEnv(env, Compose(*transforms))
+    return env
+
+
+def _build_env(env_cfg: dict[str, Any], seed: int | None) -> EnvBase:
+    return make_env(env_cfg, seed=seed)
+
+
+def env_factory(env_cfg: Any, seed: int | None = None) -> Callable[[], EnvBase]:
+    """Return a picklable function that builds the env, for collector worker processes."""
+    return functools.partial(_build_env, _as_dict(env_cfg), seed)
+
+
+def make_collector(
+    collector_cfg: Any,
+    env_fns: Sequence[Callable[[], EnvBase]],
+    policy: Callable,
+    *,
+    total_frames: int,
+    init_random_frames: int = 0,
+    seed: int = 0,
+) -> Collector | MultiSyncCollector:
+    """Build torchrl's ``Collector``, or ``MultiSyncCollector`` when ``workers > 1``.
+
+    Args:
+        collector_cfg: ``cfg.collector`` (``frames_per_batch``, ``workers``).
+        env_fns: one env builder per worker (the first is used by a single collector).
+        policy: the exploration policy.
+        total_frames: frames to collect before the iterator stops.
+        init_random_frames: frames taken with a uniform random policy first.
+        seed: collector seed (each worker's env gets its own offset of it).
+    """
+    workers = int(collector_cfg.workers)
+    if workers < 1:
+        raise ValueError(f"collector.workers must be >= 1, got {workers}.")
+    if len(env_fns) < workers:
+        raise ValueError(f"Need {workers} env builders, got {len(env_fns)}.")
+    common = dict(
+        frames_per_batch=int(collector_cfg.frames_per_batch),
+        total_frames=int(total_frames),
+        init_random_frames=int(init_random_frames) or None,
+    )
+    if workers == 1:
+        collector = Collector(env_fns[0], policy, **common)
+    else:
+        collector = MultiSyncCollector(list(env_fns[:workers]), policy, cat_results=-1, **common)
+    collector.set_seed(seed)
+    return collector
+
+
+def make_replay_buffer(buffer_cfg: Any, run_dir: str | os.PathLike, *, batch_size: int):
+    """A replay buffer whose storage is memory-mapped in ``run_dir/buffer``.
+
+    Pixels stay uint8 on disk, so resident memory stays bounded by the page cache, and a resumed
+    run finds its transitions where it left them.
+    """
+    storage = LazyMemmapStorage(
+        int(buffer_cfg.size), scratch_dir=Path(run_dir) / "buffer", existsok=True
+    )
+    return ReplayBuffer(storage=storage, batch_size=batch_size, prefetch=buffer_cfg.prefetch or None)
+
+
+def make_logger(
+    logger_cfg: Any,
+    run_dir: str | os.PathLike,
+    *,
+    exp_name: str,
+    config: dict[str, Any] | None = None,
+    wandb_id: str | None = None,
+):
+    """Build a torchrl logger (csv, wandb or tensorboard) writing inside ``run_dir``.
+
+    wandb runs offline unless ``WANDB_MODE`` is set in the environment.
+    """
+    from torchrl.record.loggers import CSVLogger, TensorboardLogger, WandbLogger
+
+    backend = str(getattr(logger_cfg.backend, "value", logger_cfg.backend))
+    run_dir = Path(run_dir)
+    if backend == "csv":
+        return CSVLogger(exp_name=exp_name, log_dir=str(run_dir / "logs"), video_format="mp4")
+    if backend == "tensorboard":
+        return TensorboardLogger(exp_name=exp_name, log_dir=str(run_dir / "logs"))
+    if backend == "wandb":
+        os.environ.setdefault("WANDB_MODE", "offline")
+        return WandbLogger(
+            exp_name=exp_name,
+            save_dir=str(run_dir),
+            project=logger_cfg.project,
+            id=wandb_id,
+            config=config,
+            log_env_packages=False,
+        )
+    raise ValueError(f"Unknown logger backend {backend!r}; allowed: csv, wandb, tensorboard.")
+
+
+def make_optimizer(optim_cfg: Any, params: Iterable[torch.nn.Parameter]) -> torch.optim.Optimizer:
+    """Build the optimiser that ``optim_cfg`` names (adam, adamw or sgd)."""
+    name = str(getattr(optim_cfg.name, "value", optim_cfg.name))
+    if name == "adam":
+        return torch.optim.Adam(
+            params, lr=optim_cfg.lr, eps=optim_cfg.eps, weight_decay=optim_cfg.weight_decay
+        )
+    if name == "adamw":
+        return torch.optim.AdamW(
+            params, lr=optim_cfg.lr, eps=optim_cfg.eps, weight_decay=optim_cfg.weight_decay
+        )
+    if name == "sgd":
+        return torch.optim.SGD(params, lr=optim_cfg.lr, weight_decay=optim_cfg.weight_decay)
+    raise ValueError(f"Unknown optimiser {name!r}; allowed: adam, adamw, sgd.")
+
+
+def make_dqn(algo_cfg: Any, env: EnvBase):
+    """Build DQN's pieces for a pixel env with one-hot actions.
+
+    Returns:
+        ``(actor, policy, loss, target_updater)``: the greedy ``QValueActor``, the
+        epsilon-greedy exploration policy around it, torchrl's ``DQNLoss`` and its
+        ``SoftUpdate``.
+    """
+    spec = env.full_action_spec["action"]
+    pixels = env.observation_spec["pixels"]
+    net = PixelQNetwork(
+        num_actions=spec.shape[-1],
+        size=pixels.shape[-2],
+        depth=algo_cfg.depth,
+        hidden=algo_cfg.hidden,
+    )
+    actor = QValueActor(net, in_keys=["pixels"], spec=spec)
+    greedy = EGreedyModule(
+        spec,
+        eps_init=float(algo_cfg.eps_init),
+        eps_end=float(algo_cfg.eps_end),
+        annealing_num_steps=int(algo_cfg.eps_frames),
+    )
+    policy = TensorDictSequential(actor, greedy)
+    loss_fn = str(getattr(algo_cfg.loss_function, "value", algo_cfg.loss_function))
+    loss = DQNLoss(
+        actor,
+        loss_function=loss_fn,
+        delay_value=True,
+        double_dqn=algo_cfg.double_dqn,
+        action_space=spec,
+    )
+    loss.make_value_estimator(gamma=algo_cfg.gamma)
+    updater = SoftUpdate(loss, tau=algo_cfg.tau)
+    return actor, policy, loss, updater

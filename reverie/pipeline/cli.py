@@ -1,0 +1,152 @@
+"""The ``reverie`` command line.
+
+- ``reverie train recipe=NAME key=value ...`` composes ``recipes/config.yaml`` with
+  ``recipes/recipe/NAME.yaml`` and the overrides, checks them against the schemas, and runs.
+  Hydra's own flags work: ``--config-dir DIR`` adds a folder of your recipes, ``-m`` sweeps,
+  ``--cfg job`` prints the composed config.
+- ``reverie recipes [--config-dir DIR]`` lists the recipes, one line each.
+"""
+
+from __future__ import annotations
+
+import sys
+from datetime import datetime
+from importlib import resources
+from pathlib import Path
+
+from omegaconf import DictConfig, OmegaConf
+
+__all__ = ["main", "list_recipes", "validate"]
+
+USAGE = """usage: reverie COMMAND [ARGS]
+
+commands:
+  train recipe=NAME [key=value ...]   train a recipe (Hydra overrides; --config-dir DIR, -m)
+  recipes [--config-dir DIR]          list the recipes
+"""
+
+# the learner families and their training loops
+FAMILIES = {"dqn": "reverie.pipeline.offpolicy:train_dqn"}
+
+
+def _run_dir(resume: str | None, run_dir: str | None) -> str:
+    if resume is not None:
+        return str(resume)
+    if run_dir is not None:
+        return str(run_dir)
+    return datetime.now().strftime("runs/%Y-%m-%d/%H-%M-%S")
+
+
+def _register() -> None:
+    from reverie.pipeline.config import register_schemas
+
+    register_schemas()
+    if not OmegaConf.has_resolver("reverie_run_dir"):
+        OmegaConf.register_new_resolver("reverie_run_dir", _run_dir, use_cache=True)
+
+
+def _describe(path: Path) -> str:
+    for line in path.read_text().splitlines():
+        line = line.strip()
+        if line.startswith("#") and "@package" not in line:
+            return line.lstrip("# ").strip()
+    return ""
+
+
+def list_recipes(config_dirs: list[str] = ()) -> dict[str, str]:
+    """Map each recipe name to its one-line description (the recipe file's first comment).
+
+    Args:
+        config_dirs: extra folders holding a ``recipe/`` subfolder of user recipes.
+    """
+    folders = [Path(str(resources.files("reverie.recipes") / "recipe"))]
+    folders += [Path(d) / "recipe" for d in config_dirs]
+    found = {}
+    for folder in folders:
+        for path in sorted(folder.glob("*.yaml")):
+            found[path.stem] = _describe(path)
+    return found
+
+
+def validate(cfg: DictConfig) -> None:
+    """Checks the schemas cannot express; raises ``ValueError`` naming the key."""
+    from reverie.envs import ENVS, env_kwargs
+
+    positive = ["total_frames", "collector.frames_per_batch", "collector.workers", "buffer.size"]
+    positive += ["eval_episodes", "eval_max_steps", "algo.batch_size"]
+    for key in positive:
+        value = OmegaConf.select(cfg, key)
+        if value is not None and value <= 0:
+            raise ValueError(f"{key} must be positive, got {value}.")
+    for key in ["eval_every", "checkpoint_every", "logger.log_every", "algo.init_random_frames"]:
+        value = OmegaConf.select(cfg, key)
+        if value is not None and value < 0:
+            raise ValueError(f"{key} must be >= 0, got {value}.")
+    if cfg.algo.name not in FAMILIES:
+        raise ValueError(f"algo.name={cfg.algo.name!r} is unknown; allowed: {sorted(FAMILIES)}.")
+    if cfg.env.name not in ENVS:
+        raise ValueError(f"env.name={cfg.env.name!r} is unknown; allowed: {sorted(ENVS)}.")
+    unknown = sorted(set(cfg.env) - {"name"} - set(env_kwargs(cfg.env.name)))
+    if unknown:
+        raise ValueError(
+            f"env.{unknown[0]} is not a keyword of env {cfg.env.name!r}; "
+            f"allowed: {env_kwargs(cfg.env.name)}."
+        )
+    if cfg.resume is not None:
+        ckpt = Path(cfg.resume) / "checkpoints" / "last.pt"
+        if not ckpt.exists():
+            raise ValueError(f"resume={cfg.resume!r} has no checkpoint ({ckpt} is missing).")
+
+
+def _train(cfg: DictConfig) -> dict:
+    import importlib
+
+    from hydra.core.hydra_config import HydraConfig
+
+    validate(cfg)
+    run_dir = Path(cfg.resume or cfg.run_dir or HydraConfig.get().runtime.output_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    OmegaConf.save(cfg, run_dir / "config.yaml", resolve=True)
+    module, fn = FAMILIES[cfg.algo.name].split(":")
+    summary = getattr(importlib.import_module(module), fn)(cfg, run_dir)
+    print(f"run folder: {summary['run_dir']}")
+    print(f"learning curve: {summary['report']}")
+    for video in summary["videos"][-1:]:
+        print(f"evaluation video: {video}")
+    for key, value in summary["eval"].items():
+        print(f"{key}: {value:.3f}")
+    return summary
+
+
+def _hydra_train(args: list[str]) -> None:
+    import hydra
+
+    _register()
+    task = hydra.main(config_path="pkg://reverie.recipes", config_name="config", version_base="1.3")
+    argv = sys.argv
+    sys.argv = ["reverie-train", *args]
+    try:
+        task(_train)()
+    finally:
+        sys.argv = argv
+
+
+def main(argv: list[str] | None = None) -> None:
+    """Entry point of the ``reverie`` console script."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if not argv or argv[0] in ("-h", "--help", "help"):
+        print(USAGE)
+        return
+    command, args = argv[0], argv[1:]
+    if command == "train":
+        _hydra_train(args)
+    elif command == "recipes":
+        dirs = [args[i + 1] for i, a in enumerate(args) if a == "--config-dir" and i + 1 < len(args)]
+        for name, text in list_recipes(dirs).items():
+            print(f"{name:28s} {text}")
+    else:
+        sys.exit(f"reverie: unknown command {command!r}; allowed: train, recipes.\n\n{USAGE}")
+
+
+if __name__ == "__main__":
+    main()

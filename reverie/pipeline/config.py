@@ -1,0 +1,179 @@
+"""Dataclass schemas for the recipe config tree, registered in Hydra's ConfigStore.
+
+Each group file in ``reverie/recipes/<group>/`` names its schema in its defaults list, so a key
+that the schema lacks, or a value of the wrong type, stops the run before any work starts and
+Hydra's message names the key.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from enum import Enum
+from typing import Any, Optional
+
+from hydra.core.config_store import ConfigStore
+from omegaconf import MISSING
+
+__all__ = [
+    "CrafterEnvConfig",
+    "DMCEnvConfig",
+    "JacoEnvConfig",
+    "OptimConfig",
+    "DQNConfig",
+    "CollectorConfig",
+    "BufferConfig",
+    "LoggerConfig",
+    "RunConfig",
+    "register_schemas",
+]
+
+
+# ---------------------------------------------------------------- env
+@dataclass
+class CrafterEnvConfig:
+    """Crafter from pixels (see :class:`reverie.envs.crafter.CrafterEnv`)."""
+
+    name: str = "crafter"
+    size: int = 64
+    length: int = 10000
+
+
+@dataclass
+class DMCEnvConfig:
+    """A dm_control suite task from pixels (see :class:`reverie.envs.dmc.DMCEnv`)."""
+
+    name: str = "dmc"
+    domain: str = MISSING
+    task: str = MISSING
+    size: int = 64
+    camera: int = 0
+    frame_skip: int = 1
+
+
+@dataclass
+class JacoEnvConfig:
+    """A dm_control.manipulation vision task (see :class:`reverie.envs.jaco.JacoEnv`)."""
+
+    name: str = "jaco"
+    task: str = "reach_site_vision"
+    size: int = 64
+
+
+# ---------------------------------------------------------------- algo
+class OptimName(str, Enum):
+    """Optimisers that :func:`reverie.pipeline.builders.make_optimizer` builds."""
+
+    adam = "adam"
+    adamw = "adamw"
+    sgd = "sgd"
+
+
+@dataclass
+class OptimConfig:
+    """One optimiser."""
+
+    name: OptimName = OptimName.adam
+    lr: float = 1e-4
+    eps: float = 1e-8
+    weight_decay: float = 0.0
+    grad_clip: Optional[float] = 10.0
+
+
+class LossFunction(str, Enum):
+    """TD error penalties accepted by torchrl's ``DQNLoss``."""
+
+    l1 = "l1"
+    l2 = "l2"
+    smooth_l1 = "smooth_l1"
+
+
+@dataclass
+class DQNConfig:
+    """DQN from pixels with torchrl's ``DQNLoss``."""
+
+    name: str = "dqn"
+    gamma: float = 0.99
+    double_dqn: bool = True
+    loss_function: LossFunction = LossFunction.smooth_l1
+    batch_size: int = 32
+    updates_per_batch: int = 1
+    init_random_frames: int = 1000
+    eps_init: float = 1.0
+    eps_end: float = 0.05
+    eps_frames: int = 10000
+    tau: float = 0.005
+    depth: int = 32
+    hidden: int = 256
+    optim: OptimConfig = field(default_factory=OptimConfig)
+
+
+# ---------------------------------------------------------------- collector, buffer, logger
+@dataclass
+class CollectorConfig:
+    """How frames are collected."""
+
+    frames_per_batch: int = 100
+    workers: int = 1
+
+
+@dataclass
+class BufferConfig:
+    """The replay buffer: uint8 frames in a memory-mapped store inside the run folder."""
+
+    size: int = 100_000
+    prefetch: int = 0
+
+
+class LoggerBackend(str, Enum):
+    """Loggers beside the always-written ``metrics.csv``."""
+
+    csv = "csv"
+    wandb = "wandb"
+    tensorboard = "tensorboard"
+
+
+@dataclass
+class LoggerConfig:
+    """Where scalars, the config and videos go."""
+
+    backend: LoggerBackend = LoggerBackend.csv
+    project: str = "reverie"
+    log_every: int = 1000
+    video: bool = True
+    progress: bool = True
+
+
+# ---------------------------------------------------------------- the whole run
+@dataclass
+class RunConfig:
+    """The top of the tree: the groups plus the run-wide keys."""
+
+    env: Any = MISSING
+    algo: Any = MISSING
+    collector: CollectorConfig = field(default_factory=CollectorConfig)
+    buffer: BufferConfig = field(default_factory=BufferConfig)
+    logger: LoggerConfig = field(default_factory=LoggerConfig)
+    seed: int = 0
+    total_frames: int = 100_000
+    eval_every: int = 10_000
+    eval_episodes: int = 4
+    eval_max_steps: int = 1000
+    checkpoint_every: int = 10_000
+    run_dir: Optional[str] = None
+    resume: Optional[str] = None
+    device: str = "cpu"
+    threads: Optional[int] = None
+
+
+def register_schemas() -> ConfigStore:
+    """Register every schema in Hydra's ConfigStore (idempotent)."""
+    cs = ConfigStore.instance()
+    cs.store(name="run_schema", node=RunConfig)
+    cs.store(group="env", name="crafter_schema", node=CrafterEnvConfig)
+    cs.store(group="env", name="dmc_schema", node=DMCEnvConfig)
+    cs.store(group="env", name="jaco_schema", node=JacoEnvConfig)
+    cs.store(group="algo", name="dqn_schema", node=DQNConfig)
+    cs.store(group="collector", name="collector_schema", node=CollectorConfig)
+    cs.store(group="buffer", name="buffer_schema", node=BufferConfig)
+    cs.store(group="logger", name="logger_schema", node=LoggerConfig)
+    return cs

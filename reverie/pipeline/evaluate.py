@@ -1,0 +1,70 @@
+"""Evaluation episodes: returns, Crafter's score and success-rate table, and a video."""
+
+from __future__ import annotations
+
+import csv
+import os
+from pathlib import Path
+from typing import Any
+
+import torch
+from tensordict.nn import TensorDictModuleBase
+from torchrl.envs import EnvBase, ExplorationType, set_exploration_type
+
+from reverie.envs.metrics import ACHIEVEMENTS, achievement_table, crafter_score
+
+__all__ = ["evaluate", "write_achievement_table"]
+
+
+@torch.no_grad()
+def evaluate(
+    env: EnvBase, policy: TensorDictModuleBase, *, episodes: int, max_steps: int
+) -> dict[str, Any]:
+    """Run ``episodes`` deterministic episodes of ``policy`` in ``env``.
+
+    Returns:
+        A dict with ``metrics`` (``eval/`` scalars), ``frames`` (the first episode's pixels, for a
+        video) and, for envs with ``achievements``, ``table`` (per-achievement success rates).
+    """
+    returns, lengths, unlocks, frames = [], [], [], None
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        for _ in range(episodes):
+            ro = env.rollout(max_steps, policy, break_when_any_done=True)
+            returns.append(float(ro["next", "reward"].sum()))
+            lengths.append(ro.numel())
+            if frames is None and "pixels" in ro.keys():
+                frames = torch.cat([ro["pixels"], ro["next", "pixels"][-1:]])
+            if ("next", "achievements") in ro.keys(True):
+                unlocks.append(ro["next", "achievements"])
+    metrics = {
+        "eval/return": sum(returns) / len(returns),
+        "eval/episode_length": sum(lengths) / len(lengths),
+    }
+    out: dict[str, Any] = {"metrics": metrics, "frames": frames, "returns": returns}
+    if unlocks:
+        table = achievement_table(unlocks)
+        metrics["eval/crafter_score"] = crafter_score(table)
+        metrics["eval/achievements_unlocked"] = float(sum(r > 0 for r in table.values()))
+        out["table"] = table
+    return out
+
+
+def write_achievement_table(
+    table: dict[str, float], path: str | os.PathLike, frames: int, episodes: int
+) -> Path:
+    """Append one row per evaluation to a CSV of per-achievement success rates (percent)."""
+    path = Path(path)
+    new = not path.exists()
+    with path.open("a", newline="") as f:
+        writer = csv.writer(f)
+        if new:
+            writer.writerow(["frames", "episodes", *ACHIEVEMENTS, "score"])
+        writer.writerow(
+            [
+                frames,
+                episodes,
+                *(f"{100 * table[a]:.1f}" for a in ACHIEVEMENTS),
+                f"{crafter_score(table):.3f}",
+            ]
+        )
+    return path

@@ -1,0 +1,188 @@
+"""The off-policy training loop (DQN family), in CleanRL's order.
+
+collect -> store -> sample -> loss -> backward -> step -> target update -> log/eval/checkpoint.
+"""
+
+from __future__ import annotations
+
+import signal
+import time
+from pathlib import Path
+from typing import Any
+
+import torch
+from omegaconf import DictConfig, OmegaConf
+
+from reverie.pipeline import builders
+from reverie.pipeline._shim import buffer_state, reopen_buffer
+from reverie.pipeline.checkpoint import load_checkpoint, save_checkpoint
+from reverie.pipeline.evaluate import evaluate, write_achievement_table
+from reverie.pipeline.recorder import EpisodeStats, RunRecorder
+
+__all__ = ["train_dqn", "StopFlag"]
+
+
+class StopFlag:
+    """Turns the first Ctrl-C (SIGINT) into a request to checkpoint and stop after this batch.
+
+    A second Ctrl-C raises ``KeyboardInterrupt`` at once.
+    """
+
+    def __init__(self):
+        self.requested = False
+        self._previous = None
+
+    def __enter__(self) -> StopFlag:
+        self._previous = signal.signal(signal.SIGINT, self._handle)
+        return self
+
+    def _handle(self, signum, frame) -> None:
+        if self.requested:
+            raise KeyboardInterrupt
+        self.requested = True
+
+    def __exit__(self, *exc) -> None:
+        signal.signal(signal.SIGINT, self._previous)
+
+
+def _crossed(before: int, after: int, every: int) -> bool:
+    return every > 0 and after // every > before // every
+
+
+def train_dqn(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
+    """Train DQN from pixels as ``cfg`` says, writing everything into ``run_dir``.
+
+    With ``cfg.resume`` set, continue from that run's last checkpoint: weights, optimiser,
+    exploration schedule, replay buffer and frame counter.
+
+    Returns:
+        A summary: final frames, buffer size, last evaluation metrics and the file paths.
+    """
+    run_dir = Path(run_dir)
+    algo = cfg.algo
+    ckpt = load_checkpoint(cfg.resume) if cfg.resume else None
+    frames = int(ckpt["frames"]) if ckpt else 0
+    torch.manual_seed(cfg.seed + frames)
+    if cfg.threads:
+        torch.set_num_threads(cfg.threads)
+
+    # A resumed run seeds its envs afresh, so it does not replay the episodes it already saw.
+    workers = int(cfg.collector.workers)
+    env_fns = [builders.env_factory(cfg.env, seed=cfg.seed + frames + i) for i in range(workers)]
+    eval_env = builders.make_env(cfg.env, seed=cfg.seed + 1_000_003)
+    actor, policy, loss, target = builders.make_dqn(algo, eval_env)
+    optim = builders.make_optimizer(algo.optim, loss.parameters())
+    rb = builders.make_replay_buffer(cfg.buffer, run_dir, batch_size=algo.batch_size)
+    if ckpt:
+        loss.load_state_dict(ckpt["loss"])
+        policy.load_state_dict(ckpt["policy"])
+        optim.load_state_dict(ckpt["optim"])
+        reopen_buffer(rb, run_dir / "buffer", ckpt["buffer"])
+    greedy = policy[-1]
+
+    config = OmegaConf.to_container(cfg, resolve=True, enum_to_str=True)
+    logger = builders.make_logger(
+        cfg.logger,
+        run_dir,
+        exp_name=run_dir.name,
+        config=config,
+        wandb_id=ckpt.get("wandb_id") if ckpt else None,
+    )
+    recorder = RunRecorder(
+        run_dir,
+        logger,
+        total_frames=cfg.total_frames,
+        start_frames=frames,
+        progress=cfg.logger.progress,
+    )
+    collector = builders.make_collector(
+        cfg.collector,
+        env_fns,
+        policy,
+        total_frames=max(cfg.total_frames - frames, 0),
+        init_random_frames=max(algo.init_random_frames - frames, 0),
+        seed=cfg.seed + frames,
+    )
+
+    stats, last_eval, eval_frames = EpisodeStats(), {}, -1
+    train_logs: dict[str, float] = {}
+    clip = algo.optim.grad_clip
+
+    def checkpoint() -> None:
+        save_checkpoint(
+            {
+                "frames": frames,
+                "loss": loss.state_dict(),
+                "policy": policy.state_dict(),
+                "optim": optim.state_dict(),
+                "buffer": buffer_state(rb),
+                "wandb_id": getattr(getattr(logger, "experiment", None), "id", None),
+                "config": config,
+            },
+            run_dir,
+        )
+
+    def run_eval() -> dict[str, float]:
+        result = evaluate(
+            eval_env, actor, episodes=cfg.eval_episodes, max_steps=cfg.eval_max_steps
+        )
+        if "table" in result:
+            write_achievement_table(
+                result["table"], run_dir / "achievements.csv", frames, cfg.eval_episodes
+            )
+        if cfg.logger.video and result["frames"] is not None:
+            recorder.video("eval/video", result["frames"], step=frames)
+        return result["metrics"]
+
+    t0, frames_t0, finished = time.perf_counter(), frames, False
+    try:
+        with StopFlag() as stop:
+            for data in collector:
+                stats.update(data)
+                rb.extend(data.reshape(-1))
+                before, frames = frames, frames + data.numel()
+                greedy.step(data.numel())
+                recorder.advance(data.numel())
+
+                if frames >= algo.init_random_frames:
+                    for _ in range(algo.updates_per_batch):
+                        batch = rb.sample()
+                        out = loss(batch)
+                        optim.zero_grad(set_to_none=False)
+                        out["loss"].backward()
+                        if clip:
+                            torch.nn.utils.clip_grad_norm_(loss.parameters(), clip)
+                        optim.step()
+                        target.step()
+                    collector.update_policy_weights_()
+                    train_logs["loss/dqn"] = out["loss"].item()
+
+                if _crossed(before, frames, cfg.logger.log_every):
+                    elapsed = time.perf_counter() - t0
+                    train_logs["perf/fps"] = (frames - frames_t0) / max(elapsed, 1e-9)
+                    train_logs["train/epsilon"] = float(greedy.eps)
+                    recorder.log(frames, {**train_logs, **stats.pop()})
+                if _crossed(before, frames, cfg.eval_every):
+                    last_eval, eval_frames = run_eval(), frames
+                    recorder.log(frames, last_eval)
+                if _crossed(before, frames, cfg.checkpoint_every):
+                    checkpoint()
+                if stop.requested:
+                    break
+            finished = frames >= cfg.total_frames
+            if finished and eval_frames != frames:
+                last_eval = run_eval()
+                recorder.log(frames, last_eval)
+            checkpoint()
+    finally:
+        collector.shutdown()
+        plot = recorder.close(title=f"{run_dir.name}")
+    return {
+        "frames": frames,
+        "buffer_size": len(rb),
+        "finished": finished,
+        "eval": last_eval,
+        "run_dir": str(run_dir),
+        "report": str(plot) if plot else None,
+        "videos": sorted(str(p) for p in (run_dir / "videos").glob("*.mp4")),
+    }
