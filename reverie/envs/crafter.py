@@ -241,35 +241,67 @@ def _generate_world(world: engine.World, player: objects.Player) -> None:
     mat[lowland & ~sand & (water > 0.3)] = ids["water"]
 
     # only these cells draw random numbers; visit them in crafter's (x, then y) order
-    uniform = world.random.uniform
+    draws = _Draws(world.random)
     ore = rock & ~cave & ~tunnels
     forest = lowland & ~sand & ~(water > 0.3) & tree
-    dig = (mountain > 0.18).tolist()
-    for x, y in zip(*np.nonzero(ore | forest)):
-        if forest[x, y]:
-            if uniform() > 0.8:
-                mat[x, y] = ids["tree"]
-        elif coal[x, y] and uniform() > 0.85:
-            mat[x, y] = ids["coal"]
-        elif iron[x, y] and uniform() > 0.75:
-            mat[x, y] = ids["iron"]
-        elif dig[x][y] and uniform() > 0.994:
-            mat[x, y] = ids["diamond"]
-        elif lava[x, y]:
-            mat[x, y] = ids["lava"]
+    cells = ore | forest
+    out = []
+    for f, c, i, d, v in zip(
+        *(m[cells].tolist() for m in (forest, coal, iron, mountain > 0.18, lava))
+    ):
+        if f:
+            out.append(ids["tree"] if draws() > 0.8 else ids["grass"])
+        elif c and draws() > 0.85:
+            out.append(ids["coal"])
+        elif i and draws() > 0.75:
+            out.append(ids["iron"])
+        elif d and draws() > 0.994:
+            out.append(ids["diamond"])
+        else:
+            out.append(ids["lava"] if v else ids["stone"])
+    mat[cells] = out
     world._mat_map[:] = mat
 
-    walkable = np.isin(mat, [ids[m] for m in _WALKABLE])
+    cells = np.isin(mat, [ids[m] for m in _WALKABLE])
     dist2 = (np.arange(w)[:, None] - int(px)) ** 2 + (np.arange(h)[None, :] - int(py)) ** 2
-    is_grass = (mat == ids["grass"]).tolist()
-    is_tunnel = ((mat == ids["path"]) & tunnels).tolist()
-    dist2 = dist2.tolist()
-    for x, y in zip(*np.nonzero(walkable)):
-        x, y = int(x), int(y)
-        d2 = dist2[x][y]
-        if d2 > 9 and is_grass[x][y] and uniform() > 0.985:
+    is_grass = mat == ids["grass"]
+    is_tunnel = (mat == ids["path"]) & tunnels
+    for x, y, d2, g, t in zip(
+        *(m.tolist() for m in np.nonzero(cells)),
+        *(m[cells].tolist() for m in (dist2, is_grass, is_tunnel)),
+    ):
+        if d2 > 9 and g and draws() > 0.985:
             world.add(objects.Cow(world, (x, y)))
-        elif d2 > 100 and uniform() > 0.993:
+        elif d2 > 100 and draws() > 0.993:
             world.add(objects.Zombie(world, (x, y), player))
-        elif is_tunnel[x][y] and uniform() > 0.95:
+        elif t and draws() > 0.95:
             world.add(objects.Skeleton(world, (x, y), player))
+    draws.close()
+
+
+class _Draws:
+    """Successive ``random.uniform()`` draws, fetched in bulk.
+
+    ``RandomState.uniform()`` is ``0.0 + 1.0 * next_double``, the same number and the same
+    stream advance as one element of ``random_sample(n)``. :meth:`close` rewinds the stream
+    and advances it by exactly the number of draws taken, so that the state afterwards is
+    the one that scalar calls would have left.
+    """
+
+    def __init__(self, random: np.random.RandomState, chunk: int = 4096):
+        self._random, self._chunk = random, chunk
+        self._state = random.get_state()
+        self._buffer: list[float] = []
+        self._index = self._taken = 0
+
+    def __call__(self) -> float:
+        if self._index == len(self._buffer):
+            self._taken += self._index
+            self._buffer, self._index = self._random.random_sample(self._chunk).tolist(), 0
+        self._index += 1
+        return self._buffer[self._index - 1]
+
+    def close(self) -> None:
+        """Leave the random state as ``n`` scalar ``uniform()`` calls would have."""
+        self._random.set_state(self._state)
+        self._random.random_sample(self._taken + self._index)

@@ -79,7 +79,9 @@ def achievement_table(episodes: Iterable[torch.Tensor]) -> dict[str, float]:
     for ep in episodes:
         ep = torch.as_tensor(ep).bool()
         if ep.shape[-1] != len(ACHIEVEMENTS):
-            raise ValueError(f"Episode achievements must end in {len(ACHIEVEMENTS)}, got {ep.shape}.")
+            raise ValueError(
+                f"Episode achievements must end in {len(ACHIEVEMENTS)}, got {ep.shape}."
+            )
         unlocked.append(ep.reshape(-1, len(ACHIEVEMENTS)).any(0))
     if not unlocked:
         raise ValueError("achievement_table needs at least one episode.")

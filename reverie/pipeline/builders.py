@@ -115,7 +115,9 @@ def make_replay_buffer(buffer_cfg: Any, run_dir: str | os.PathLike, *, batch_siz
     storage = LazyMemmapStorage(
         int(buffer_cfg.size), scratch_dir=Path(run_dir) / "buffer", existsok=True
     )
-    return ReplayBuffer(storage=storage, batch_size=batch_size, prefetch=buffer_cfg.prefetch or None)
+    return ReplayBuffer(
+        storage=storage, batch_size=batch_size, prefetch=buffer_cfg.prefetch or None
+    )
 
 
 def make_logger(

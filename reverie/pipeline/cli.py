@@ -141,7 +141,9 @@ def main(argv: list[str] | None = None) -> None:
     if command == "train":
         _hydra_train(args)
     elif command == "recipes":
-        dirs = [args[i + 1] for i, a in enumerate(args) if a == "--config-dir" and i + 1 < len(args)]
+        dirs = [
+            args[i + 1] for i, a in enumerate(args) if a == "--config-dir" and i + 1 < len(args)
+        ]
         for name, text in list_recipes(dirs).items():
             print(f"{name:28s} {text}")
     else:

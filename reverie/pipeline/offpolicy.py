@@ -123,9 +123,7 @@ def train_dqn(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
         )
 
     def run_eval() -> dict[str, float]:
-        result = evaluate(
-            eval_env, actor, episodes=cfg.eval_episodes, max_steps=cfg.eval_max_steps
-        )
+        result = evaluate(eval_env, actor, episodes=cfg.eval_episodes, max_steps=cfg.eval_max_steps)
         if "table" in result:
             write_achievement_table(
                 result["table"], run_dir / "achievements.csv", frames, cfg.eval_episodes

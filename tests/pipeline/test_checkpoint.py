@@ -1,5 +1,7 @@
 from __future__ import annotations
 
+import pickle
+
 import pytest
 import torch
 
@@ -14,7 +16,7 @@ def test_round_trip(tmp_path):
 
 def test_failed_save_keeps_previous_and_leaves_no_temp(tmp_path):
     save_checkpoint({"frames": 1}, tmp_path)
-    with pytest.raises(Exception):
+    with pytest.raises(pickle.PicklingError):
         save_checkpoint({"frames": 2, "bad": lambda: None}, tmp_path)
     assert load_checkpoint(tmp_path)["frames"] == 1
     assert [p.name for p in (tmp_path / "checkpoints").iterdir()] == ["last.pt"]

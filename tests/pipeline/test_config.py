@@ -81,9 +81,18 @@ def test_every_recipe_composes_and_validates():
 
 def test_cli_rejects_bad_key_before_work(tmp_path):
     out = subprocess.run(
-        [sys.executable, "-m", "reverie.pipeline.cli", "train", "recipe=dqn_crafter_cpu",
-         "env.size=huge", f"run_dir={tmp_path / 'run'}"],
-        capture_output=True, text=True, timeout=120,
+        [
+            sys.executable,
+            "-m",
+            "reverie.pipeline.cli",
+            "train",
+            "recipe=dqn_crafter_cpu",
+            "env.size=huge",
+            f"run_dir={tmp_path / 'run'}",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
     )
     assert out.returncode != 0
     assert "env.size" in out.stderr + out.stdout
@@ -97,7 +106,9 @@ def test_cli_lists_recipes_and_user_config_dir(tmp_path):
     )
     out = subprocess.run(
         [sys.executable, "-m", "reverie.pipeline.cli", "recipes", "--config-dir", str(tmp_path)],
-        capture_output=True, text=True, timeout=60,
+        capture_output=True,
+        text=True,
+        timeout=60,
     )
     assert out.returncode == 0
     assert "dqn_crafter_cpu" in out.stdout

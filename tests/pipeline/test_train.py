@@ -1,0 +1,111 @@
+"""Smoke runs of the dqn_crafter recipe through the CLI, in subprocesses, on real Crafter."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import torch
+
+from reverie.pipeline.recorder import MetricsCSV
+
+pytestmark = pytest.mark.slow
+
+TINY = [
+    "recipe=dqn_crafter_cpu",
+    "env.size=32",
+    "env.length=100",
+    "algo.init_random_frames=200",
+    "algo.depth=8",
+    "algo.hidden=32",
+    "algo.updates_per_batch=1",
+    "eval_episodes=1",
+    "eval_max_steps=40",
+    "logger.log_every=200",
+    "logger.progress=false",
+    "threads=1",
+]
+
+
+def _cli(*args: str, env: dict | None = None) -> list[str]:
+    return [sys.executable, "-m", "reverie.pipeline.cli", "train", *TINY, *args]
+
+
+def _run(*args: str, env: dict | None = None) -> subprocess.CompletedProcess:
+    out = subprocess.run(_cli(*args), capture_output=True, text=True, timeout=600, env=env)
+    assert out.returncode == 0, out.stderr[-3000:]
+    return out
+
+
+def _ckpt(run: Path) -> dict:
+    return torch.load(run / "checkpoints" / "last.pt", weights_only=False)
+
+
+def test_tiny_run_writes_the_run_folder(tmp_path):
+    run = tmp_path / "run"
+    out = _run("total_frames=600", "eval_every=600", "checkpoint_every=300", f"run_dir={run}")
+    assert f"run folder: {run}" in out.stdout
+    assert "eval/crafter_score" in out.stdout
+    for name in ["config.yaml", "metrics.csv", "report.png", "achievements.csv"]:
+        assert (run / name).stat().st_size > 0, name
+    assert list((run / "videos").glob("*.mp4"))
+    ckpt = _ckpt(run)
+    assert ckpt["frames"] == 600 and ckpt["buffer"]["len"] == 600
+    rows = MetricsCSV(run / "metrics.csv").rows
+    assert any(r.get("loss/dqn") not in (None, "") for r in rows)
+    assert any(r.get("eval/crafter_score") not in (None, "") for r in rows)
+    table = (run / "achievements.csv").read_text().splitlines()
+    assert table[0].startswith("frames,episodes,collect_coal") and len(table) == 2
+
+
+def test_interrupted_then_resumed_matches_uninterrupted(tmp_path):
+    common = ["total_frames=1500", "eval_every=0", "checkpoint_every=300", "buffer.size=4000"]
+    whole = tmp_path / "whole"
+    _run(*common, f"run_dir={whole}")
+
+    part = tmp_path / "part"
+    proc = subprocess.Popen(
+        _cli(*common, f"run_dir={part}"), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+    )
+    deadline = time.time() + 300
+    while not (part / "checkpoints" / "last.pt").exists():
+        assert proc.poll() is None, proc.stderr.read()[-3000:]
+        assert time.time() < deadline
+        time.sleep(0.2)
+    proc.send_signal(signal.SIGINT)
+    proc.communicate(timeout=300)
+    assert proc.returncode == 0
+    stopped = _ckpt(part)
+    assert 300 <= stopped["frames"] < 1500
+    assert stopped["buffer"]["len"] == stopped["frames"]
+
+    _run(*common, f"resume={part}")
+    resumed, reference = _ckpt(part), _ckpt(whole)
+    assert resumed["frames"] == reference["frames"] == 1500
+    assert resumed["buffer"]["len"] == reference["buffer"]["len"] == 1500
+    frames = [int(r["frames"]) for r in MetricsCSV(part / "metrics.csv").rows]
+    assert frames == sorted(frames) and len(frames) == len(set(frames))
+    assert frames == [int(r["frames"]) for r in MetricsCSV(whole / "metrics.csv").rows]
+
+
+def test_wandb_defaults_to_offline_and_writes_run_files(tmp_path):
+    run = tmp_path / "run"
+    env = {k: v for k, v in os.environ.items() if k != "WANDB_MODE"}
+    env["WANDB_SILENT"] = "true"
+    _run(
+        "total_frames=400",
+        "eval_every=400",
+        "checkpoint_every=0",
+        "logger=wandb",
+        f"run_dir={run}",
+        env=env,
+    )
+    offline = list((run / "wandb").glob("offline-run-*"))
+    assert len(offline) == 1
+    assert list(offline[0].glob("*.wandb"))
+    assert (offline[0] / "files").exists()
