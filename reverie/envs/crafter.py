@@ -12,6 +12,8 @@ rewards, dones, achievements and the random streams stay identical to crafter's;
 
 from __future__ import annotations
 
+import operator
+
 import crafter
 import numpy as np
 import opensimplex
@@ -219,7 +221,6 @@ def _generate_world(world: engine.World, player: objects.Player) -> None:
     water = water - 2 * start
     mountain = noise(0, {15: 1, 5: 0.3})
     mountain = mountain - (4 * start + 0.3 * water)
-    # the python original computes ``mountain -= 4 * start + 0.3 * water`` in that order too
     cave = (noise(6, 7) > 0.15) & (mountain > 0.3)
     htunnel = noise(7, 3, fx=2 * xs, fy=ys / 5) > 0.4
     vtunnel = noise(7, 3, fx=xs / 5, fy=2 * ys) > 0.4
@@ -241,24 +242,26 @@ def _generate_world(world: engine.World, player: objects.Player) -> None:
     mat[lowland & ~sand & (water > 0.3)] = ids["water"]
 
     # only these cells draw random numbers; visit them in crafter's (x, then y) order
-    draws = _Draws(world.random)
     ore = rock & ~cave & ~tunnels
     forest = lowland & ~sand & ~(water > 0.3) & tree
     cells = ore | forest
+    draws = _Draws(world.random, 3 * int(ore.sum()) + int(forest.sum()))
+    draw = draws.draw
     out = []
     for f, c, i, d, v in zip(
         *(m[cells].tolist() for m in (forest, coal, iron, mountain > 0.18, lava))
     ):
         if f:
-            out.append(ids["tree"] if draws() > 0.8 else ids["grass"])
-        elif c and draws() > 0.85:
+            out.append(ids["tree"] if draw() > 0.8 else ids["grass"])
+        elif c and draw() > 0.85:
             out.append(ids["coal"])
-        elif i and draws() > 0.75:
+        elif i and draw() > 0.75:
             out.append(ids["iron"])
-        elif d and draws() > 0.994:
+        elif d and draw() > 0.994:
             out.append(ids["diamond"])
         else:
             out.append(ids["lava"] if v else ids["stone"])
+    draws.close()
     mat[cells] = out
     world._mat_map[:] = mat
 
@@ -266,42 +269,37 @@ def _generate_world(world: engine.World, player: objects.Player) -> None:
     dist2 = (np.arange(w)[:, None] - int(px)) ** 2 + (np.arange(h)[None, :] - int(py)) ** 2
     is_grass = mat == ids["grass"]
     is_tunnel = (mat == ids["path"]) & tunnels
+    draws = _Draws(world.random, 3 * int(cells.sum()))
+    draw = draws.draw
     for x, y, d2, g, t in zip(
         *(m.tolist() for m in np.nonzero(cells)),
         *(m[cells].tolist() for m in (dist2, is_grass, is_tunnel)),
     ):
-        if d2 > 9 and g and draws() > 0.985:
+        if d2 > 9 and g and draw() > 0.985:
             world.add(objects.Cow(world, (x, y)))
-        elif d2 > 100 and draws() > 0.993:
+        elif d2 > 100 and draw() > 0.993:
             world.add(objects.Zombie(world, (x, y), player))
-        elif t and draws() > 0.95:
+        elif t and draw() > 0.95:
             world.add(objects.Skeleton(world, (x, y), player))
     draws.close()
 
 
 class _Draws:
-    """Successive ``random.uniform()`` draws, fetched in bulk.
+    """At most ``n`` successive ``random.uniform()`` draws, fetched in one call.
 
-    ``RandomState.uniform()`` is ``0.0 + 1.0 * next_double``, the same number and the same
-    stream advance as one element of ``random_sample(n)``. :meth:`close` rewinds the stream
-    and advances it by exactly the number of draws taken, so that the state afterwards is
-    the one that scalar calls would have left.
+    ``RandomState.uniform()`` is ``0.0 + 1.0 * next_double``: the same number, and the same
+    advance of the stream, as one element of ``random_sample(n)``. :meth:`close` rewinds the
+    stream and advances it by exactly the number of draws taken, leaving the state that
+    scalar calls would have left.
     """
 
-    def __init__(self, random: np.random.RandomState, chunk: int = 4096):
-        self._random, self._chunk = random, chunk
+    def __init__(self, random: np.random.RandomState, n: int):
+        self._random, self._n = random, n
         self._state = random.get_state()
-        self._buffer: list[float] = []
-        self._index = self._taken = 0
-
-    def __call__(self) -> float:
-        if self._index == len(self._buffer):
-            self._taken += self._index
-            self._buffer, self._index = self._random.random_sample(self._chunk).tolist(), 0
-        self._index += 1
-        return self._buffer[self._index - 1]
+        self._left = iter(random.random_sample(n).tolist())
+        self.draw = self._left.__next__
 
     def close(self) -> None:
-        """Leave the random state as ``n`` scalar ``uniform()`` calls would have."""
+        """Rewind the stream to just after the draws taken."""
         self._random.set_state(self._state)
-        self._random.random_sample(self._taken + self._index)
+        self._random.random_sample(self._n - operator.length_hint(self._left))

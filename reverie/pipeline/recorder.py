@@ -177,6 +177,7 @@ class RunRecorder:
             total=total_frames, initial=start_frames, unit="frame", disable=not progress
         )
         self.last_return: float | None = None
+        self.last_fps: float | None = None
 
     def advance(self, frames: int) -> None:
         """Move the bar on by ``frames``."""
@@ -192,7 +193,10 @@ class RunRecorder:
         ret = values.get("train/episode_return", values.get("eval/return"))
         if ret is not None:
             self.last_return = ret
-        postfix = {"fps": f"{values.get('perf/fps', 0):.0f}"}
+        self.last_fps = values.get("perf/fps", self.last_fps)
+        postfix = {}
+        if self.last_fps is not None:
+            postfix["fps"] = f"{self.last_fps:.0f}"
         if self.last_return is not None:
             postfix["return"] = f"{self.last_return:.2f}"
         self.bar.set_postfix(postfix, refresh=False)
