@@ -25,7 +25,7 @@ from torchrl.envs import EnvBase
 
 from reverie.envs.metrics import ACHIEVEMENTS
 
-__all__ = ["ACTIONS", "INVENTORY", "STATE_FIELDS", "CrafterEnv"]
+__all__ = ["ACTIONS", "INVENTORY", "STATE_FIELDS", "CrafterEnv", "creation_order"]
 
 ACTIONS: tuple[str, ...] = tuple(constants.actions)
 INVENTORY: tuple[str, ...] = tuple(constants.items)
@@ -61,6 +61,24 @@ try:  # numba is what makes opensimplex fast; without it crafter's own worldgen 
 
 except ImportError:  # pragma: no cover - numba is a pinned dependency
     _noise_grid = None
+
+
+def creation_order(world: engine.World, objs: set) -> list:
+    """The objects of one of crafter's chunk sets, oldest first.
+
+    Crafter keeps each chunk's creatures in a ``set``, whose order follows ``id()``, and
+    despawns ``creatures[random.randint(n)]`` from it: the same seed then gives different
+    worlds from one process to the next. Handing ``_balance_chunk`` this list instead makes
+    the despawn choice depend on the seed only.
+
+    Args:
+        world: the crafter world the objects live in.
+        objs: one value of ``world.chunks``.
+
+    Returns:
+        The objects sorted by their index in ``world._objects`` (their order of creation).
+    """
+    return sorted(objs, key=lambda obj: world._obj_map[obj.pos[0], obj.pos[1]])
 
 
 class _FastCrafter:
@@ -119,7 +137,7 @@ class _FastCrafter:
                 obj.update()
         if env._step % 10 == 0:
             for chunk, objs in env._world.chunks.items():
-                env._balance_chunk(chunk, objs)
+                env._balance_chunk(chunk, creation_order(env._world, objs))
         self.render(out)
         reward = (player.health - env._last_health) / 10
         env._last_health = player.health

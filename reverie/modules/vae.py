@@ -1,0 +1,141 @@
+"""A convolutional beta-VAE for 48 or 64 px images, built from TensorDictModules.
+
+The encoder maps uint8 ``pixels`` (..., H, W, 3) to the latent mean ``latent`` and variance
+``latent_var``; the decoder maps a latent to ``reconstruction``, float (..., H, W, 3) in [0, 1].
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+from tensordict.nn import TensorDictModule
+from tensordict.utils import NestedKey
+from torch import nn
+
+__all__ = ["ConvEncoder", "ConvDecoder", "VAE"]
+
+_SIZES = (48, 64)
+
+
+def _check_size(size: int) -> None:
+    if size not in _SIZES:
+        raise ValueError(f"VAE image size must be one of {_SIZES}, got {size}.")
+
+
+class ConvEncoder(nn.Module):
+    """Four stride-2 convs and a linear layer to the mean and log-variance of ``q(z | x)``.
+
+    Args:
+        size: image size, 48 or 64.
+        latent_dim: size of ``z``.
+        depth: channels of the first conv (doubled at each layer).
+    """
+
+    def __init__(self, *, size: int = 48, latent_dim: int = 4, depth: int = 16):
+        super().__init__()
+        _check_size(size)
+        chans = [3, depth, depth * 2, depth * 4, depth * 8]
+        self.convs = nn.ModuleList(
+            nn.Conv2d(chans[i], chans[i + 1], 4, stride=2, padding=1) for i in range(4)
+        )
+        self.feat = chans[-1] * (size // 16) ** 2
+        self.head = nn.Linear(self.feat, 2 * latent_dim)
+
+    def forward(self, pixels: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Return ``(mean, variance)`` of the posterior for uint8 ``pixels``."""
+        batch = pixels.shape[:-3]
+        x = pixels.reshape(-1, *pixels.shape[-3:]).permute(0, 3, 1, 2).float().div(255.0)
+        for conv in self.convs:
+            x = torch.relu(conv(x))
+        mean, logvar = self.head(x.flatten(1)).chunk(2, -1)
+        logvar = logvar.clamp(-10.0, 5.0)
+        return mean.reshape(*batch, -1), logvar.exp().reshape(*batch, -1)
+
+
+class ConvDecoder(nn.Module):
+    """A linear layer and four stride-2 transposed convs back to an image in [0, 1].
+
+    Args:
+        size: image size, 48 or 64.
+        latent_dim: size of ``z``.
+        depth: channels of the last transposed conv input (mirrors the encoder).
+    """
+
+    def __init__(self, *, size: int = 48, latent_dim: int = 4, depth: int = 16):
+        super().__init__()
+        _check_size(size)
+        self.base = size // 16
+        chans = [depth * 8, depth * 4, depth * 2, depth, 3]
+        self.fc = nn.Linear(latent_dim, chans[0] * self.base**2)
+        self.deconvs = nn.ModuleList(
+            nn.ConvTranspose2d(chans[i], chans[i + 1], 4, stride=2, padding=1) for i in range(4)
+        )
+        self.chans0 = chans[0]
+
+    def forward(self, z: torch.Tensor) -> torch.Tensor:
+        """Decode ``z`` (..., latent_dim) to an image (..., H, W, 3) in [0, 1]."""
+        batch = z.shape[:-1]
+        x = self.fc(z.reshape(-1, z.shape[-1])).reshape(-1, self.chans0, self.base, self.base)
+        for i, deconv in enumerate(self.deconvs):
+            x = deconv(torch.relu(x) if i else x)
+        x = torch.sigmoid(x).permute(0, 2, 3, 1)
+        return x.reshape(*batch, *x.shape[1:])
+
+
+class VAE(nn.Module):
+    """A beta-VAE as two TensorDictModules, ``encoder`` and ``decoder``, with a N(0, I) prior.
+
+    Args:
+        size: image size, 48 or 64.
+        latent_dim: size of ``z`` (RIG uses 4 to 16).
+        depth: conv width.
+        pixels_key: where the encoder reads images.
+        latent_keys: where the encoder writes the mean and the variance.
+        sample_key: where a reparameterised sample of ``z`` is written for the decoder.
+        reconstruction_key: where the decoder writes the image.
+
+    Example:
+        >>> vae = VAE(size=48, latent_dim=4)
+        >>> td = TensorDict(pixels=torch.zeros(2, 48, 48, 3, dtype=torch.uint8), batch_size=[2])
+        >>> td = vae.encoder(td)
+        >>> td["latent"].shape
+        torch.Size([2, 4])
+    """
+
+    def __init__(
+        self,
+        *,
+        size: int = 48,
+        latent_dim: int = 4,
+        depth: int = 16,
+        pixels_key: NestedKey = "pixels",
+        latent_keys: Sequence[NestedKey] = ("latent", "latent_var"),
+        sample_key: NestedKey = "latent_sample",
+        reconstruction_key: NestedKey = "reconstruction",
+    ):
+        super().__init__()
+        self.size, self.latent_dim = size, latent_dim
+        self.encoder = TensorDictModule(
+            ConvEncoder(size=size, latent_dim=latent_dim, depth=depth),
+            in_keys=[pixels_key],
+            out_keys=list(latent_keys),
+        )
+        self.decoder = TensorDictModule(
+            ConvDecoder(size=size, latent_dim=latent_dim, depth=depth),
+            in_keys=[sample_key],
+            out_keys=[reconstruction_key],
+        )
+
+    def encode(self, pixels: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The posterior mean and variance of uint8 ``pixels``."""
+        return self.encoder.module(pixels)
+
+    def decode(self, z: torch.Tensor) -> torch.Tensor:
+        """An image in [0, 1] for latent ``z``."""
+        return self.decoder.module(z)
+
+    def sample_prior(self, *shape: int, generator: torch.Generator | None = None) -> torch.Tensor:
+        """Draw latents from the prior N(0, I)."""
+        device = next(self.parameters()).device
+        return torch.randn(*shape, self.latent_dim, generator=generator, device=device)
