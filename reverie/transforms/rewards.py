@@ -1,0 +1,93 @@
+"""Transforms that write a reward the agent makes for itself."""
+
+from __future__ import annotations
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.utils import NestedKey
+from torchrl.envs import Transform
+
+__all__ = ["latent_distance", "LatentDistanceReward"]
+
+METRICS = ("euclidean", "mahalanobis")
+
+
+def latent_distance(
+    z: torch.Tensor, goal: torch.Tensor, var: torch.Tensor | None = None, metric: str = "euclidean"
+) -> torch.Tensor:
+    """The distance ``||z - goal||`` over the last dimension, kept as a trailing dim of 1.
+
+    Args:
+        z: latents (..., d).
+        goal: goal latents (..., d).
+        var: the encoder's variance of ``z`` (..., d), for ``metric="mahalanobis"``.
+        metric: ``"euclidean"`` or ``"mahalanobis"`` (``sqrt(sum((z - goal)^2 / var))``).
+    """
+    if metric not in METRICS:
+        raise ValueError(f"metric must be one of {METRICS}, got {metric!r}.")
+    diff2 = (z - goal).pow(2)
+    if metric == "mahalanobis":
+        if var is None:
+            raise ValueError("The mahalanobis metric needs the encoder's variance (var_key).")
+        diff2 = diff2 / var.clamp_min(1e-6)
+    return diff2.sum(-1, keepdim=True).sqrt()
+
+
+class LatentDistanceReward(Transform):
+    """Replace the env's reward with ``-||z - z_g||``, RIG's latent-distance reward.
+
+    Place it after :class:`~reverie.transforms.latent.VAEEncode` and
+    :class:`~reverie.transforms.latent.LatentGoalSampler`. The env's own reward is overwritten.
+
+    Args:
+        latent_key: the latent of the next observation.
+        goal_key: the goal latent.
+        var_key: the encoder variance of the next observation (for ``"mahalanobis"``).
+        metric: ``"euclidean"`` or ``"mahalanobis"``.
+        reward_key: where the reward goes.
+
+    Example:
+        >>> env = TransformedEnv(
+        ...     make_env("dmc", size=48),
+        ...     Compose(VAEEncode(vae), LatentGoalSampler(vae), LatentDistanceReward()),
+        ... )
+        >>> td = env.rollout(3)
+        >>> bool((td["next", "reward"] <= 0).all())
+        True
+    """
+
+    def __init__(
+        self,
+        *,
+        latent_key: NestedKey = "latent",
+        goal_key: NestedKey = ("goal", "latent"),
+        var_key: NestedKey | None = None,
+        metric: str = "euclidean",
+        reward_key: NestedKey = "reward",
+    ):
+        if metric not in METRICS:
+            raise ValueError(f"metric must be one of {METRICS}, got {metric!r}.")
+        if metric == "mahalanobis" and var_key is None:
+            raise ValueError("metric='mahalanobis' needs var_key (VAEEncode's var_keys).")
+        in_keys = [latent_key, goal_key] + ([var_key] if var_key is not None else [])
+        super().__init__(in_keys=in_keys, out_keys=[reward_key])
+        self.latent_key, self.goal_key, self.var_key = latent_key, goal_key, var_key
+        self.metric, self.reward_key = metric, reward_key
+
+    def _reward(self, td: TensorDictBase) -> torch.Tensor:
+        var = td.get(self.var_key) if self.var_key is not None else None
+        dist = latent_distance(td.get(self.latent_key), td.get(self.goal_key), var, self.metric)
+        return -dist
+
+    def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase):
+        next_tensordict.set(self.reward_key, self._reward(next_tensordict))
+        return next_tensordict
+
+    def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
+        return next_tensordict
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        """Recompute the reward of transitions (replay use): reads and writes under ``next``."""
+        nxt = tensordict.get("next")
+        nxt.set(self.reward_key, self._reward(nxt))
+        return tensordict
