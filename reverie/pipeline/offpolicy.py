@@ -13,8 +13,8 @@ from typing import Any
 import torch
 from omegaconf import DictConfig, OmegaConf
 
+from reverie._shim import buffer_state, reopen_buffer
 from reverie.pipeline import builders
-from reverie.pipeline._shim import buffer_state, reopen_buffer
 from reverie.pipeline.checkpoint import load_checkpoint, save_checkpoint
 from reverie.pipeline.evaluate import evaluate, write_achievement_table
 from reverie.pipeline.recorder import EpisodeStats, RunRecorder

@@ -10,6 +10,7 @@ from tensordict.utils import NestedKey
 from torchrl.data import ReplayBuffer
 from torchrl.envs import Transform
 
+from reverie._shim import storage_column
 from reverie.modules.vae import VAE
 from reverie.transforms.rewards import latent_distance
 
@@ -102,7 +103,7 @@ class GoalRelabel(Transform):
         horizon = min(self.max_future, n)
         steps = torch.arange(horizon)
         window = (index.unsqueeze(-1) + steps) % n
-        traj = storage[window.reshape(-1)].get(self.traj_key).reshape(window.shape)
+        traj = storage_column(self._buffer, self.traj_key)[window]
         same = (traj == traj[:, :1]).long().cumprod(-1)
         # never run past the write cursor into older data of a wrapped buffer
         cursor = int(self._buffer.writer.state_dict()["_cursor"]) % n if n else 0

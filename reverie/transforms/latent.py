@@ -102,7 +102,7 @@ class VAEEncode(Transform):
             raise KeyError(f"VAEEncode: none of {self._requested[0]} is in the observation spec.")
         in_keys, out_keys, var_keys = (list(k) for k in zip(*present))
         self.in_keys, self.out_keys, self.var_keys = in_keys, out_keys, var_keys
-        for in_key, out_key, var_key in present:
+        for _, out_key, var_key in present:
             shape = observation_spec.shape
             observation_spec[out_key] = _latent_spec(shape, dim, observation_spec.device)
             if var_key is not None:

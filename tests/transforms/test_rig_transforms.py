@@ -107,8 +107,11 @@ def test_transforms_in_a_replay_buffer(base_env, vae):
     env = _rig_env(base_env, vae)
     data = env.rollout(10).exclude("latent", ("next", "latent"))
     rb = ReplayBuffer(storage=LazyTensorStorage(100), batch_size=4)
-    rb.append_transform(VAEEncode(vae, in_keys=["pixels", ("next", "pixels")],
-                                  out_keys=["latent", ("next", "latent")]))
+    rb.append_transform(
+        VAEEncode(
+            vae, in_keys=["pixels", ("next", "pixels")], out_keys=["latent", ("next", "latent")]
+        )
+    )
     rb.append_transform(LatentDistanceReward())
     rb.extend(data)
     batch = rb.sample()
@@ -133,8 +136,11 @@ def _stored_trajectories(vae, n_traj=20, length=10, size=16):
             "pixels": pix,
             ("goal", "latent"): torch.full((n, vae.latent_dim), 7.0),
             ("collector", "traj_ids"): traj,
-            "next": {"pixels": nxt, "reward": torch.zeros(n, 1), ("goal", "latent"): torch.full(
-                (n, vae.latent_dim), 7.0)},
+            "next": {
+                "pixels": nxt,
+                "reward": torch.zeros(n, 1),
+                ("goal", "latent"): torch.full((n, vae.latent_dim), 7.0),
+            },
             "step": step,
         },
         batch_size=[n],
@@ -184,8 +190,7 @@ def test_relabel_fractions_and_future_goals_statistically():
 
 
 def test_relabel_buffer_source_and_errors(vae):
-    relabel = GoalRelabel(_PixelValueVAE(size=SIZE, latent_dim=2, depth=4),
-                          fractions=(0, 0, 0, 1))
+    relabel = GoalRelabel(_PixelValueVAE(size=SIZE, latent_dim=2, depth=4), fractions=(0, 0, 0, 1))
     rb = TensorDictReplayBuffer(storage=LazyTensorStorage(1000), batch_size=500)
     rb.append_transform(relabel)
     with pytest.raises(RuntimeError, match="attach"):

@@ -8,10 +8,12 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
+import torch
 from tensordict import TensorDict
+from tensordict.utils import NestedKey
 from torchrl.data import ReplayBuffer
 
-__all__ = ["buffer_state", "reopen_buffer"]
+__all__ = ["buffer_state", "reopen_buffer", "storage_column"]
 
 
 def buffer_state(rb: ReplayBuffer) -> dict[str, int]:
@@ -39,3 +41,9 @@ def reopen_buffer(rb: ReplayBuffer, folder: str | os.PathLike, state: dict[str, 
     storage.initialized = True
     storage._len = int(state["len"])
     rb._writer.load_state_dict({"_cursor": state["cursor"], "_write_count": state["write_count"]})
+
+
+def storage_column(rb: ReplayBuffer, key: NestedKey) -> torch.Tensor:
+    """One stored entry of every filled slot, without gathering the other entries (pixels)."""
+    storage = rb.storage
+    return storage._storage.get(key)[: len(storage)]
