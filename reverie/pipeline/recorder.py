@@ -203,7 +203,8 @@ class RunRecorder:
 
     def video(self, name: str, frames: torch.Tensor, step: int, fps: int = 15) -> Path:
         """Write an mp4 into ``videos/`` and send it to the logger when it takes videos."""
-        path = write_video(frames, self.run_dir / "videos" / f"{name}_{step:09d}.mp4", fps=fps)
+        stem = name.replace("/", "_")
+        path = write_video(frames, self.run_dir / "videos" / f"{stem}_{step:09d}.mp4", fps=fps)
         backend = type(self.logger).__name__ if self.logger is not None else ""
         if backend == "WandbLogger":
             # wandb wants (T, C, H, W)
