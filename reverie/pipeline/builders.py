@@ -97,6 +97,8 @@ def make_collector(
         frames_per_batch=int(collector_cfg.frames_per_batch),
         total_frames=int(total_frames),
         init_random_frames=int(init_random_frames) or None,
+        # reverie envs carry what their policies need; nothing is appended behind the user
+        auto_register_policy_transforms=False,
     )
     if workers == 1:
         collector = Collector(env_fns[0], policy, **common)

@@ -26,7 +26,10 @@ commands:
 """
 
 # the learner families and their training loops
-FAMILIES = {"dqn": "reverie.pipeline.offpolicy:train_dqn"}
+FAMILIES = {
+    "dqn": "reverie.pipeline.offpolicy:train_dqn",
+    "rig": "reverie.pipeline.rig:train_rig",
+}
 
 
 def _run_dir(resume: str | None, run_dir: str | None) -> str:
@@ -91,6 +94,11 @@ def validate(cfg: DictConfig) -> None:
         raise ValueError(
             f"env.{unknown[0]} is not a keyword of env {cfg.env.name!r}; "
             f"allowed: {env_kwargs(cfg.env.name)}."
+        )
+    if cfg.algo.name == "rig" and cfg.collector.workers != 1:
+        raise ValueError(
+            f"collector.workers must be 1 for rig (its transforms hold the live VAE), "
+            f"got {cfg.collector.workers}."
         )
     if cfg.resume is not None:
         ckpt = Path(cfg.resume) / "checkpoints" / "last.pt"

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from enum import Enum
-from typing import Any, Optional
+from typing import Any, List, Optional  # noqa: UP035
 
 from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING
@@ -20,6 +20,7 @@ __all__ = [
     "JacoEnvConfig",
     "OptimConfig",
     "DQNConfig",
+    "RIGConfig",
     "CollectorConfig",
     "BufferConfig",
     "LoggerConfig",
@@ -48,6 +49,8 @@ class DMCEnvConfig:
     size: int = 64
     camera: int = 0
     frame_skip: int = 1
+    time_limit: Optional[float] = None
+    goals: bool = False
 
 
 @dataclass
@@ -57,6 +60,7 @@ class JacoEnvConfig:
     name: str = "jaco"
     task: str = "reach_site_vision"
     size: int = 64
+    goals: bool = False
 
 
 # ---------------------------------------------------------------- algo
@@ -105,6 +109,54 @@ class DQNConfig:
     depth: int = 32
     hidden: int = 256
     optim: OptimConfig = field(default_factory=OptimConfig)
+
+
+class RIGReward(str, Enum):
+    """How RIG-family recipes reward the agent in replay."""
+
+    latent = "latent"  # -||z - z_g||, RIG
+    pixel_mse = "pixel_mse"  # -mean((x - x_g)^2), the paper's pixel ablation
+    state = "state"  # -||achieved - goal|| on true states, the oracle
+
+
+class LatentMetric(str, Enum):
+    """Distances in latent space."""
+
+    euclidean = "euclidean"
+    mahalanobis = "mahalanobis"
+
+
+@dataclass
+class RIGConfig:
+    """Goal-conditioned TD3 on VAE latents with imagined goals (RIG) and its ablations."""
+
+    name: str = "rig"
+    reward: RIGReward = RIGReward.latent
+    metric: LatentMetric = LatentMetric.euclidean
+    relabel: List[float] = field(default_factory=lambda: [0.1, 0.4, 0.5, 0.0])  # noqa: UP006
+    latent_dim: int = 4
+    beta: float = 2.5
+    vae_depth: int = 16
+    vae_batch_size: int = 64
+    vae_lr: float = 1e-3
+    explore_frames: int = 2000
+    vae_pretrain_steps: int = 500
+    vae_every: int = 2000
+    vae_steps: int = 50
+    gamma: float = 0.99
+    tau: float = 0.005
+    batch_size: int = 128
+    updates_per_batch: int = 10
+    policy_delay: int = 2
+    policy_noise: float = 0.2
+    noise_clip: float = 0.5
+    explore_sigma: float = 0.2
+    hidden: int = 256
+    actor_lr: float = 1e-3
+    critic_lr: float = 1e-3
+    success_threshold: float = 0.05
+    eval_goals: int = 8
+    random_policy: bool = False
 
 
 # ---------------------------------------------------------------- collector, buffer, logger
@@ -173,6 +225,7 @@ def register_schemas() -> ConfigStore:
     cs.store(group="env", name="dmc_schema", node=DMCEnvConfig)
     cs.store(group="env", name="jaco_schema", node=JacoEnvConfig)
     cs.store(group="algo", name="dqn_schema", node=DQNConfig)
+    cs.store(group="algo", name="rig_schema", node=RIGConfig)
     cs.store(group="collector", name="collector_schema", node=CollectorConfig)
     cs.store(group="buffer", name="buffer_schema", node=BufferConfig)
     cs.store(group="logger", name="logger_schema", node=LoggerConfig)

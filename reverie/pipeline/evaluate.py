@@ -13,7 +13,7 @@ from torchrl.envs import EnvBase, ExplorationType, set_exploration_type
 
 from reverie.envs.metrics import ACHIEVEMENTS, achievement_table, crafter_score
 
-__all__ = ["evaluate", "write_achievement_table"]
+__all__ = ["evaluate", "evaluate_goals", "write_achievement_table"]
 
 
 @torch.no_grad()
@@ -68,3 +68,48 @@ def write_achievement_table(
             ]
         )
     return path
+
+
+@torch.no_grad()
+def evaluate_goals(
+    env: EnvBase,
+    policy: TensorDictModuleBase,
+    *,
+    episodes: int,
+    max_steps: int,
+    threshold: float,
+    seed: int,
+    video_episodes: int = 4,
+) -> dict[str, Any]:
+    """Reach a fixed, seeded set of goals and measure how close the agent ends.
+
+    The env is re-seeded with ``seed`` first, so every evaluation faces the same goals. It must
+    write ``achieved_goal`` and ``("goal", "state")`` (the true positions).
+
+    Returns:
+        ``metrics`` (``eval/final_distance``, ``eval/success_rate`` within ``threshold``,
+        ``eval/final_latent_distance`` where latents exist, ``eval/return``), per-episode
+        ``distances``, and ``frames``: the first episodes beside their goal image, for a video.
+    """
+    env.set_seed(seed)
+    dists, latent_dists, returns, clips = [], [], [], []
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        for ep in range(episodes):
+            ro = env.rollout(max_steps, policy, break_when_any_done=True)
+            last = ro[-1]["next"]
+            dists.append(float((last["achieved_goal"] - last["goal", "state"]).norm()))
+            returns.append(float(ro["next", "reward"].sum()))
+            if "latent" in last.keys():
+                latent_dists.append(float((last["latent"] - last["goal", "latent"]).norm()))
+            if ep < video_episodes and ("goal", "pixels") in ro.keys(True):
+                goal = ro[0]["goal", "pixels"].expand_as(ro["next", "pixels"])
+                clips.append(torch.cat([ro["next", "pixels"], goal], dim=-2))
+    metrics = {
+        "eval/final_distance": sum(dists) / len(dists),
+        "eval/success_rate": sum(d < threshold for d in dists) / len(dists),
+        "eval/return": sum(returns) / len(returns),
+    }
+    if latent_dists:
+        metrics["eval/final_latent_distance"] = sum(latent_dists) / len(latent_dists)
+    frames = torch.cat(clips) if clips else None
+    return {"metrics": metrics, "distances": dists, "frames": frames}

@@ -19,7 +19,7 @@ from reverie.pipeline.checkpoint import load_checkpoint, save_checkpoint
 from reverie.pipeline.evaluate import evaluate, write_achievement_table
 from reverie.pipeline.recorder import EpisodeStats, RunRecorder
 
-__all__ = ["train_dqn", "StopFlag"]
+__all__ = ["train_dqn", "StopFlag", "crossed"]
 
 
 class StopFlag:
@@ -45,7 +45,11 @@ class StopFlag:
         signal.signal(signal.SIGINT, self._previous)
 
 
-def _crossed(before: int, after: int, every: int) -> bool:
+def crossed(before: int, after: int, every: int) -> bool:
+    """Whether a frame counter moving from ``before`` to ``after`` passed a multiple of ``every``.
+
+    ``every <= 0`` never fires.
+    """
     return every > 0 and after // every > before // every
 
 
@@ -155,15 +159,15 @@ def train_dqn(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
                     collector.update_policy_weights_()
                     train_logs["loss/dqn"] = out["loss"].item()
 
-                if _crossed(before, frames, cfg.logger.log_every):
+                if crossed(before, frames, cfg.logger.log_every):
                     elapsed = time.perf_counter() - t0
                     train_logs["perf/fps"] = (frames - frames_t0) / max(elapsed, 1e-9)
                     train_logs["train/epsilon"] = float(greedy.eps)
                     recorder.log(frames, {**train_logs, **stats.pop()})
-                if _crossed(before, frames, cfg.eval_every):
+                if crossed(before, frames, cfg.eval_every):
                     last_eval, eval_frames = run_eval(), frames
                     recorder.log(frames, last_eval)
-                if _crossed(before, frames, cfg.checkpoint_every):
+                if crossed(before, frames, cfg.checkpoint_every):
                     checkpoint()
                 if stop.requested:
                     break

@@ -14,7 +14,7 @@ from reverie._shim import storage_column
 from reverie.modules.vae import VAE
 from reverie.transforms.rewards import latent_distance
 
-__all__ = ["GoalRelabel", "RELABEL_SOURCES"]
+__all__ = ["GoalRelabel", "RELABEL_SOURCES", "StateGoalSpace"]
 
 RELABEL_SOURCES = ("rollout", "future", "prior", "buffer")
 
@@ -40,6 +40,8 @@ class GoalRelabel(Transform):
         fractions: probabilities of ``rollout, future, prior, buffer``; RIG's reference
             implementation uses 0.1 / 0.4 / 0.5 / 0 (the default).
         metric: ``"euclidean"`` or ``"mahalanobis"`` (with the encoder's variance).
+        reward: ``"latent"`` (``-||z' - z_g||``) or ``"pixel_mse"`` (``-mean((x' - x_g)^2)``,
+            with prior and rollout goals decoded to images), the paper's pixel ablation.
         max_future: how far ahead (in stored transitions) a future goal is searched.
         pixels_key: the image key (``("next", pixels_key)`` for the next observation).
         latent_key: where observation latents go.
@@ -62,6 +64,7 @@ class GoalRelabel(Transform):
         *,
         fractions: Sequence[float] = (0.1, 0.4, 0.5, 0.0),
         metric: str = "euclidean",
+        reward: str = "latent",
         max_future: int = 1000,
         pixels_key: NestedKey = "pixels",
         latent_key: NestedKey = "latent",
@@ -75,7 +78,10 @@ class GoalRelabel(Transform):
                 f"fractions must be 4 non-negative numbers for {RELABEL_SOURCES} summing to 1, "
                 f"got {fractions}."
             )
+        if reward not in ("latent", "pixel_mse"):
+            raise ValueError(f"reward must be 'latent' or 'pixel_mse', got {reward!r}.")
         super().__init__(in_keys=[pixels_key, ("next", pixels_key)], out_keys=[goal_key])
+        self.reward = reward
         self.vae = vae
         self.register_buffer("fractions", torch.tensor(fractions))
         self.metric, self.max_future = metric, int(max_future)
@@ -128,9 +134,13 @@ class GoalRelabel(Transform):
         z, z_var = self.vae.encode(tensordict.get(self.pixels_key))
         z_next, z_next_var = self.vae.encode(tensordict.get(("next", self.pixels_key)))
         goal = tensordict.get(self.goal_key).clone()
+        goal_images = None
         prior = source == 2
         if prior.any():
             goal[prior] = self.vae.sample_prior(int(prior.sum()), generator=self.generator)
+        if self.reward == "pixel_mse":
+            # goals without an image of their own (prior, rollout) are decoded to one
+            goal_images = self.vae.decode(goal)
         for src in (1, 3):
             mask = source == src
             if not mask.any():
@@ -144,16 +154,45 @@ class GoalRelabel(Transform):
                 idx = (self._rand(int(mask.sum())) * size).long()
                 pix = self._storage()[idx].get(self.pixels_key)
             goal[mask] = self.vae.encode(pix)[0]
+            if goal_images is not None:
+                goal_images[mask] = pix.float() / 255.0
 
         tensordict.set(self.latent_key, z)
         tensordict.set(("next", self.latent_key), z_next)
         tensordict.set(self.goal_key, goal)
         tensordict.set(("next", self.goal_key), goal)
-        var = z_next_var if self.metric == "mahalanobis" else None
-        reward = -latent_distance(z_next, goal, var, self.metric)
+        if self.reward == "pixel_mse":
+            x_next = tensordict.get(("next", self.pixels_key)).float() / 255.0
+            reward = -(x_next - goal_images).pow(2).flatten(-3).mean(-1, keepdim=True)
+        else:
+            var = z_next_var if self.metric == "mahalanobis" else None
+            reward = -latent_distance(z_next, goal, var, self.metric)
         tensordict.set(("next", "reward"), reward)
         tensordict.set("relabel_source", source)
         return tensordict
 
     def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
         raise RuntimeError("GoalRelabel is a replay-buffer transform, not an env transform.")
+
+
+class StateGoalSpace:
+    """The true goal space for oracle baselines: ``encode`` is the identity on achieved goals.
+
+    It stands where :class:`GoalRelabel` expects a VAE, so the oracle relabels true states the
+    way RIG relabels latents. It has no prior: use fractions with a zero ``prior`` share.
+
+    Args:
+        dim: size of the goal vector.
+    """
+
+    def __init__(self, dim: int):
+        self.latent_dim = dim
+
+    def encode(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Return ``x`` itself (as float) and a unit variance."""
+        x = x.float()
+        return x, torch.ones_like(x)
+
+    def sample_prior(self, *shape: int, generator: torch.Generator | None = None) -> torch.Tensor:
+        """Not defined for true states."""
+        raise ValueError("StateGoalSpace has no prior: give GoalRelabel a zero 'prior' fraction.")

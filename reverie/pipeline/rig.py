@@ -1,0 +1,258 @@
+"""RIG's training loop: explore, pretrain the VAE, then goal-conditioned TD3 with relabeling.
+
+The same loop runs the paper's comparisons by configuration: ``her`` (future relabeling only),
+``pixel_mse`` (pixel-distance reward), ``state`` (the oracle on true states) and a random policy.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Any
+
+import torch
+from omegaconf import DictConfig, OmegaConf
+from tensordict.nn import TensorDictSequential
+from torchrl.data import LazyMemmapStorage, TensorDictReplayBuffer
+from torchrl.envs import Compose
+from torchrl.envs.utils import RandomPolicy
+from torchrl.modules import AdditiveGaussianModule
+from torchrl.objectives import SoftUpdate, TD3Loss
+
+from reverie._shim import buffer_state, reopen_buffer
+from reverie.losses.vae import VAELoss
+from reverie.modules.actor_critic import make_goal_actor, make_goal_critic
+from reverie.modules.vae import VAE
+from reverie.pipeline import builders
+from reverie.pipeline.checkpoint import load_checkpoint, save_checkpoint
+from reverie.pipeline.evaluate import evaluate_goals
+from reverie.pipeline.offpolicy import StopFlag, crossed
+from reverie.pipeline.recorder import EpisodeStats, RunRecorder
+from reverie.transforms.goals import GoalRelabel, StateGoalSpace
+from reverie.transforms.latent import LatentGoalSampler, VAEEncode
+from reverie.transforms.rewards import LatentDistanceReward
+
+__all__ = ["train_rig", "build_rig_agent"]
+
+GOAL_STATE = ("goal", "state")
+
+
+def _value(x):
+    return getattr(x, "value", x)
+
+
+def build_rig_agent(cfg: DictConfig, vae: VAE | None, *, seed: int, eval_mode: bool):
+    """The env with RIG's transforms and the keys the agent reads.
+
+    Returns:
+        ``(env, obs_keys, sampler)``: the transformed env (true goals are sampled by the env;
+        pixels, latents and goals per the algo), the actor's input keys and the goal sampler
+        (None for the oracle).
+    """
+    algo = cfg.algo
+    base = builders.make_env(cfg.env, seed=seed)
+    if _value(algo.reward) == "state":
+        return base, ["state", GOAL_STATE], None
+    sampler = LatentGoalSampler(vae, mode="image" if eval_mode else "prior")
+    var_keys = ["latent_var", None] if _value(algo.metric) == "mahalanobis" else None
+    reward = LatentDistanceReward(
+        metric=_value(algo.metric), var_key="latent_var" if var_keys else None
+    )
+    encode = VAEEncode(vae, in_keys=["pixels", ("goal", "pixels")], var_keys=var_keys)
+    env = base.append_transform(Compose(encode, sampler, reward))
+    return env, ["latent", ("goal", "latent")], sampler
+
+
+def train_rig(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
+    """Train a RIG-family recipe into ``run_dir`` (resumable like every run)."""
+    run_dir, algo = Path(run_dir), cfg.algo
+    ckpt = load_checkpoint(cfg.resume) if cfg.resume else None
+    frames = int(ckpt["frames"]) if ckpt else 0
+    torch.manual_seed(cfg.seed + frames)
+    if cfg.threads:
+        torch.set_num_threads(cfg.threads)
+    oracle = _value(algo.reward) == "state"
+    size = int(cfg.env.size)
+    vae = None if oracle else VAE(size=size, latent_dim=algo.latent_dim, depth=algo.vae_depth)
+
+    env, obs_keys, _ = build_rig_agent(cfg, vae, seed=cfg.seed + frames, eval_mode=False)
+    eval_env, _, _ = build_rig_agent(cfg, vae, seed=cfg.seed + 1_000_003, eval_mode=True)
+    spec = env.full_action_spec["action"]
+    dims = sum(env.observation_spec[k].shape[-1] for k in obs_keys)
+    actor = make_goal_actor(spec, obs_keys, dims, hidden=algo.hidden)
+    critic = make_goal_critic([*obs_keys, "action"], dims + spec.shape[-1], hidden=algo.hidden)
+    actor(env.fake_tensordict())  # materialise shapes
+    loss = TD3Loss(
+        actor,
+        critic,
+        action_spec=spec,
+        policy_noise=algo.policy_noise,
+        noise_clip=algo.noise_clip,
+    )
+    loss.make_value_estimator(gamma=algo.gamma)
+    target = SoftUpdate(loss, tau=algo.tau)
+    noise = AdditiveGaussianModule(
+        spec, sigma_init=algo.explore_sigma, sigma_end=algo.explore_sigma, annealing_num_steps=1
+    )
+    policy = RandomPolicy(spec) if algo.random_policy else TensorDictSequential(actor, noise)
+    actor_optim = torch.optim.Adam(loss.actor_network_params.values(True, True), lr=algo.actor_lr)
+    critic_optim = torch.optim.Adam(
+        loss.qvalue_network_params.values(True, True), lr=algo.critic_lr
+    )
+
+    rb = TensorDictReplayBuffer(
+        storage=LazyMemmapStorage(cfg.buffer.size, scratch_dir=run_dir / "buffer", existsok=True),
+        batch_size=algo.batch_size,
+    )
+    if oracle:
+        space = StateGoalSpace(env.observation_spec[GOAL_STATE].shape[-1])
+        relabel = GoalRelabel(
+            space,
+            fractions=list(algo.relabel),
+            pixels_key="achieved_goal",
+            latent_key="achieved_goal",
+            goal_key=GOAL_STATE,
+        )
+    else:
+        relabel = GoalRelabel(
+            vae,
+            fractions=list(algo.relabel),
+            metric=_value(algo.metric),
+            reward=_value(algo.reward),
+        )
+    rb.append_transform(relabel)
+    relabel.attach(rb)
+    vae_loss = VAELoss(vae, beta=algo.beta) if vae is not None else None
+    vae_optim = torch.optim.Adam(vae.parameters(), lr=algo.vae_lr) if vae is not None else None
+    if ckpt:
+        loss.load_state_dict(ckpt["loss"])
+        actor_optim.load_state_dict(ckpt["actor_optim"])
+        critic_optim.load_state_dict(ckpt["critic_optim"])
+        if vae is not None:
+            vae.load_state_dict(ckpt["vae"])
+            vae_optim.load_state_dict(ckpt["vae_optim"])
+        reopen_buffer(rb, run_dir / "buffer", ckpt["buffer"])
+    pretrained = bool(ckpt and ckpt["vae_pretrained"]) or vae is None
+
+    config = OmegaConf.to_container(cfg, resolve=True, enum_to_str=True)
+    logger = builders.make_logger(
+        cfg.logger,
+        run_dir,
+        exp_name=run_dir.name,
+        config=config,
+        wandb_id=ckpt.get("wandb_id") if ckpt else None,
+    )
+    recorder = RunRecorder(
+        run_dir,
+        logger,
+        total_frames=cfg.total_frames,
+        start_frames=frames,
+        progress=cfg.logger.progress,
+    )
+    collector = builders.make_collector(
+        cfg.collector,
+        [lambda: env],
+        policy,
+        total_frames=max(cfg.total_frames - frames, 0),
+        init_random_frames=max(algo.explore_frames - frames, 0),
+        seed=cfg.seed + frames,
+    )
+
+    def train_vae(steps: int) -> float:
+        value = float("nan")
+        for _ in range(steps):
+            idx = torch.randint(len(rb), (algo.vae_batch_size,))
+            batch = rb.storage[idx].select("pixels")
+            out = vae_loss(batch)
+            vae_optim.zero_grad()
+            out["loss_vae"].backward()
+            vae_optim.step()
+            value = out["loss_vae"].item()
+        return value
+
+    def checkpoint() -> None:
+        save_checkpoint(
+            {
+                "frames": frames,
+                "loss": loss.state_dict(),
+                "actor_optim": actor_optim.state_dict(),
+                "critic_optim": critic_optim.state_dict(),
+                "vae": vae.state_dict() if vae is not None else None,
+                "vae_optim": vae_optim.state_dict() if vae is not None else None,
+                "vae_pretrained": pretrained,
+                "buffer": buffer_state(rb),
+                "wandb_id": getattr(getattr(logger, "experiment", None), "id", None),
+                "config": config,
+            },
+            run_dir,
+        )
+
+    def run_eval() -> dict[str, float]:
+        eval_policy = policy if algo.random_policy else actor
+        result = evaluate_goals(
+            eval_env,
+            eval_policy,
+            episodes=algo.eval_goals,
+            max_steps=cfg.eval_max_steps,
+            threshold=algo.success_threshold,
+            seed=cfg.seed + 7,
+        )
+        if cfg.logger.video and result["frames"] is not None:
+            recorder.video("eval/goal_video", result["frames"], step=frames)
+        return result["metrics"]
+
+    stats, logs, last_eval, eval_frames, updates = EpisodeStats(), {}, {}, -1, 0
+    t0, frames_t0, finished = time.perf_counter(), frames, False
+    try:
+        with StopFlag() as stop:
+            for data in collector:
+                stats.update(data)
+                rb.extend(data.reshape(-1))
+                before, frames = frames, frames + data.numel()
+                recorder.advance(data.numel())
+                if not algo.random_policy and frames >= algo.explore_frames:
+                    if not pretrained:
+                        logs["loss/vae_pretrain"] = train_vae(algo.vae_pretrain_steps)
+                        pretrained = True
+                    elif vae is not None and crossed(before, frames, algo.vae_every):
+                        logs["loss/vae"] = train_vae(algo.vae_steps)
+                    for _ in range(algo.updates_per_batch):
+                        out = loss(rb.sample())
+                        critic_optim.zero_grad()
+                        out["loss_qvalue"].backward()
+                        critic_optim.step()
+                        updates += 1
+                        if updates % algo.policy_delay == 0:
+                            actor_optim.zero_grad()
+                            out["loss_actor"].backward()
+                            actor_optim.step()
+                            target.step()
+                    logs["loss/qvalue"] = out["loss_qvalue"].item()
+                    logs["loss/actor"] = out["loss_actor"].item()
+                if crossed(before, frames, cfg.logger.log_every):
+                    fps = (frames - frames_t0) / max(time.perf_counter() - t0, 1e-9)
+                    recorder.log(frames, {**logs, "perf/fps": fps, **stats.pop()})
+                if crossed(before, frames, cfg.eval_every):
+                    last_eval, eval_frames = run_eval(), frames
+                    recorder.log(frames, last_eval)
+                if crossed(before, frames, cfg.checkpoint_every):
+                    checkpoint()
+                if stop.requested:
+                    break
+            finished = frames >= cfg.total_frames
+            if finished and eval_frames != frames:
+                last_eval = run_eval()
+                recorder.log(frames, last_eval)
+            checkpoint()
+    finally:
+        collector.shutdown()
+        plot = recorder.close(title=run_dir.name)
+    return {
+        "frames": frames,
+        "buffer_size": len(rb),
+        "finished": finished,
+        "eval": last_eval,
+        "run_dir": str(run_dir),
+        "report": str(plot) if plot else None,
+        "videos": sorted(str(p) for p in (run_dir / "videos").glob("*.mp4")),
+    }

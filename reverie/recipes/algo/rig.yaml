@@ -1,0 +1,32 @@
+# RIG: goal-conditioned TD3 on VAE latents, imagined goals from the prior, relabeled in replay.
+defaults:
+  - rig_schema
+  - _self_
+
+name: rig  # learner family
+reward: latent  # latent (RIG), pixel_mse (ablation) or state (oracle)
+metric: euclidean  # latent distance: euclidean or mahalanobis
+relabel: [0.1, 0.4, 0.5, 0.0]  # goal sources in replay: rollout, future, prior, buffer
+latent_dim: 4  # VAE latent size
+beta: 2.5  # weight of the KL term
+vae_depth: 16  # VAE conv width
+vae_batch_size: 64  # images per VAE step
+vae_lr: 0.001  # VAE learning rate
+explore_frames: 2000  # frames of the random exploration policy first
+vae_pretrain_steps: 500  # VAE steps on the exploration images
+vae_every: 2000  # frames between VAE fine-tuning rounds
+vae_steps: 50  # VAE steps per fine-tuning round
+gamma: 0.99  # discount
+tau: 0.005  # soft target update rate
+batch_size: 128  # transitions per TD3 step
+updates_per_batch: 10  # TD3 steps per collected batch
+policy_delay: 2  # critic steps per actor step
+policy_noise: 0.2  # target policy smoothing noise
+noise_clip: 0.5  # clip of that noise
+explore_sigma: 0.2  # Gaussian exploration noise on actions
+hidden: 256  # actor and critic width
+actor_lr: 0.001  # actor learning rate
+critic_lr: 0.001  # critic learning rate
+success_threshold: 0.05  # true distance counted as reaching the goal
+eval_goals: 8  # fixed goal images per evaluation
+random_policy: false  # true: act at random and learn nothing (the random baseline)
