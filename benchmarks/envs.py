@@ -95,7 +95,7 @@ def through_reverie(name: str, steps: int, seed: int, frames_per_batch: int) -> 
 
     env_fn = builders.env_factory(OmegaConf.create(ENV_CFGS[name]), seed=seed)
     env = env_fn()
-    policy = RandomPolicy(env.full_action_spec)
+    policy = RandomPolicy(env.action_spec)
     env.close()
     collector_cfg = OmegaConf.create({"frames_per_batch": frames_per_batch, "workers": 1})
     # one warm-up batch, not timed

@@ -11,6 +11,7 @@ loop over ``num_envs`` physics instances, frame skip, and partial resets through
 from __future__ import annotations
 
 # Importing this module runs reverie/__init__.py first, which sets MUJOCO_GL before mujoco loads.
+import contextlib
 import importlib
 import os
 
@@ -96,7 +97,8 @@ class FastRenderer:
         >>> env = suite.load("reacher", "easy")
         >>> renderer = FastRenderer(env.physics.model.ptr, 64, 64, camera=0)
         >>> image = np.empty((64, 64, 3), np.uint8)
-        >>> renderer.render(env.physics.model.ptr, env.physics.data.ptr, image)
+        >>> with renderer.current():
+        ...     renderer.render(env.physics.model.ptr, env.physics.data.ptr, image)
     """
 
     def __init__(
@@ -130,20 +132,28 @@ class FastRenderer:
         self._rect = mujoco.MjrRect(0, 0, width, height)
         self._buffer = np.empty((height, width, 3), np.uint8)
         self._gl = _gl_context_class()(width, height)
-        self._gl.make_current()
-        self._con = mujoco.MjrContext(model, mujoco.mjtFontScale.mjFONTSCALE_50.value)
-        mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN.value, self._con)
+        with self._gl.as_current():
+            self._con = mujoco.MjrContext(model, mujoco.mjtFontScale.mjFONTSCALE_50.value)
+            mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN.value, self._con)
 
-    def make_current(self) -> None:
-        """Make this renderer's OpenGL context current on the calling thread.
+    def current(self) -> contextlib.AbstractContextManager:
+        """Make this renderer's OpenGL context current for a series of :meth:`render` calls.
 
-        Call it once before a series of :meth:`render` calls: another renderer may have made its
-        own context current in between.
+        On exit the context that was current before is current again. dm_control keeps track of
+        which of its own contexts it made current on each thread and skips making one current
+        when it believes it still is; a context left current behind its back would make it
+        render into, and free objects of, this renderer's context.
+
+        Example:
+            >>> with renderer.current():
+            ...     renderer.render(model, data, image)
         """
-        self._gl.make_current()
+        return self._gl.as_current()
 
     def render(self, model: mujoco.MjModel, data: mujoco.MjData, out: np.ndarray) -> None:
         """Render the camera view of ``data`` into ``out`` (uint8, (H, W, 3), top row first).
+
+        Call it inside :meth:`current`.
 
         Args:
             model: the model of the instance to draw (same file as the renderer's model).
@@ -168,8 +178,8 @@ class FastRenderer:
         """Free the render context and the OpenGL context. Safe to call twice."""
         if self._con is not None and self._gl is not None:
             try:
-                self._gl.make_current()
-                self._con.free()
+                with self._gl.as_current():
+                    self._con.free()
             except Exception:  # noqa: BLE001  (the display may be gone at interpreter exit)
                 pass
         self._con = None
@@ -182,6 +192,14 @@ class FastRenderer:
 
     def __del__(self) -> None:
         self.close()
+
+
+class _Last:
+    __slots__ = ("pixels", "state")
+
+    def __init__(self) -> None:
+        self.pixels: np.ndarray | None = None
+        self.state: np.ndarray | None = None
 
 
 class PixelEnv(EnvBase):
@@ -214,8 +232,9 @@ class PixelEnv(EnvBase):
         self.frame_skip = frame_skip
         self._n = 1 if num_envs is None else num_envs
         self._renderer: FastRenderer | None = None
-        self._pixels: np.ndarray | None = None
-        self._state: np.ndarray | None = None
+        # The last observation of every instance, kept for partial resets and steps. A plain
+        # object, because setting an attribute on an nn.Module at every step is slow.
+        self._last = _Last()
         self._cpu = self.device is None or self.device.type == "cpu"
 
     def _build(
@@ -293,21 +312,22 @@ class PixelEnv(EnvBase):
         return TensorDict(source, batch_size=self.batch_size, device=self.device)
 
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
-        mask = None if self._pixels is None else self._mask(tensordict, "_reset")
+        last = self._last
+        mask = None if last.pixels is None else self._mask(tensordict, "_reset")
         if mask is None:
             pixels = np.empty(self._shape, np.uint8)
             state = np.empty((self._n, self._state_dim), np.float32)
         else:
             # Instances that are not reset keep their current observation.
-            pixels, state = self._pixels.copy(), self._state.copy()
-        self._renderer.make_current()
-        for i in range(self._n):
-            if mask is not None and not mask[i]:
-                continue
-            self._reset_instance(i)
-            self._state_instance(i, state[i])
-            self._render(i, pixels)
-        self._pixels, self._state = pixels, state
+            pixels, state = last.pixels.copy(), last.state.copy()
+        with self._renderer.current():
+            for i in range(self._n):
+                if mask is not None and not mask[i]:
+                    continue
+                self._reset_instance(i)
+                self._state_instance(i, state[i])
+                self._render(i, pixels)
+        last.pixels, last.state = pixels, state
         flags = np.zeros((self._n, 1), bool)
         return self._output(
             pixels, state, {"done": flags, "terminated": flags.copy(), "truncated": flags.copy()}
@@ -323,23 +343,24 @@ class PixelEnv(EnvBase):
         reward = np.zeros((n, 1), np.float32)
         terminated = np.zeros((n, 1), bool)
         truncated = np.zeros((n, 1), bool)
-        self._renderer.make_current()
-        for i in range(n):
-            if mask is not None and not mask[i]:
-                pixels[i], state[i] = self._pixels[i], self._state[i]
-                continue
-            total = 0.0
-            for _ in range(self.frame_skip):
-                r, term, trunc = self._step_instance(i, action[i])
-                total += r
-                if term or trunc:
-                    break
-            reward[i, 0] = total
-            terminated[i, 0] = term
-            truncated[i, 0] = trunc
-            self._state_instance(i, state[i])
-            self._render(i, pixels)
-        self._pixels, self._state = pixels, state
+        last = self._last
+        with self._renderer.current():
+            for i in range(n):
+                if mask is not None and not mask[i]:
+                    pixels[i], state[i] = last.pixels[i], last.state[i]
+                    continue
+                total = 0.0
+                for _ in range(self.frame_skip):
+                    r, term, trunc = self._step_instance(i, action[i])
+                    total += r
+                    if term or trunc:
+                        break
+                reward[i, 0] = total
+                terminated[i, 0] = term
+                truncated[i, 0] = trunc
+                self._state_instance(i, state[i])
+                self._render(i, pixels)
+        last.pixels, last.state = pixels, state
         return self._output(
             pixels,
             state,

@@ -19,6 +19,7 @@ import numpy as np
 import opensimplex
 import torch
 from crafter import constants, engine, objects, worldgen
+from PIL import Image, ImageEnhance
 from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Bounded, Categorical, Composite, OneHot, Unbounded
 from torchrl.envs import EnvBase
@@ -59,8 +60,19 @@ try:  # numba is what makes opensimplex fast; without it crafter's own worldgen 
                 out[i, j] = _noise3(xs[i], ys[j], z, perm, perm_grad_index3)
         return out
 
+    @numba.njit(cache=True)
+    def _light(canvas, night, daylight, out):  # pragma: no cover - compiled
+        # LocalView._tint(night, (0, 16, 64), 0.5), then the day/night mix, then the uint8
+        # cast of Env.render: the same float64 operations in the same order as numpy's
+        tint = (0.0, 8.0, 32.0)  # 0.5 * (0, 16, 64)
+        for i in range(canvas.shape[0]):
+            for j in range(canvas.shape[1]):
+                for k in range(3):
+                    mixed = 0.5 * night[i, j, k] + tint[k]
+                    out[i, j, k] = np.uint8(daylight * canvas[i, j, k] + (1 - daylight) * mixed)
+
 except ImportError:  # pragma: no cover - numba is a pinned dependency
-    _noise_grid = None
+    _noise_grid = _light = None
 
 
 def creation_order(world: engine.World, objs: set) -> list:
@@ -79,6 +91,172 @@ def creation_order(world: engine.World, objs: set) -> list:
         The objects sorted by their index in ``world._objects`` (their order of creation).
     """
     return sorted(objs, key=lambda obj: world._obj_map[obj.pos[0], obj.pos[1]])
+
+
+class CrafterEnv(EnvBase):
+    """Crafter (Hafner, 2021) as a TorchRL env, one world or a batch of them.
+
+    Each step yields:
+
+    - ``pixels``: uint8 ``(size, size, 3)``, crafter's own render;
+    - ``reward``: float ``(1,)``, crafter's reward (health change / 10, +1 per new achievement);
+    - ``terminated``: the player died; ``truncated``: the time limit ``length`` was reached
+      alive; ``done``: either;
+    - ``achievements``: bool ``(22,)`` in :data:`~reverie.envs.metrics.ACHIEVEMENTS` order, the
+      achievements unlocked for the first time of the episode on this step (all ``False``
+      after a reset), so that ``any`` over an episode gives its unlocks;
+    - ``inventory``: int64 ``(16,)`` counts in :data:`INVENTORY` order;
+    - ``state``: float32 ``(22,)``, the true low-dimensional state laid out as
+      :data:`STATE_FIELDS` (position, facing, inventory, daylight, sleeping), for oracles and
+      evaluation.
+
+    The action is one-hot over crafter's 17 actions (:data:`ACTIONS`). With ``num_envs=N``
+    the env steps ``N`` worlds in turn and has batch size ``[N]``; partial resets through
+    ``"_reset"`` (as collectors send them) reset only the flagged worlds. Stepping and
+    resetting reproduce ``crafter.Env`` frame for frame, only faster (see the module
+    docstring); one deviation is deliberate: crafter picks which creature to despawn from a
+    ``set`` ordered by memory address, and this env from the creatures in creation order
+    (:func:`creation_order`), so that a seed fixes the whole episode.
+
+    Args:
+        size: side of the square frames, in pixels (at least 18, crafter's smallest).
+        length: time limit in steps (``None``: no limit).
+        seed: seed of the first world; world ``i`` of a batch uses ``seed + i``. ``None``
+            draws one.
+        num_envs: ``None`` for an unbatched env, or the number of worlds to batch.
+        device: where the output tensors live.
+
+    Example:
+        >>> env = CrafterEnv(size=64, length=100, seed=0, num_envs=2)
+        >>> td = env.rollout(3)
+        >>> td["next", "pixels"].shape, td["next", "achievements"].shape
+        (torch.Size([2, 3, 64, 64, 3]), torch.Size([2, 3, 22]))
+    """
+
+    def __init__(
+        self,
+        *,
+        size: int = 64,
+        length: int | None = 10000,
+        seed: int | None = None,
+        num_envs: int | None = None,
+        device: torch.device | str = "cpu",
+    ):
+        if size < 18:
+            raise ValueError(f"Crafter cannot render frames smaller than 18 pixels, got {size}.")
+        if num_envs is not None and num_envs < 1:
+            raise ValueError(f"num_envs must be None or a positive int, got {num_envs}.")
+        super().__init__(
+            device=device, batch_size=torch.Size([] if num_envs is None else [num_envs])
+        )
+        self.size, self.length, self.num_envs = size, length, num_envs
+        self._n = 1 if num_envs is None else num_envs
+        self._worlds = [
+            _FastCrafter(crafter.Env(size=size, length=length, seed=0)) for _ in range(self._n)
+        ]
+        self._pixels = np.zeros((self._n, size, size, 3), np.uint8)  # the latest frames
+        self._make_specs()
+        self._set_seed(seed)
+
+    @property
+    def crafter_envs(self) -> list[crafter.Env]:
+        """The underlying ``crafter.Env`` objects, one per world (for tests and oracles)."""
+        return [world.env for world in self._worlds]
+
+    def _make_specs(self) -> None:
+        bs, n = self.batch_size, len(ACHIEVEMENTS)
+        flag = Categorical(2, shape=(*bs, 1), dtype=torch.bool, device=self.device)
+        self.observation_spec = Composite(
+            pixels=Bounded(
+                0, 255, shape=(*bs, self.size, self.size, 3), dtype=torch.uint8, device=self.device
+            ),
+            achievements=Categorical(2, shape=(*bs, n), dtype=torch.bool, device=self.device),
+            inventory=Bounded(
+                0, 9, shape=(*bs, len(INVENTORY)), dtype=torch.int64, device=self.device
+            ),
+            state=Unbounded(shape=(*bs, len(STATE_FIELDS)), device=self.device),
+            shape=bs,
+            device=self.device,
+        )
+        self.action_spec = OneHot(len(ACTIONS), shape=(*bs, len(ACTIONS)), device=self.device)
+        self.reward_spec = Unbounded(shape=(*bs, 1), device=self.device)
+        self.done_spec = Composite(
+            done=flag, terminated=flag.clone(), truncated=flag.clone(), shape=bs, device=self.device
+        )
+
+    def _set_seed(self, seed: int | None) -> None:
+        if seed is None:
+            seed = int(np.random.SeedSequence().generate_state(1)[0] >> 1)
+        for i, world in enumerate(self._worlds):
+            # crafter seeds episode k of a world with hash((seed, k))
+            world.env._seed, world.env._episode = int(seed) + i, 0
+
+    def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
+        mask = None if tensordict is None else tensordict.get("_reset", None)
+        if mask is None:
+            rows = range(self._n)
+        else:
+            rows = mask.reshape(self._n, -1).any(-1).nonzero().flatten().tolist()
+        pixels = self._pixels.copy()
+        for i in rows:
+            self._worlds[i].reset(pixels[i])
+        self._pixels = pixels
+        false = np.zeros((self._n, 1), bool)
+        return self._output(pixels, np.zeros((self._n, len(ACHIEVEMENTS)), bool), false, false)
+
+    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        action = tensordict.get("action").reshape(self._n, -1)
+        if action.dtype == torch.bool:
+            action = action.view(torch.uint8)  # argmax has no bool kernel
+        actions = action.argmax(-1).tolist()
+        active = tensordict.get("_step", None)
+        active = None if active is None else active.reshape(self._n).tolist()
+        n = self._n
+        pixels = np.empty((n, self.size, self.size, 3), np.uint8)
+        reward = np.zeros((n, 1), np.float32)
+        dead, over = np.zeros((n, 1), bool), np.zeros((n, 1), bool)
+        unlocked = np.zeros((n, len(ACHIEVEMENTS)), bool)
+        for i, (world, action) in enumerate(zip(self._worlds, actions)):
+            if active is not None and not active[i]:
+                pixels[i] = self._pixels[i]
+                continue
+            reward[i, 0], dead[i, 0], over[i, 0], names = world.step(action, pixels[i])
+            for name in names:
+                unlocked[i, _ACHIEVEMENT_INDEX[name]] = True
+        self._pixels = pixels
+        return self._output(pixels, unlocked, dead, over & ~dead, reward)
+
+    def _output(self, pixels, unlocked, terminated, truncated, reward=None) -> TensorDictBase:
+        rows = []
+        for world in self._worlds:
+            player = world.env._player
+            rows.append(
+                [
+                    *player.pos.tolist(),
+                    *player.facing,
+                    *player.inventory.values(),
+                    world.env._world.daylight,
+                    player.sleeping,
+                ]
+            )
+        state = np.array(rows, np.float32)
+        inventory = state[:, 4:-2].astype(np.int64)
+        out = {
+            "pixels": pixels,
+            "achievements": unlocked,
+            "inventory": inventory,
+            "state": state,
+            "terminated": terminated,
+            "truncated": truncated,
+            "done": terminated | truncated,
+        }
+        if reward is not None:
+            out["reward"] = reward
+        if self.num_envs is None:
+            out = {key: torch.from_numpy(value[0]) for key, value in out.items()}
+        else:
+            out = {key: torch.from_numpy(value) for key, value in out.items()}
+        return TensorDict(out, batch_size=self.batch_size, device=self.device)
 
 
 class _FastCrafter:
@@ -158,14 +336,14 @@ class _FastCrafter:
     def render(self, out: np.ndarray) -> None:
         """``crafter.Env.render`` at the env's size, written into ``out`` (H, W, 3)."""
         canvas = out.transpose(1, 0, 2)  # crafter draws in (x, y) order
-        local = self._local_view()
-        items = self._item_view()
-        (bx, by), (w, h), ih = self.border, local.shape[:2], items.shape[1]
         canvas[...] = 0
-        canvas[bx : bx + w, by : by + h] = local
-        canvas[bx : bx + w, by + h : by + h + ih] = items
+        items = self._item_view()
+        (bx, by), (w, h) = self.border, items.shape[:2]
+        h0 = self.env._local_view._grid[1] * self.unit[1]  # the local view sits above the items
+        self._local_view(canvas[bx : bx + w, by : by + h0])
+        canvas[bx : bx + w, by + h0 : by + h0 + h] = items
 
-    def _local_view(self) -> np.ndarray:
+    def _local_view(self, out: np.ndarray) -> None:
         """``engine.LocalView.__call__``: tiles from an atlas, objects and light as crafter."""
         env = self.env
         view, world, player = env._local_view, env._world, env._player
@@ -184,10 +362,18 @@ class _FastCrafter:
             texture = env._textures.get(obj.texture, self.unit)
             pos = np.array(((i + xa - x0) * ux, (j + ya - y0) * uy))
             engine._draw_alpha(canvas, pos, texture)
-        canvas = view._light(canvas, world.daylight)
-        if player.sleeping:
-            canvas = view._sleep(canvas)
-        return canvas
+        if _light is None or player.sleeping:
+            canvas = view._light(canvas, world.daylight)
+            if player.sleeping:
+                canvas = view._sleep(canvas)
+            out[...] = canvas
+            return
+        # LocalView._light up to its last two (float64, per-pixel) lines, which _light fuses
+        night = canvas
+        if world.daylight < 0.5:
+            night = view._noise(night, 2 * (0.5 - world.daylight), 0.5)
+        night = np.asarray(ImageEnhance.Color(Image.fromarray(night.astype(np.uint8))).enhance(0.4))
+        _light(canvas, night, float(world.daylight), out)
 
     def _tile_atlas(self) -> np.ndarray:
         names = self.env._world._mat_names

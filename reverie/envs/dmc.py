@@ -53,7 +53,8 @@ class DMCEnv(PixelEnv):
         time_limit: episode length in seconds of simulated time (the suite's default when
             ``None``; 20 s, i.e. 1000 steps, for most tasks).
         task_kwargs: other keyword arguments for the suite task.
-        environment_kwargs: other keyword arguments for dm_control's ``control.Environment``.
+        environment_kwargs: other keyword arguments for dm_control's ``control.Environment``
+            (a ``time_limit`` here is passed on to the task, where the suite expects it).
         device: where the output tensors live.
 
     Example:
@@ -86,11 +87,16 @@ class DMCEnv(PixelEnv):
         super().__init__(num_envs=num_envs, frame_skip=frame_skip, device=device)
         self.domain, self.task, self.size, self.camera = domain, task, size, camera
         env_kwargs = dict(environment_kwargs or {})
+        task_kwargs = dict(task_kwargs or {})
+        # The suite takes the time limit as a task argument, and refuses it among
+        # environment_kwargs; accept it in either place.
+        if "time_limit" in env_kwargs:
+            task_kwargs["time_limit"] = env_kwargs.pop("time_limit")
         if time_limit is not None:
-            env_kwargs["time_limit"] = time_limit
+            task_kwargs["time_limit"] = time_limit
         self._envs = []
         for i in range(self._n):
-            kwargs = dict(task_kwargs or {})
+            kwargs = dict(task_kwargs)
             kwargs["random"] = None if seed is None else seed + i
             self._envs.append(
                 suite.load(domain, task, task_kwargs=kwargs, environment_kwargs=env_kwargs)
@@ -120,6 +126,9 @@ class DMCEnv(PixelEnv):
             action_high=high,
             renderer=renderer,
         )
+        # The same state as after env.set_seed(seed), whatever construction drew.
+        if seed is not None:
+            self._set_seed(seed)
 
     def _set_seed(self, seed: int | None) -> None:
         for i, env in enumerate(self._envs):

@@ -5,8 +5,11 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 import torch
-from dm_control import composer, mjcf
-from dm_control import manipulation  # noqa: F401  (registers the tasks)
+from dm_control import (
+    composer,
+    manipulation,  # noqa: F401  (registers the tasks)
+    mjcf,
+)
 from dm_control.manipulation.shared import registry
 
 from reverie.envs._mujoco import FastRenderer, PixelEnv
@@ -162,6 +165,9 @@ class JacoEnv(PixelEnv):
             action_high=np.broadcast_to(action.maximum, action.shape),
             renderer=renderer,
         )
+        # The same state as after env.set_seed(seed), whatever construction drew.
+        if seed is not None:
+            self._set_seed(seed)
 
     def _set_seed(self, seed: int | None) -> None:
         for i, env in enumerate(self._envs):

@@ -78,7 +78,7 @@ def achievement_table(episodes: Iterable[torch.Tensor]) -> dict[str, float]:
     unlocked = []
     for ep in episodes:
         ep = torch.as_tensor(ep).bool()
-        if ep.shape[-1] != len(ACHIEVEMENTS):
+        if ep.ndim == 0 or ep.shape[-1] != len(ACHIEVEMENTS):
             raise ValueError(
                 f"Episode achievements must end in {len(ACHIEVEMENTS)}, got {ep.shape}."
             )
