@@ -295,6 +295,12 @@ class PixelEnv(EnvBase):
         mask = mask.reshape(-1).cpu().numpy()
         return None if mask.all() else mask
 
+    def _check_open(self) -> FastRenderer:
+        if self._renderer is None:
+            name = type(self).__name__
+            raise RuntimeError(f"{name} is closed (a collector's shutdown closes its env).")
+        return self._renderer
+
     def _render(self, i: int, pixels: np.ndarray) -> None:
         model, data = self._physics_instance(i)
         self._renderer.render(model, data, pixels[i])
@@ -320,7 +326,7 @@ class PixelEnv(EnvBase):
         else:
             # Instances that are not reset keep their current observation.
             pixels, state = last.pixels.copy(), last.state.copy()
-        with self._renderer.current():
+        with self._check_open().current():
             for i in range(self._n):
                 if mask is not None and not mask[i]:
                     continue
@@ -344,7 +350,7 @@ class PixelEnv(EnvBase):
         terminated = np.zeros((n, 1), bool)
         truncated = np.zeros((n, 1), bool)
         last = self._last
-        with self._renderer.current():
+        with self._check_open().current():
             for i in range(n):
                 if mask is not None and not mask[i]:
                     pixels[i], state[i] = last.pixels[i], last.state[i]

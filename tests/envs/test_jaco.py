@@ -135,6 +135,11 @@ def test_pixels_match_dm_control_alongside_its_own_rendering():
         td = env.step(td)["next"]
         assert np.array_equal(ts.observation["front_close"][0], td["pixels"].numpy())
         assert td["reward"].item() == pytest.approx(ts.reward, abs=1e-6)
+    # A second episode: dm_control frees its context again, this time after JacoEnv rendered.
+    ts, td = raw.reset(), env.reset()
+    td["action"] = torch.zeros(9)
+    ts, td = raw.step(np.zeros(9)), env.step(td)["next"]
+    assert np.array_equal(ts.observation["front_close"][0], td["pixels"].numpy())
     raw.close()
 
 
