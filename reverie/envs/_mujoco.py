@@ -143,10 +143,6 @@ class FastRenderer:
         which of its own contexts it made current on each thread and skips making one current
         when it believes it still is; a context left current behind its back would make it
         render into, and free objects of, this renderer's context.
-
-        Example:
-            >>> with renderer.current():
-            ...     renderer.render(model, data, image)
         """
         return self._gl.as_current()
 

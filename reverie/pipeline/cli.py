@@ -23,6 +23,8 @@ USAGE = """usage: reverie COMMAND [ARGS]
 commands:
   train recipe=NAME [key=value ...]   train a recipe (Hydra overrides; --config-dir DIR, -m)
   recipes [--config-dir DIR]          list the recipes
+  eval RUN_DIR goal_image=PATH [episodes=N]
+                                      reach a goal given as an image file with a trained RIG run
 """
 
 # the learner families and their training loops
@@ -139,6 +141,30 @@ def _hydra_train(args: list[str]) -> None:
         sys.argv = argv
 
 
+def _eval(args: list[str]) -> None:
+    if not args or "=" in args[0]:
+        sys.exit(f"reverie eval: give the run folder first.\n\n{USAGE}")
+    run_dir, options = Path(args[0]), dict(a.split("=", 1) for a in args[1:] if "=" in a)
+    unknown = sorted(set(options) - {"goal_image", "episodes"})
+    if unknown or "goal_image" not in options:
+        sys.exit(
+            f"reverie eval: allowed options are goal_image=PATH (required) and episodes=N; "
+            f"got {unknown or 'no goal_image'}."
+        )
+    if not (run_dir / "config.yaml").exists():
+        sys.exit(f"reverie eval: {run_dir} is not a run folder (no config.yaml).")
+    from reverie.pipeline.rig import reach_goal_image
+
+    try:
+        out = reach_goal_image(
+            run_dir, options["goal_image"], episodes=int(options.get("episodes", 1))
+        )
+    except ValueError as err:
+        sys.exit(f"reverie eval: {err}")
+    print(f"final latent distance: {out['final_latent_distance']:.3f}")
+    print(f"video: {out['video']}")
+
+
 def main(argv: list[str] | None = None) -> None:
     """Entry point of the ``reverie`` console script."""
     argv = list(sys.argv[1:] if argv is None else argv)
@@ -148,6 +174,8 @@ def main(argv: list[str] | None = None) -> None:
     command, args = argv[0], argv[1:]
     if command == "train":
         _hydra_train(args)
+    elif command == "eval":
+        _eval(args)
     elif command == "recipes":
         dirs = [
             args[i + 1] for i, a in enumerate(args) if a == "--config-dir" and i + 1 < len(args)
@@ -155,7 +183,7 @@ def main(argv: list[str] | None = None) -> None:
         for name, text in list_recipes(dirs).items():
             print(f"{name:28s} {text}")
     else:
-        sys.exit(f"reverie: unknown command {command!r}; allowed: train, recipes.\n\n{USAGE}")
+        sys.exit(f"reverie: unknown command {command!r}; allowed: train, recipes, eval.\n\n{USAGE}")
 
 
 if __name__ == "__main__":

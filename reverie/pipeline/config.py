@@ -214,7 +214,7 @@ class RunConfig:
     run_dir: Optional[str] = None
     resume: Optional[str] = None
     device: str = "cpu"
-    threads: Optional[int] = None
+    threads: Optional[int] = 1
 
 
 def register_schemas() -> ConfigStore:

@@ -32,7 +32,7 @@ from reverie.transforms.goals import GoalRelabel, StateGoalSpace
 from reverie.transforms.latent import LatentGoalSampler, VAEEncode
 from reverie.transforms.rewards import LatentDistanceReward
 
-__all__ = ["train_rig", "build_rig_agent"]
+__all__ = ["train_rig", "build_rig_agent", "load_goal_image", "reach_goal_image"]
 
 GOAL_STATE = ("goal", "state")
 
@@ -175,6 +175,7 @@ def train_rig(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
             {
                 "frames": frames,
                 "loss": loss.state_dict(),
+                "actor": actor.state_dict(),
                 "actor_optim": actor_optim.state_dict(),
                 "critic_optim": critic_optim.state_dict(),
                 "vae": vae.state_dict() if vae is not None else None,
@@ -256,3 +257,68 @@ def train_rig(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
         "report": str(plot) if plot else None,
         "videos": sorted(str(p) for p in (run_dir / "videos").glob("*.mp4")),
     }
+
+
+def load_goal_image(path: str | Path, size: int) -> torch.Tensor:
+    """Read a goal image file as uint8 (size, size, 3); a clear error if it cannot be used."""
+    import imageio.v2 as imageio
+
+    path = Path(path)
+    if not path.is_file():
+        raise ValueError(f"goal_image={str(path)!r} is not a file.")
+    try:
+        image = imageio.imread(path)
+    except Exception as err:  # imageio raises many types for undecodable files
+        raise ValueError(f"goal_image={str(path)!r} could not be read as an image: {err}") from err
+    image = torch.as_tensor(image)
+    if image.ndim == 2:
+        image = image.unsqueeze(-1).expand(*image.shape, 3)
+    if image.ndim != 3 or image.shape[-1] not in (3, 4):
+        raise ValueError(
+            f"goal_image={str(path)!r} has shape {tuple(image.shape)}; expected H x W x 3."
+        )
+    image = image[..., :3]
+    if tuple(image.shape[:2]) != (size, size):
+        raise ValueError(
+            f"goal_image={str(path)!r} is {image.shape[1]}x{image.shape[0]} pixels; "
+            f"this run's env renders {size}x{size}."
+        )
+    if image.dtype != torch.uint8:
+        raise ValueError(f"goal_image={str(path)!r} has dtype {image.dtype}; expected 8-bit RGB.")
+    return image.contiguous()
+
+
+@torch.no_grad()
+def reach_goal_image(run_dir: str | Path, goal_image: str | Path, *, episodes: int = 1) -> dict:
+    """Load a trained RIG run and try to reach the goal shown in an image file.
+
+    Returns:
+        The final latent distance to the goal (and the true distance where the env knows the
+        goal's position, which it does not for a user's image), plus the video path.
+    """
+    from reverie.pipeline.recorder import write_video
+
+    run_dir = Path(run_dir)
+    cfg = OmegaConf.load(run_dir / "config.yaml")
+    if _value(cfg.algo.reward) == "state":
+        raise ValueError(f"{run_dir} is an oracle run on true states; it cannot read goal images.")
+    image = load_goal_image(goal_image, int(cfg.env.size))
+    ckpt = load_checkpoint(run_dir)
+    vae = VAE(size=int(cfg.env.size), latent_dim=cfg.algo.latent_dim, depth=cfg.algo.vae_depth)
+    vae.load_state_dict(ckpt["vae"])
+    env, obs_keys, sampler = build_rig_agent(cfg, vae, seed=cfg.seed + 2_000_003, eval_mode=True)
+    spec = env.full_action_spec["action"]
+    dims = sum(env.observation_spec[k].shape[-1] for k in obs_keys)
+    actor = make_goal_actor(spec, obs_keys, dims, hidden=cfg.algo.hidden)
+    actor(env.fake_tensordict())
+    actor.load_state_dict(ckpt["actor"])
+    sampler.set_goal_image(image)
+    dists, clips = [], []
+    for _ in range(episodes):
+        ro = env.rollout(cfg.eval_max_steps, actor, break_when_any_done=True)
+        last = ro[-1]["next"]
+        dists.append(float((last["latent"] - last["goal", "latent"]).norm()))
+        goal = image.expand_as(ro["next", "pixels"])
+        clips.append(torch.cat([ro["next", "pixels"], goal], dim=-2))
+    video = write_video(torch.cat(clips), run_dir / "videos" / "goal_image_eval.mp4")
+    return {"final_latent_distance": sum(dists) / len(dists), "video": str(video)}

@@ -18,7 +18,7 @@ checkpoint_every: 10000  # frames between checkpoints (also written at the end a
 run_dir: null  # the run folder; null: runs/DATE/TIME
 resume: null  # a run folder to continue from its last checkpoint
 device: cpu  # torch device for the learner
-threads: null  # torch intra-op threads; null: torch's default
+threads: 1  # torch intra-op threads (1 acts fastest on a small CPU); null: torch default
 
 hydra:
   run:
