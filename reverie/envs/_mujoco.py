@@ -2,15 +2,16 @@
 
 :class:`FastRenderer` renders a MuJoCo camera into numpy with a persistent OpenGL context, scene
 and MuJoCo render context that it owns. It gives the same image as dm_control's
-``physics.render`` with the same model settings, without dm_control's per-call cost (a new scene
-per call, and a hop to a render thread). :class:`PixelEnv` holds what
-:class:`~reverie.envs.dmc.DMCEnv` and :class:`~reverie.envs.jaco.JacoEnv` share: the specs, the
-loop over ``num_envs`` physics instances, frame skip, and partial resets through ``"_reset"``.
+``physics.render`` with the same model settings, without its per-call cost (a new camera and
+scene for every image), and leaves dm_control's own contexts as it found them.
+
+:class:`PixelEnv` holds what :class:`~reverie.envs.dmc.DMCEnv` and
+:class:`~reverie.envs.jaco.JacoEnv` share: the specs, the loop over ``num_envs`` physics
+instances, frame skip, and partial resets through ``"_reset"``.
 """
 
 from __future__ import annotations
 
-# Importing this module runs reverie/__init__.py first, which sets MUJOCO_GL before mujoco loads.
 import contextlib
 import importlib
 import os
@@ -117,7 +118,8 @@ class FastRenderer:
         model.vis.global_.offwidth = max(model.vis.global_.offwidth, width)
         model.vis.global_.offheight = max(model.vis.global_.offheight, height)
         self.height, self.width = height, width
-        self._scene = mujoco.MjvScene(model, maxgeom=max(1000, 4 * model.ngeom))
+        # mujoco.Renderer's default; a scene that fills up drops geoms silently.
+        self._scene = mujoco.MjvScene(model, maxgeom=10000)
         self._option = mujoco.MjvOption()
         # dm_control's default, so that images match physics.render.
         self._option.flags[mujoco.mjtVisFlag.mjVIS_RANGEFINDER] = False
@@ -176,13 +178,13 @@ class FastRenderer:
             try:
                 with self._gl.as_current():
                     self._con.free()
-            except Exception:  # noqa: BLE001  (the display may be gone at interpreter exit)
+            except Exception:  # the display may already be gone at interpreter exit
                 pass
         self._con = None
         if self._gl is not None:
             try:
                 self._gl.free()
-            except Exception:  # noqa: BLE001
+            except Exception:
                 pass
         self._gl = None
 

@@ -28,8 +28,8 @@ TASKS: tuple[str, ...] = (
 def _randomises_mjcf(task: composer.Task) -> bool:
     """Whether the task or one of its entities changes the MJCF model at each episode.
 
-    Composer recompiles the model before every episode by default, which costs about as much
-    as 25 rendered steps; only tasks that need it (a Duplo brick draws its stud size) pay it.
+    Composer recompiles the model before every episode by default, which costs about 45 ms
+    (some 8 rendered steps); only tasks that need it (a Duplo brick draws its stud size) pay it.
     """
     if type(task).initialize_episode_mjcf is not composer.Task.initialize_episode_mjcf:
         return True

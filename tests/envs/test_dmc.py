@@ -88,9 +88,12 @@ def test_seed_reproducible():
     assert torch.equal(frames, _frames(c, actions))
 
 
-def test_time_limit_truncates():
+@pytest.mark.parametrize(
+    "kwargs", [{"time_limit": 0.1}, {"environment_kwargs": {"time_limit": 0.1}}]
+)
+def test_time_limit_truncates(kwargs):
     # reacher's control step is 0.02 s.
-    env = DMCEnv(size=SIZE, seed=0, time_limit=0.1)
+    env = DMCEnv(size=SIZE, seed=0, **kwargs)
     td = env.rollout(20, break_when_any_done=True)
     assert td.shape == (5,)
     assert td["next", "truncated"][-1].item()

@@ -21,7 +21,7 @@ def test_recipe_overrides_groups_and_keys():
     cfg = _compose("recipe=dqn_crafter_cpu")
     assert cfg.env.name == "crafter"
     assert cfg.env.length == 1000
-    assert cfg.total_frames == 30000
+    assert cfg.total_frames == 100000
     validate(cfg)
 
 

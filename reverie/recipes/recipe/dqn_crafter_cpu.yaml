@@ -4,18 +4,18 @@ defaults:
   - override /env: crafter
   - override /algo: dqn
 
-total_frames: 30000  # env frames in all
-eval_every: 15000  # frames between evaluations
+total_frames: 100000  # env frames in all
+eval_every: 25000  # frames between evaluations
 eval_episodes: 4  # episodes per evaluation
 eval_max_steps: 500  # steps per evaluation episode
-checkpoint_every: 10000  # frames between checkpoints
+checkpoint_every: 25000  # frames between checkpoints
 env:
   length: 1000  # shorter episodes than Crafter's 10000
 buffer:
-  size: 30000  # transitions kept
+  size: 100000  # transitions kept
 algo:
   init_random_frames: 2000  # random frames before learning
-  eps_frames: 15000  # epsilon annealing
+  eps_frames: 50000  # epsilon annealing
   depth: 16  # a small conv encoder
   hidden: 128  # a small Q head
   updates_per_batch: 2  # gradient steps per 100 frames
