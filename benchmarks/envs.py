@@ -2,8 +2,9 @@
 
 For crafter, dmc reacher 64x64 and jaco reach_site_vision, measure in one run:
 - raw: steps/s of a random-action loop through the library's own API (``crafter.Env.step``;
-  dm_control's ``env.step`` plus ``physics.render`` with the same fast render settings;
-  dm_control.manipulation's ``env.step``, whose observation holds the camera image);
+  dm_control's ``env.step`` plus ``physics.render``; dm_control.manipulation's ``env.step``,
+  whose observation holds the camera image), both dm_control ones with reverie's fast render
+  settings (no shadows, no multisampling);
 - reverie: steps/s of the reverie env built by the pipeline's own builders (env, transforms and
   torchrl ``Collector``) with a random policy, exactly as a recipe collects.
 
@@ -68,6 +69,11 @@ def raw_jaco(steps: int, seed: int) -> float:
     from dm_control import manipulation
 
     env = manipulation.load("reach_site_vision", seed=seed)
+    # the same fast render settings as reverie's, on the MJCF model: composer recompiles the
+    # physics at reset, so settings made on a compiled physics would be lost
+    quality = env.task.root_entity.mjcf_model.visual.quality
+    quality.shadowsize = 0
+    quality.offsamples = 0
     spec = env.action_spec()
     rng = np.random.default_rng(seed)
     env.reset()

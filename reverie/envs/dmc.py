@@ -10,6 +10,7 @@ import torch
 from dm_control import suite
 
 from reverie.envs._mujoco import FastRenderer, PixelEnv
+from reverie.envs.goals import GoalSampler, dmc_goal_task
 
 __all__ = ["DMCEnv"]
 
@@ -34,6 +35,15 @@ class DMCEnv(PixelEnv):
     ``action`` is continuous, bounded by the task's action spec. A time limit sets
     ``truncated``; an end with discount 0 sets ``terminated``.
 
+    With ``goals=True`` every reset also draws a goal (see :mod:`reverie.envs.goals`) and the
+    env adds ``("goal", "pixels")`` (uint8 (size, size, 3), the goal rendered like ``pixels``),
+    ``("goal", "state")`` and ``achieved_goal`` (float32, the true goal and the current
+    position in the same space) to every output. The goal stays fixed through an episode and
+    the task's own target marker is hidden from the images. Supported: ``reacher`` (any task;
+    a random arm configuration, goal space the fingertip (x, y)) and ``manipulator``
+    ``bring_ball`` (the ball at a random point of the task's target area, with the arm in the
+    episode's start pose; goal space the ball's (x, z)).
+
     It talks to dm_control directly and renders with a persistent :class:`FastRenderer`, so it
     adds almost nothing to the cost of the physics and the rendering. With ``num_envs=N`` it
     steps N instances in a loop (batch size ``[N]``), and resets the ones a ``"_reset"`` mask
@@ -55,6 +65,8 @@ class DMCEnv(PixelEnv):
         task_kwargs: other keyword arguments for the suite task.
         environment_kwargs: other keyword arguments for dm_control's ``control.Environment``
             (a ``time_limit`` here is passed on to the task, where the suite expects it).
+        goals: draw a goal state and goal image at each reset (for RIG); raises ``ValueError``
+            for a task without goals.
         device: where the output tensors live.
 
     Example:
@@ -81,9 +93,11 @@ class DMCEnv(PixelEnv):
         time_limit: float | None = None,
         task_kwargs: dict[str, Any] | None = None,
         environment_kwargs: dict[str, Any] | None = None,
+        goals: bool = False,
         device: str | torch.device = "cpu",
     ) -> None:
         _check_task(domain, task)
+        goal_task = dmc_goal_task(domain, task) if goals else None
         super().__init__(num_envs=num_envs, frame_skip=frame_skip, device=device)
         self.domain, self.task, self.size, self.camera = domain, task, size, camera
         env_kwargs = dict(environment_kwargs or {})
@@ -126,6 +140,12 @@ class DMCEnv(PixelEnv):
             action_high=high,
             renderer=renderer,
         )
+        #: The goals of every instance (a :class:`GoalSampler`), or ``None`` without ``goals``.
+        self.goal_sampler = None
+        if goal_task is not None:
+            self.goal_sampler = GoalSampler(goal_task, self._n, size, size)
+            spec = self.observation_spec.clone()
+            self.observation_spec = spec.update(self.goal_sampler.specs(self.batch_size))
         # The same state as after env.set_seed(seed), whatever construction drew.
         if seed is not None:
             self._set_seed(seed)
@@ -136,6 +156,10 @@ class DMCEnv(PixelEnv):
 
     def _reset_instance(self, i: int) -> None:
         self._obs[i] = self._envs[i].reset().observation
+        if self.goal_sampler is not None:
+            env = self._envs[i]
+            model, data = env.physics.model.ptr, env.physics.data.ptr
+            self.goal_sampler.reset(i, model, data, env.task.random, self._renderer)
 
     def _step_instance(self, i: int, action: np.ndarray) -> tuple[float, bool, bool]:
         ts = self._envs[i].step(action)
@@ -148,10 +172,17 @@ class DMCEnv(PixelEnv):
 
     def _state_instance(self, i: int, out: np.ndarray) -> None:
         np.concatenate([np.ravel(v) for v in self._obs[i].values()], out=out, casting="unsafe")
+        if self.goal_sampler is not None:
+            self.goal_sampler.update(i, *self._physics_instance(i))
 
     def _physics_instance(self, i: int) -> tuple[mujoco.MjModel, mujoco.MjData]:
         physics = self._envs[i].physics
         return physics.model.ptr, physics.data.ptr
+
+    def _output(self, pixels, state, extra):
+        if self.goal_sampler is not None:
+            extra = {**extra, **self.goal_sampler.entries()}
+        return super()._output(pixels, state, extra)
 
     def close(self, *, raise_if_closed: bool = True) -> None:
         """Close the renderer and the suite environments."""

@@ -13,6 +13,7 @@ from dm_control import (
 from dm_control.manipulation.shared import registry
 
 from reverie.envs._mujoco import FastRenderer, PixelEnv
+from reverie.envs.goals import GoalSampler, jaco_goal_task
 
 __all__ = ["JacoEnv", "TASKS"]
 
@@ -92,6 +93,13 @@ class JacoEnv(PixelEnv):
     The episode ends on the time limit (10 s, 250 steps, as in ``manipulation.load``) with
     ``truncated``; a physics divergence ends it with discount 0, i.e. ``terminated``.
 
+    With ``goals=True`` (``reach_site_vision`` only) every reset also draws a random arm
+    configuration with its pinch site in the task's target area (see
+    :class:`~reverie.envs.goals.JacoReachGoal`), and the env adds ``("goal", "pixels")`` (uint8,
+    the goal rendered like ``pixels``), ``("goal", "state")`` and ``achieved_goal`` (float32
+    (3,), the goal's and the current pinch site position) to every output. The goal stays
+    fixed through an episode and the task's target site is hidden from the images.
+
     Args:
         task: one of :data:`TASKS`.
         size: image height and width in pixels.
@@ -103,6 +111,8 @@ class JacoEnv(PixelEnv):
             draws from the OS.
         num_envs: ``None`` for an unbatched env, ``N`` for ``N`` instances and batch size ``[N]``.
         time_limit: episode length in seconds of simulated time (control step 0.04 s).
+        goals: draw a goal state and goal image at each reset (for RIG); raises ``ValueError``
+            for a task without goals.
         device: where the output tensors live.
 
     Example:
@@ -125,10 +135,12 @@ class JacoEnv(PixelEnv):
         seed: int | None = None,
         num_envs: int | None = None,
         time_limit: float = 10.0,
+        goals: bool = False,
         device: str | torch.device = "cpu",
     ) -> None:
         if task not in TASKS:
             raise ValueError(f"Unknown Jaco task {task!r}. Allowed tasks: {', '.join(TASKS)}.")
+        goal_task = jaco_goal_task(task) if goals else None
         super().__init__(num_envs=num_envs, frame_skip=frame_skip, device=device)
         self.task, self.size, self.camera = task, size, camera
         self._tasks: list[composer.Task] = []
@@ -165,6 +177,12 @@ class JacoEnv(PixelEnv):
             action_high=np.broadcast_to(action.maximum, action.shape),
             renderer=renderer,
         )
+        #: The goals of every instance (a :class:`GoalSampler`), or ``None`` without ``goals``.
+        self.goal_sampler = None
+        if goal_task is not None:
+            self.goal_sampler = GoalSampler(goal_task, self._n, size, size)
+            spec = self.observation_spec.clone()
+            self.observation_spec = spec.update(self.goal_sampler.specs(self.batch_size))
         # The same state as after env.set_seed(seed), whatever construction drew.
         if seed is not None:
             self._set_seed(seed)
@@ -178,6 +196,9 @@ class JacoEnv(PixelEnv):
         env.reset()
         if self._layouts[i].data is not env.physics.data.ptr:
             self._layouts[i] = _Layout(env.physics, self._tasks[i])
+        if self.goal_sampler is not None:
+            model, data = self._physics_instance(i)
+            self.goal_sampler.reset(i, model, data, env.random_state, self._renderer)
 
     def _step_instance(self, i: int, action: np.ndarray) -> tuple[float, bool, bool]:
         ts = self._envs[i].step(action)
@@ -188,10 +209,17 @@ class JacoEnv(PixelEnv):
 
     def _state_instance(self, i: int, out: np.ndarray) -> None:
         self._layouts[i].write(out)
+        if self.goal_sampler is not None:
+            self.goal_sampler.update(i, *self._physics_instance(i))
 
     def _physics_instance(self, i: int) -> tuple[mujoco.MjModel, mujoco.MjData]:
         layout = self._layouts[i]
         return layout.model, layout.data
+
+    def _output(self, pixels, state, extra):
+        if self.goal_sampler is not None:
+            extra = {**extra, **self.goal_sampler.entries()}
+        return super()._output(pixels, state, extra)
 
     def close(self, *, raise_if_closed: bool = True) -> None:
         """Close the renderer and the composer environments."""
