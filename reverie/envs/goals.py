@@ -293,7 +293,8 @@ class GoalSampler:
         pixels: uint8 (num, height, width, 3), the goal images.
         state: float32 (num, dim), the goal states.
         achieved: float32 (num, dim), the last achieved goal of each instance.
-        qpos: float64 (num, nq), the full goal configuration of each instance (for checks).
+        qpos: float64 (num, nq), the full goal configuration of each instance, for checks
+            (``None`` before the first reset).
     """
 
     def __init__(self, task: GoalTask, num: int, height: int, width: int) -> None:

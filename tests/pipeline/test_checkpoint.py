@@ -1,6 +1,6 @@
 from __future__ import annotations
 
-import pickle
+import threading
 
 import pytest
 import torch
@@ -16,8 +16,8 @@ def test_round_trip(tmp_path):
 
 def test_failed_save_keeps_previous_and_leaves_no_temp(tmp_path):
     save_checkpoint({"frames": 1}, tmp_path)
-    with pytest.raises(pickle.PicklingError):
-        save_checkpoint({"frames": 2, "bad": lambda: None}, tmp_path)
+    with pytest.raises(TypeError, match="pickle"):
+        save_checkpoint({"frames": 2, "bad": threading.Lock()}, tmp_path)
     assert load_checkpoint(tmp_path)["frames"] == 1
     assert [p.name for p in (tmp_path / "checkpoints").iterdir()] == ["last.pt"]
 

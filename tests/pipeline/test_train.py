@@ -109,3 +109,35 @@ def test_wandb_defaults_to_offline_and_writes_run_files(tmp_path):
     assert len(offline) == 1
     assert list(offline[0].glob("*.wandb"))
     assert (offline[0] / "files").exists()
+
+
+def test_user_recipe_from_config_dir_and_sweep(tmp_path):
+    recipes = tmp_path / "my_recipes" / "recipe"
+    recipes.mkdir(parents=True)
+    (recipes / "tiny_mine.yaml").write_text(
+        "# @package _global_\n"
+        "# my own tiny Crafter recipe\n"
+        "defaults:\n  - override /env: crafter\n  - override /algo: dqn\n"
+        "total_frames: 300\neval_every: 0\ncheckpoint_every: 0\n"
+    )
+    sweep = tmp_path / "sweep"
+    args = [a for a in TINY if not a.startswith("recipe=")]
+    cmd = [
+        sys.executable,
+        "-m",
+        "reverie.pipeline.cli",
+        "train",
+        "-m",
+        "--config-dir",
+        str(tmp_path / "my_recipes"),
+        "recipe=tiny_mine",
+        *args,
+        "seed=0,1",
+        f"hydra.sweep.dir={sweep}",
+    ]
+    out = subprocess.run(cmd, capture_output=True, text=True, timeout=600, cwd=tmp_path)
+    assert out.returncode == 0, out.stderr[-3000:]
+    for job in ("0", "1"):
+        ckpt = _ckpt(sweep / job)
+        assert ckpt["frames"] == 300
+        assert ckpt["config"]["seed"] == int(job)
