@@ -54,11 +54,12 @@ def build_rig_agent(cfg: DictConfig, vae: VAE | None, *, seed: int, eval_mode: b
     if _value(algo.reward) == "state":
         return base, ["state", GOAL_STATE], None
     sampler = LatentGoalSampler(vae, mode="image" if eval_mode else "prior")
-    var_keys = ["latent_var", None] if _value(algo.metric) == "mahalanobis" else None
+    var_keys = ["latent_var"] if _value(algo.metric) == "mahalanobis" else None
     reward = LatentDistanceReward(
         metric=_value(algo.metric), var_key="latent_var" if var_keys else None
     )
-    encode = VAEEncode(vae, in_keys=["pixels", ("goal", "pixels")], var_keys=var_keys)
+    # the goal image is encoded once per episode by the sampler, not at every step
+    encode = VAEEncode(vae, in_keys=["pixels"], var_keys=var_keys)
     env = base.append_transform(Compose(encode, sampler, reward))
     return env, ["latent", ("goal", "latent")], sampler
 
@@ -219,13 +220,18 @@ def train_rig(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
                         logs["loss/vae"] = train_vae(algo.vae_steps)
                     for _ in range(algo.updates_per_batch):
                         out = loss(rb.sample())
-                        critic_optim.zero_grad()
-                        out["loss_qvalue"].backward()
-                        critic_optim.step()
                         updates += 1
-                        if updates % algo.policy_delay == 0:
-                            actor_optim.zero_grad()
-                            out["loss_actor"].backward()
+                        update_actor = updates % algo.policy_delay == 0
+                        # the actor loss reads the critic (detached): both backward passes run
+                        # before either optimiser changes weights in place
+                        total = out["loss_qvalue"]
+                        if update_actor:
+                            total = total + out["loss_actor"]
+                        critic_optim.zero_grad()
+                        actor_optim.zero_grad()
+                        total.backward()
+                        critic_optim.step()
+                        if update_actor:
                             actor_optim.step()
                             target.step()
                     logs["loss/qvalue"] = out["loss_qvalue"].item()

@@ -1,0 +1,105 @@
+"""Smoke runs of the RIG family through the CLI on real dm_control reacher."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import imageio.v2 as imageio
+import numpy as np
+import pytest
+import torch
+
+from reverie.pipeline.cli import main
+from reverie.pipeline.recorder import MetricsCSV
+from reverie.pipeline.rig import load_goal_image
+
+pytestmark = pytest.mark.slow
+
+TINY = [
+    "total_frames=300",
+    "algo.explore_frames=100",
+    "algo.vae_pretrain_steps=10",
+    "algo.vae_every=100",
+    "algo.vae_steps=2",
+    "algo.updates_per_batch=2",
+    "algo.batch_size=16",
+    "algo.hidden=32",
+    "algo.vae_depth=8",
+    "algo.eval_goals=2",
+    "eval_every=0",
+    "checkpoint_every=0",
+    "logger.log_every=100",
+    "logger.progress=false",
+]
+
+
+def _cli(*args: str, cwd=None) -> subprocess.CompletedProcess:
+    cmd = [sys.executable, "-m", "reverie.pipeline.cli", *args]
+    return subprocess.run(cmd, capture_output=True, text=True, timeout=600, cwd=cwd)
+
+
+@pytest.fixture(scope="module")
+def rig_run(tmp_path_factory):
+    run = tmp_path_factory.mktemp("rig") / "run"
+    out = _cli("train", "recipe=rig_reacher", *TINY, f"run_dir={run}")
+    assert out.returncode == 0, out.stderr[-3000:]
+    return run
+
+
+def test_rig_reacher_smoke_run(rig_run):
+    ckpt = torch.load(rig_run / "checkpoints" / "last.pt", weights_only=False)
+    assert ckpt["frames"] == 300 and ckpt["vae_pretrained"]
+    rows = MetricsCSV(rig_run / "metrics.csv").rows
+    final = [r for r in rows if r.get("eval/final_distance") not in (None, "")]
+    assert final and 0 <= float(final[-1]["eval/final_distance"]) < 1.0
+    assert 0 <= float(final[-1]["eval/success_rate"]) <= 1
+    assert any(r.get("loss/qvalue") not in (None, "") for r in rows)
+    assert any(r.get("loss/vae") not in (None, "") for r in rows)
+    assert list((rig_run / "videos").glob("eval_goal_video_*.mp4"))
+
+
+@pytest.mark.parametrize("recipe", ["oracle_reacher", "rig_pixel_mse", "random_reacher"])
+def test_comparison_recipes_run(recipe, tmp_path):
+    run = tmp_path / "run"
+    out = _cli("train", f"recipe={recipe}", *TINY, "total_frames=200", f"run_dir={run}")
+    assert out.returncode == 0, out.stderr[-3000:]
+    rows = MetricsCSV(run / "metrics.csv").rows
+    assert any(r.get("eval/final_distance") not in (None, "") for r in rows)
+
+
+def test_eval_reaches_a_goal_image_file(rig_run, tmp_path):
+    goal = np.zeros((48, 48, 3), np.uint8)
+    goal[10:20, 10:20] = 200
+    path = tmp_path / "goal.png"
+    imageio.imwrite(path, goal)
+    out = _cli("eval", str(rig_run), f"goal_image={path}")
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert "final latent distance" in out.stdout
+    assert (rig_run / "videos" / "goal_image_eval.mp4").exists()
+
+
+def test_eval_rejects_bad_goal_images(rig_run, tmp_path):
+    def fails(path) -> str:
+        with pytest.raises(SystemExit) as err:
+            main(["eval", str(rig_run), f"goal_image={path}"])
+        return str(err.value.code)
+
+    wrong = tmp_path / "wrong.png"
+    imageio.imwrite(wrong, np.zeros((32, 40, 3), np.uint8))
+    msg = fails(wrong)
+    assert "40x32" in msg and "48x48" in msg
+    junk = tmp_path / "junk.png"
+    junk.write_bytes(b"not an image")
+    assert "could not be read" in fails(junk)
+    assert "is not a file" in fails(tmp_path / "missing.png")
+    with pytest.raises(SystemExit, match="goal_image=PATH"):
+        main(["eval", str(rig_run), "goal=x"])
+
+
+def test_load_goal_image_drops_alpha(tmp_path):
+    rgba = np.full((48, 48, 4), 7, np.uint8)
+    path = tmp_path / "rgba.png"
+    imageio.imwrite(path, rgba)
+    image = load_goal_image(path, 48)
+    assert image.shape == (48, 48, 3) and image.dtype == torch.uint8 and int(image[0, 0, 0]) == 7
