@@ -94,8 +94,9 @@ class ReacherGoal(GoalTask):
     """dm_control ``reacher``: a random arm configuration; the goal space is the fingertip (x, y).
 
     The joints are drawn as the task draws its start state (the shoulder in [-pi, pi), the wrist
-    within its limits), so every goal is reachable. The task's target sphere is hidden; the
-    task's reward and its ``to_target`` state still refer to that (invisible) target.
+    within its limits), so every goal is reachable. The task's target sphere is hidden, and the
+    top camera is lowered to frame the arm's reach; the task's reward and its ``to_target``
+    state still refer to that (invisible) target.
     """
 
     dim = 2
@@ -105,11 +106,18 @@ class ReacherGoal(GoalTask):
         self._joints, self._qpos = joints, model.jnt_qposadr[joints]
         self._finger = int(_ids(model, mujoco.mjtObj.mjOBJ_GEOM, ("finger",))[0])
         self._target = int(_ids(model, mujoco.mjtObj.mjOBJ_GEOM, ("target",))[0])
+        self._camera = int(_ids(model, mujoco.mjtObj.mjOBJ_CAMERA, ("fixed",))[0])
+
+    # Height of the top camera in goals mode. The suite's 0.75 m frames the whole arena, where
+    # the arm is a 1-pixel line at 48 px and a VAE learns nothing of it; 0.55 m still holds the
+    # full reach (0.21 m) and makes the arm about twice as large.
+    CAMERA_HEIGHT = 0.55
 
     def hide(self, model: mujoco.MjModel) -> None:
-        """Set the target sphere's alpha to 0."""
+        """Set the target sphere's alpha to 0 and bring the top camera down to frame the arm."""
         self.bind(model)
         model.geom_rgba[self._target, 3] = 0.0
+        model.cam_pos[self._camera, 2] = self.CAMERA_HEIGHT
 
     def sample(
         self, model: mujoco.MjModel, data: mujoco.MjData, random: np.random.RandomState

@@ -135,12 +135,12 @@ class RIGConfig:
     metric: LatentMetric = LatentMetric.euclidean
     relabel: List[float] = field(default_factory=lambda: [0.1, 0.4, 0.5, 0.0])  # noqa: UP006
     latent_dim: int = 4
-    beta: float = 2.5
+    beta: float = 0.5
     vae_depth: int = 16
     vae_batch_size: int = 64
     vae_lr: float = 1e-3
     explore_frames: int = 2000
-    vae_pretrain_steps: int = 500
+    vae_pretrain_steps: int = 1000
     vae_every: int = 2000
     vae_steps: int = 50
     gamma: float = 0.99

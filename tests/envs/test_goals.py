@@ -213,7 +213,11 @@ def test_goal_sampling_leaves_the_trajectory_unchanged(name):
     # The same env that hides the target but draws no goal.
     hidden = make(seed=5)
     task = hidden.goal_sampler.task
-    hidden.goal_sampler.reset = lambda i, model, *args: task.hide(model)
+    # hiding also moves the reacher's camera, which the next mj_forward takes up
+    hidden.goal_sampler.reset = lambda i, model, data, *args: (
+        task.hide(model),
+        mujoco.mj_forward(model, data),
+    )
     plain = make(seed=5)
     plain.goal_sampler = None
     runs = [_rollout(env, 3) for env in (with_goals, hidden, plain)]

@@ -8,12 +8,12 @@ reward: latent  # latent (RIG), pixel_mse (ablation) or state (oracle)
 metric: euclidean  # latent distance: euclidean or mahalanobis
 relabel: [0.1, 0.4, 0.5, 0.0]  # goal sources in replay: rollout, future, prior, buffer
 latent_dim: 4  # VAE latent size
-beta: 2.5  # weight of the KL term
+beta: 0.5  # weight of the KL term (2.5 collapsed the posterior on reacher)
 vae_depth: 16  # VAE conv width
 vae_batch_size: 64  # images per VAE step
 vae_lr: 0.001  # VAE learning rate
 explore_frames: 2000  # frames of the random exploration policy first
-vae_pretrain_steps: 500  # VAE steps on the exploration images
+vae_pretrain_steps: 1000  # VAE steps on the exploration images
 vae_every: 2000  # frames between VAE fine-tuning rounds
 vae_steps: 50  # VAE steps per fine-tuning round
 gamma: 0.99  # discount
