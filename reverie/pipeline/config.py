@@ -138,7 +138,7 @@ class RIGConfig:
     beta: float = 0.5
     vae_depth: int = 16
     vae_batch_size: int = 64
-    vae_lr: float = 1e-3
+    vae_lr: float = 2e-3
     explore_frames: int = 2000
     vae_pretrain_steps: int = 1000
     vae_every: int = 2000

@@ -11,13 +11,14 @@ from pathlib import Path
 from typing import Any
 
 import torch
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig
 
 from reverie._shim import buffer_state, reopen_buffer
 from reverie.pipeline import builders
 from reverie.pipeline.checkpoint import load_checkpoint, save_checkpoint
 from reverie.pipeline.evaluate import evaluate, write_achievement_table
-from reverie.pipeline.recorder import EpisodeStats, RunRecorder
+from reverie.pipeline.recorder import EpisodeStats
+from reverie.pipeline.runs import open_run, run_summary
 
 __all__ = ["train_dqn", "StopFlag", "crossed"]
 
@@ -84,21 +85,7 @@ def train_dqn(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
         reopen_buffer(rb, run_dir / "buffer", ckpt["buffer"])
     greedy = policy[-1]
 
-    config = OmegaConf.to_container(cfg, resolve=True, enum_to_str=True)
-    logger = builders.make_logger(
-        cfg.logger,
-        run_dir,
-        exp_name=run_dir.name,
-        config=config,
-        wandb_id=ckpt.get("wandb_id") if ckpt else None,
-    )
-    recorder = RunRecorder(
-        run_dir,
-        logger,
-        total_frames=cfg.total_frames,
-        start_frames=frames,
-        progress=cfg.logger.progress,
-    )
+    config, logger, recorder = open_run(cfg, run_dir, ckpt, frames)
     collector = builders.make_collector(
         cfg.collector,
         env_fns,
@@ -179,12 +166,11 @@ def train_dqn(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
     finally:
         collector.shutdown()
         plot = recorder.close(title=f"{run_dir.name}")
-    return {
-        "frames": frames,
-        "buffer_size": len(rb),
-        "finished": finished,
-        "eval": last_eval,
-        "run_dir": str(run_dir),
-        "report": str(plot) if plot else None,
-        "videos": sorted(str(p) for p in (run_dir / "videos").glob("*.mp4")),
-    }
+    return run_summary(
+        run_dir,
+        frames=frames,
+        buffer_size=len(rb),
+        finished=finished,
+        last_eval=last_eval,
+        plot=plot,
+    )

@@ -27,7 +27,8 @@ from reverie.pipeline import builders
 from reverie.pipeline.checkpoint import load_checkpoint, save_checkpoint
 from reverie.pipeline.evaluate import evaluate_goals
 from reverie.pipeline.offpolicy import StopFlag, crossed
-from reverie.pipeline.recorder import EpisodeStats, RunRecorder
+from reverie.pipeline.recorder import EpisodeStats
+from reverie.pipeline.runs import open_run, run_summary
 from reverie.transforms.goals import GoalRelabel, StateGoalSpace
 from reverie.transforms.latent import LatentGoalSampler, VAEEncode
 from reverie.transforms.rewards import LatentDistanceReward
@@ -135,21 +136,7 @@ def train_rig(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
         reopen_buffer(rb, run_dir / "buffer", ckpt["buffer"])
     pretrained = bool(ckpt and ckpt["vae_pretrained"]) or vae is None
 
-    config = OmegaConf.to_container(cfg, resolve=True, enum_to_str=True)
-    logger = builders.make_logger(
-        cfg.logger,
-        run_dir,
-        exp_name=run_dir.name,
-        config=config,
-        wandb_id=ckpt.get("wandb_id") if ckpt else None,
-    )
-    recorder = RunRecorder(
-        run_dir,
-        logger,
-        total_frames=cfg.total_frames,
-        start_frames=frames,
-        progress=cfg.logger.progress,
-    )
+    config, logger, recorder = open_run(cfg, run_dir, ckpt, frames)
     collector = builders.make_collector(
         cfg.collector,
         [lambda: env],
@@ -159,9 +146,13 @@ def train_rig(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
         seed=cfg.seed + frames,
     )
 
-    def train_vae(steps: int) -> float:
+    def train_vae(steps: int, warmup: bool = False) -> float:
+        # KL warm-up: beta rises from 0 over the first half of pretraining; without it the
+        # posterior collapses on small moving objects (measured on reacher, BENCHMARKS.md)
         value = float("nan")
-        for _ in range(steps):
+        for i in range(steps):
+            beta = algo.beta * min(1.0, 2.0 * i / steps) if warmup else algo.beta
+            vae_loss.beta.fill_(beta)
             idx = torch.randint(len(rb), (algo.vae_batch_size,))
             batch = rb.storage[idx].select("pixels")
             out = vae_loss(batch)
@@ -214,7 +205,7 @@ def train_rig(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
                 recorder.advance(data.numel())
                 if not algo.random_policy and frames >= algo.explore_frames:
                     if not pretrained:
-                        logs["loss/vae_pretrain"] = train_vae(algo.vae_pretrain_steps)
+                        logs["loss/vae_pretrain"] = train_vae(algo.vae_pretrain_steps, True)
                         pretrained = True
                     elif vae is not None and crossed(before, frames, algo.vae_every):
                         logs["loss/vae"] = train_vae(algo.vae_steps)
@@ -254,15 +245,14 @@ def train_rig(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
     finally:
         collector.shutdown()
         plot = recorder.close(title=run_dir.name)
-    return {
-        "frames": frames,
-        "buffer_size": len(rb),
-        "finished": finished,
-        "eval": last_eval,
-        "run_dir": str(run_dir),
-        "report": str(plot) if plot else None,
-        "videos": sorted(str(p) for p in (run_dir / "videos").glob("*.mp4")),
-    }
+    return run_summary(
+        run_dir,
+        frames=frames,
+        buffer_size=len(rb),
+        finished=finished,
+        last_eval=last_eval,
+        plot=plot,
+    )
 
 
 def load_goal_image(path: str | Path, size: int) -> torch.Tensor:

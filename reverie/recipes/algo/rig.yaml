@@ -11,9 +11,9 @@ latent_dim: 4  # VAE latent size
 beta: 0.5  # weight of the KL term (2.5 collapsed the posterior on reacher)
 vae_depth: 16  # VAE conv width
 vae_batch_size: 64  # images per VAE step
-vae_lr: 0.001  # VAE learning rate
+vae_lr: 0.002  # VAE learning rate
 explore_frames: 2000  # frames of the random exploration policy first
-vae_pretrain_steps: 1000  # VAE steps on the exploration images
+vae_pretrain_steps: 1000  # VAE steps on the exploration images (KL warmed up over the first half)
 vae_every: 2000  # frames between VAE fine-tuning rounds
 vae_steps: 50  # VAE steps per fine-tuning round
 gamma: 0.99  # discount
