@@ -59,7 +59,9 @@ def test_rig_reacher_smoke_run(rig_run):
     assert list((rig_run / "videos").glob("eval_goal_video_*.mp4"))
 
 
-@pytest.mark.parametrize("recipe", ["oracle_reacher", "rig_pixel_mse", "random_reacher"])
+@pytest.mark.parametrize(
+    "recipe", ["oracle_reacher", "rig_pixel_mse", "random_reacher", "rig_pusher", "rig_jaco"]
+)
 def test_comparison_recipes_run(recipe, tmp_path):
     run = tmp_path / "run"
     out = _cli("train", f"recipe={recipe}", *TINY, "total_frames=200", f"run_dir={run}")

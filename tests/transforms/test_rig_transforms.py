@@ -92,6 +92,16 @@ def test_goal_image_mode_encodes_the_image(base_env, vae):
         sampler.mode = "oracle"
 
 
+def test_goal_sampler_in_a_replay_buffer(vae):
+    rb = ReplayBuffer(storage=LazyTensorStorage(10), batch_size=5)
+    rb.append_transform(LatentGoalSampler(vae, generator=torch.Generator().manual_seed(0)))
+    rb.extend(TensorDict(x=torch.zeros(10, 1), batch_size=[10]))
+    batch = rb.sample()
+    assert batch["goal", "latent"].shape == (5, 4)
+    assert batch["goal", "latent"].std() > 0.1  # fresh prior draws per sample
+    assert ("goal", "latent") not in rb.storage[:].keys(True)
+
+
 def test_mahalanobis_reward_uses_the_variance():
     z, g = torch.tensor([[1.0, 2.0]]), torch.zeros(1, 2)
     var = torch.tensor([[4.0, 1.0]])
