@@ -105,3 +105,15 @@ def test_load_goal_image_drops_alpha(tmp_path):
     imageio.imwrite(path, rgba)
     image = load_goal_image(path, 48)
     assert image.shape == (48, 48, 3) and image.dtype == torch.uint8 and int(image[0, 0, 0]) == 7
+
+
+def test_rig_resumes_with_vae_and_buffer(tmp_path):
+    run = tmp_path / "run"
+    first = _cli("train", "recipe=rig_reacher", *TINY, "total_frames=200", f"run_dir={run}")
+    assert first.returncode == 0, first.stderr[-3000:]
+    again = _cli("train", "recipe=rig_reacher", *TINY, "total_frames=300", f"resume={run}")
+    assert again.returncode == 0, again.stderr[-3000:]
+    ckpt = torch.load(run / "checkpoints" / "last.pt", weights_only=False)
+    assert ckpt["frames"] == 300 and ckpt["buffer"]["len"] == 300 and ckpt["vae_pretrained"]
+    frames = [int(r["frames"]) for r in MetricsCSV(run / "metrics.csv").rows]
+    assert frames == sorted(frames)
