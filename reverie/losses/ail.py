@@ -1,0 +1,116 @@
+"""The discriminator loss of adversarial imitation, with a gradient penalty (V-MAIL, eq. 4.3)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from tensordict.nn import TensorDictModule
+from tensordict.utils import NestedKey
+from torch.nn import functional as F
+from torchrl.objectives import LossModule
+
+__all__ = ["DiscriminatorLoss"]
+
+
+class DiscriminatorLoss(LossModule):
+    """``E_pi[-ln(1 - D)] + E_expert[-ln D] + lambda E_xhat[(||grad D(xhat)|| - 1)^2]``.
+
+    ``xhat`` is drawn uniformly on the segments between paired expert and policy samples, as in
+    WGAN-GP. The input holds two sub-tensordicts, expert and policy samples, each with the
+    discriminator's input keys.
+
+    Args:
+        discriminator: a TensorDictModule writing the logit of D (see
+            :func:`reverie.modules.discriminator.make_discriminator`).
+        gradient_penalty: lambda; 0 turns the penalty off.
+
+    Example:
+        >>> disc = make_discriminator(["latent"], 4, hidden=16)
+        >>> loss = DiscriminatorLoss(disc, gradient_penalty=10.0)
+        >>> td = TensorDict(expert={"latent": torch.randn(8, 4)},
+        ...                 policy={"latent": torch.randn(8, 4)}, batch_size=[])
+        >>> loss(td)["loss_discriminator"].backward()
+    """
+
+    @dataclass
+    class _AcceptedKeys:
+        """Keys the loss reads and writes.
+
+        Attributes:
+            expert: the sub-tensordict of expert samples.
+            policy: the sub-tensordict of policy (imagined) samples.
+            logit: where the discriminator writes its logit.
+        """
+
+        expert: NestedKey = "expert"
+        policy: NestedKey = "policy"
+        logit: NestedKey = "discriminator_logit"
+
+    default_keys = _AcceptedKeys
+    tensor_keys: _AcceptedKeys
+    out_keys = [
+        "loss_discriminator",
+        "loss_gradient_penalty",
+        "expert_probability",
+        "policy_probability",
+    ]
+
+    def __init__(self, discriminator: TensorDictModule, *, gradient_penalty: float = 10.0):
+        super().__init__()
+        if gradient_penalty < 0:
+            raise ValueError(f"gradient_penalty must be >= 0, got {gradient_penalty}.")
+        self.discriminator = discriminator
+        self.register_buffer("gradient_penalty", torch.tensor(float(gradient_penalty)))
+
+    def _forward_value_estimator_keys(self, **kwargs) -> None:
+        pass
+
+    def _logit(self, td: TensorDictBase) -> torch.Tensor:
+        td = td.select(*self.discriminator.in_keys).clone(False)
+        return self.discriminator(td).get(self.tensor_keys.logit)
+
+    @property
+    def in_keys(self) -> list:
+        """The expert and policy sub-tensordicts."""
+        return [self.tensor_keys.expert, self.tensor_keys.policy]
+
+    def _penalty(self, expert: TensorDictBase, policy: TensorDictBase) -> torch.Tensor:
+        keys = self.discriminator.in_keys
+        e = [expert.get(k).float() for k in keys]
+        p = [policy.get(k).float() for k in keys]
+        n = min(e[0].shape[0], p[0].shape[0])
+        alpha = torch.rand(n, device=e[0].device)
+        mixed = []
+        for ek, pk in zip(e, p):
+            a = alpha.reshape(n, *([1] * (ek.dim() - 1)))
+            mixed.append((a * ek[:n] + (1 - a) * pk[:n]).detach().requires_grad_(True))
+        xhat = TensorDict(dict(zip(keys, mixed)), batch_size=[n])
+        logit = self.discriminator(xhat).get(self.tensor_keys.logit)
+        grads = torch.autograd.grad(logit.sum(), mixed, create_graph=True)
+        norm = torch.cat([g.reshape(n, -1) for g in grads], -1).norm(dim=-1)
+        return (norm - 1.0).pow(2).mean()
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDict:
+        """Compute the loss from the expert and policy samples of ``tensordict``."""
+        expert = tensordict.get(self.tensor_keys.expert)
+        policy = tensordict.get(self.tensor_keys.policy)
+        expert_logit, policy_logit = self._logit(expert), self._logit(policy)
+        bce = F.binary_cross_entropy_with_logits(
+            expert_logit, torch.ones_like(expert_logit)
+        ) + F.binary_cross_entropy_with_logits(policy_logit, torch.zeros_like(policy_logit))
+        penalty = (
+            self._penalty(expert, policy)
+            if self.gradient_penalty > 0
+            else torch.zeros((), device=bce.device)
+        )
+        return TensorDict(
+            {
+                "loss_discriminator": bce + self.gradient_penalty * penalty,
+                "loss_gradient_penalty": (self.gradient_penalty * penalty).detach(),
+                "expert_probability": expert_logit.detach().sigmoid().mean(),
+                "policy_probability": policy_logit.detach().sigmoid().mean(),
+            },
+            batch_size=[],
+        )
