@@ -7,7 +7,13 @@ from tensordict import TensorDictBase
 from tensordict.utils import NestedKey
 from torchrl.envs import Transform
 
-__all__ = ["latent_distance", "LatentDistanceReward"]
+__all__ = [
+    "latent_distance",
+    "LatentDistanceReward",
+    "AIL_REWARDS",
+    "discriminator_reward",
+    "DiscriminatorReward",
+]
 
 METRICS = ("euclidean", "mahalanobis")
 
@@ -90,4 +96,78 @@ class LatentDistanceReward(Transform):
         """Recompute the reward of transitions (replay use): reads and writes under ``next``."""
         nxt = tensordict.get("next")
         nxt.set(self.reward_key, self._reward(nxt))
+        return tensordict
+
+
+AIL_REWARDS = ("airl", "gail", "logd")
+
+
+def discriminator_reward(logit: torch.Tensor, formula: str = "airl") -> torch.Tensor:
+    """The imitation reward from a discriminator logit, computed stably from the logit.
+
+    Args:
+        logit: ``logit(D)``, where ``D`` is the probability of "expert".
+        formula: ``"airl"``: ``ln D - ln(1 - D)`` (= the logit); ``"gail"``: ``-ln(1 - D)``;
+            ``"logd"``: ``ln D``.
+    """
+    if formula == "airl":
+        return logit
+    if formula == "gail":
+        return torch.nn.functional.softplus(logit)
+    if formula == "logd":
+        return -torch.nn.functional.softplus(-logit)
+    raise ValueError(f"formula must be one of {AIL_REWARDS}, got {formula!r}.")
+
+
+class DiscriminatorReward(Transform):
+    """Write the reward a discriminator gives the reached state, by AIRL's, GAIL's or ln D formula.
+
+    The transform holds the live discriminator, so its rewards follow training. In an env it
+    rewards each step's next state; on a tensordict outside an env (an imagined rollout, a
+    replay sample) it reads ``("next", key)`` entries when there is a ``"next"``, else the root.
+
+    Args:
+        discriminator: a TensorDictModule writing the logit of D (see
+            :func:`reverie.modules.discriminator.make_discriminator`).
+        formula: ``"airl"`` (default), ``"gail"`` or ``"logd"``.
+        logit_key: where the discriminator writes its logit.
+        reward_key: where the reward goes.
+
+    Example:
+        >>> disc = make_discriminator(["state"], 22, hidden=32)
+        >>> env = TransformedEnv(make_env("crafter", size=32), DiscriminatorReward(disc))
+        >>> td = env.rollout(3)  # td["next", "reward"] is ln D - ln(1 - D)
+    """
+
+    def __init__(
+        self,
+        discriminator,
+        *,
+        formula: str = "airl",
+        logit_key: NestedKey = "discriminator_logit",
+        reward_key: NestedKey = "reward",
+    ):
+        if formula not in AIL_REWARDS:
+            raise ValueError(f"formula must be one of {AIL_REWARDS}, got {formula!r}.")
+        super().__init__(in_keys=list(discriminator.in_keys), out_keys=[reward_key])
+        self.discriminator = discriminator
+        self.formula, self.logit_key, self.reward_key = formula, logit_key, reward_key
+
+    @torch.no_grad()
+    def _reward(self, td: TensorDictBase) -> torch.Tensor:
+        inputs = td.select(*self.discriminator.in_keys).clone(False)
+        logit = self.discriminator(inputs).get(self.logit_key)
+        return discriminator_reward(logit, self.formula)
+
+    def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase):
+        next_tensordict.set(self.reward_key, self._reward(next_tensordict))
+        return next_tensordict
+
+    def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
+        return next_tensordict
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        """Write the reward into ``tensordict`` (under ``"next"`` when it has one)."""
+        target = tensordict.get("next") if "next" in tensordict.keys() else tensordict
+        target.set(self.reward_key, self._reward(target))
         return tensordict

@@ -1,0 +1,66 @@
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+from tensordict import TensorDict
+from tensordict.nn import TensorDictModule
+from torchrl.data import LazyTensorStorage, ReplayBuffer
+from torchrl.envs import TransformedEnv
+from torchrl.envs.utils import check_env_specs
+
+from reverie.envs import make_env
+from reverie.modules.discriminator import make_discriminator
+from reverie.transforms.rewards import DiscriminatorReward, discriminator_reward
+
+
+def test_the_three_formulas():
+    logit = torch.tensor([-2.0, 0.0, 3.0])
+    d = torch.sigmoid(logit)
+    assert torch.allclose(discriminator_reward(logit, "airl"), d.log() - (1 - d).log(), atol=1e-5)
+    assert torch.allclose(discriminator_reward(logit, "gail"), -(1 - d).log(), atol=1e-5)
+    assert torch.allclose(discriminator_reward(logit, "logd"), d.log(), atol=1e-5)
+    # stable far in the tails, where ln(1 - D) would underflow
+    assert torch.isfinite(discriminator_reward(torch.tensor([80.0]), "gail")).all()
+    assert discriminator_reward(torch.tensor([-80.0]), "logd").item() == pytest.approx(-80.0)
+    with pytest.raises(ValueError, match="formula"):
+        discriminator_reward(logit, "wgan")
+
+
+def _constant_disc(value: float) -> TensorDictModule:
+    return TensorDictModule(
+        lambda s: torch.full((*s.shape[:-1], 1), value),
+        in_keys=["state"],
+        out_keys=["discriminator_logit"],
+    )
+
+
+@pytest.mark.parametrize("formula", ["airl", "gail", "logd"])
+def test_replaces_the_env_reward_in_crafter(formula):
+    env = TransformedEnv(
+        make_env("crafter", size=32, length=50, seed=0),
+        DiscriminatorReward(_constant_disc(0.5), formula=formula),
+    )
+    check_env_specs(env, seed=0)
+    td = env.rollout(20)
+    expected = {"airl": 0.5, "gail": math.log1p(math.exp(0.5)), "logd": -math.log1p(math.exp(-0.5))}
+    assert torch.allclose(
+        td["next", "reward"], torch.full_like(td["next", "reward"], expected[formula])
+    )
+
+
+def test_live_discriminator_in_a_replay_buffer():
+    disc = make_discriminator(["state"], 22, hidden=8)
+    data = make_env("crafter", size=32, length=50, seed=0).rollout(10)
+    rb = ReplayBuffer(storage=LazyTensorStorage(20), batch_size=10)
+    rb.append_transform(DiscriminatorReward(disc))
+    rb.extend(data)
+    first = rb.sample()["next", "reward"]
+    with torch.no_grad():
+        for p in disc.parameters():
+            p.add_(0.5)
+    second = rb.sample()["next", "reward"]
+    assert not torch.allclose(first.sort(0).values, second.sort(0).values)
+    td = DiscriminatorReward(disc)(TensorDict(state=torch.zeros(4, 22), batch_size=[4]))
+    assert td["reward"].shape == (4, 1)
