@@ -23,6 +23,8 @@ USAGE = """usage: reverie COMMAND [ARGS]
 commands:
   train recipe=NAME [key=value ...]   train a recipe (Hydra overrides; --config-dir DIR, -m)
   recipes [--config-dir DIR]          list the recipes
+  demos task=wood|circle episodes=N [out=DIR size=64 length=500 seed=0]
+                                      record scripted Crafter demonstrations (TensorDict memmap)
   eval RUN_DIR goal_image=PATH [episodes=N]
                                       reach a goal given as an image file with a trained RIG run
 """
@@ -141,6 +143,30 @@ def _hydra_train(args: list[str]) -> None:
         sys.argv = argv
 
 
+def _demos(args: list[str]) -> None:
+    allowed = {"task": str, "episodes": int, "out": str, "size": int, "length": int, "seed": int}
+    options = dict(a.split("=", 1) for a in args if "=" in a)
+    unknown = sorted(set(options) - set(allowed))
+    if unknown or "task" not in options or len(options) != len(args):
+        sys.exit(
+            f"reverie demos: allowed options are {', '.join(f'{k}=' for k in allowed)} "
+            f"(task required); got {unknown or args}."
+        )
+    try:
+        kw = {k: allowed[k](v) for k, v in options.items()}
+    except ValueError as err:
+        sys.exit(f"reverie demos: {err}")
+    from reverie.pipeline.demos import record_demos
+
+    out = kw.pop("out", f"demos/{kw['task']}")
+    task, episodes = kw.pop("task"), kw.pop("episodes", 16)
+    try:
+        data = record_demos(task, episodes, out, **kw)
+    except (ValueError, FileExistsError) as err:
+        sys.exit(f"reverie demos: {err}")
+    print(f"{episodes} {task} episodes, {data.shape[0]} transitions: {out}")
+
+
 def _eval(args: list[str]) -> None:
     if not args or "=" in args[0]:
         sys.exit(f"reverie eval: give the run folder first.\n\n{USAGE}")
@@ -176,6 +202,8 @@ def main(argv: list[str] | None = None) -> None:
         _hydra_train(args)
     elif command == "eval":
         _eval(args)
+    elif command == "demos":
+        _demos(args)
     elif command == "recipes":
         dirs = [
             args[i + 1] for i, a in enumerate(args) if a == "--config-dir" and i + 1 < len(args)
@@ -183,7 +211,10 @@ def main(argv: list[str] | None = None) -> None:
         for name, text in list_recipes(dirs).items():
             print(f"{name:28s} {text}")
     else:
-        sys.exit(f"reverie: unknown command {command!r}; allowed: train, recipes, eval.\n\n{USAGE}")
+        sys.exit(
+            f"reverie: unknown command {command!r}; "
+            f"allowed: train, recipes, eval, demos.\n\n{USAGE}"
+        )
 
 
 if __name__ == "__main__":
