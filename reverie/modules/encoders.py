@@ -5,7 +5,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-__all__ = ["PixelEncoder", "PixelQNetwork"]
+__all__ = ["PixelEncoder", "PixelQNetwork", "make_pixel_policy"]
 
 
 class PixelEncoder(nn.Module):
@@ -74,3 +74,30 @@ class PixelQNetwork(nn.Module):
         for layer in self.head:
             x = layer(x)
         return x
+
+
+def make_pixel_policy(action_spec, *, size: int = 64, depth: int = 32, hidden: int = 256):
+    """A conv policy over one-hot actions: logits from pixels, a ``OneHotCategorical`` head.
+
+    It is a torchrl ``ProbabilisticActor``, so torchrl's ``BCLoss`` trains it on
+    demonstrations (the BC baseline) and ``ExplorationType.DETERMINISTIC`` takes the argmax.
+
+    Args:
+        action_spec: the env's one-hot action spec.
+        size: image size.
+        depth: encoder width.
+        hidden: head width.
+    """
+    from tensordict.nn import TensorDictModule
+    from torchrl.modules import OneHotCategorical, ProbabilisticActor
+
+    net = PixelQNetwork(num_actions=action_spec.shape[-1], size=size, depth=depth, hidden=hidden)
+    logits = TensorDictModule(net, in_keys=["pixels"], out_keys=["logits"])
+    return ProbabilisticActor(
+        logits,
+        in_keys=["logits"],
+        out_keys=["action"],
+        spec=action_spec,
+        distribution_class=OneHotCategorical,
+        return_log_prob=False,
+    )
