@@ -9,26 +9,10 @@ from torchrl.envs.utils import RandomPolicy, check_env_specs, step_mdp
 
 from reverie.envs import make_env
 from reverie.envs.dmc import DMCEnv
+from tests.envs.helpers import random_actions as _actions
+from tests.envs.helpers import rollout_frames as _frames
 
 SIZE = 32
-
-
-def _frames(env, actions):
-    """Pixels of the reset and of one step per action."""
-    td = env.reset()
-    frames = [td["pixels"]]
-    for action in actions:
-        td["action"] = action
-        td = env.step(td)
-        frames.append(td["next", "pixels"])
-        td = step_mdp(td)
-    return torch.stack(frames)
-
-
-def _actions(env, n, seed=0):
-    gen = torch.Generator().manual_seed(seed)
-    spec = env.action_spec
-    return spec.low + (spec.high - spec.low) * torch.rand((n, *spec.shape), generator=gen)
 
 
 def test_check_env_specs_unbatched():
