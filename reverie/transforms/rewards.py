@@ -39,7 +39,34 @@ def latent_distance(
     return diff2.sum(-1, keepdim=True).sqrt()
 
 
-class LatentDistanceReward(Transform):
+class _NextStateReward(Transform):
+    """Base of rewards computed from the next state.
+
+    In an env it writes ``reward_key`` at each step; outside one (a replay sample, an imagined
+    rollout) it writes under ``"next"`` when the tensordict has one, else at its root.
+    Subclasses define ``_reward(td)``.
+    """
+
+    reward_key: NestedKey
+
+    def _reward(self, td: TensorDictBase) -> torch.Tensor:
+        raise NotImplementedError
+
+    def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase):
+        next_tensordict.set(self.reward_key, self._reward(next_tensordict))
+        return next_tensordict
+
+    def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
+        return next_tensordict
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        """Write the reward into ``tensordict`` (under ``"next"`` when it has one)."""
+        target = tensordict.get("next") if "next" in tensordict.keys() else tensordict
+        target.set(self.reward_key, self._reward(target))
+        return tensordict
+
+
+class LatentDistanceReward(_NextStateReward):
     """Replace the env's reward with ``-||z - z_g||``, RIG's latent-distance reward.
 
     Place it after :class:`~reverie.transforms.latent.VAEEncode` and
@@ -85,19 +112,6 @@ class LatentDistanceReward(Transform):
         dist = latent_distance(td.get(self.latent_key), td.get(self.goal_key), var, self.metric)
         return -dist
 
-    def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase):
-        next_tensordict.set(self.reward_key, self._reward(next_tensordict))
-        return next_tensordict
-
-    def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
-        return next_tensordict
-
-    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        """Recompute the reward of transitions (replay use): reads and writes under ``next``."""
-        nxt = tensordict.get("next")
-        nxt.set(self.reward_key, self._reward(nxt))
-        return tensordict
-
 
 AIL_REWARDS = ("airl", "gail", "logd")
 
@@ -119,7 +133,7 @@ def discriminator_reward(logit: torch.Tensor, formula: str = "airl") -> torch.Te
     raise ValueError(f"formula must be one of {AIL_REWARDS}, got {formula!r}.")
 
 
-class DiscriminatorReward(Transform):
+class DiscriminatorReward(_NextStateReward):
     """Write the reward a discriminator gives the reached state, by AIRL's, GAIL's or ln D formula.
 
     The transform holds the live discriminator, so its rewards follow training. In an env it
@@ -158,16 +172,3 @@ class DiscriminatorReward(Transform):
         inputs = td.select(*self.discriminator.in_keys).clone(False)
         logit = self.discriminator(inputs).get(self.logit_key)
         return discriminator_reward(logit, self.formula)
-
-    def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase):
-        next_tensordict.set(self.reward_key, self._reward(next_tensordict))
-        return next_tensordict
-
-    def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
-        return next_tensordict
-
-    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        """Write the reward into ``tensordict`` (under ``"next"`` when it has one)."""
-        target = tensordict.get("next") if "next" in tensordict.keys() else tensordict
-        target.set(self.reward_key, self._reward(target))
-        return tensordict
