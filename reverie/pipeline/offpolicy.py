@@ -6,7 +6,6 @@ collect -> store -> sample -> loss -> backward -> step -> target update -> log/e
 from __future__ import annotations
 
 import signal
-import time
 from pathlib import Path
 from typing import Any
 
@@ -18,9 +17,9 @@ from reverie.pipeline import builders
 from reverie.pipeline.checkpoint import load_checkpoint, save_checkpoint
 from reverie.pipeline.evaluate import evaluate, write_achievement_table
 from reverie.pipeline.recorder import EpisodeStats
-from reverie.pipeline.runs import open_run, run_summary
+from reverie.pipeline.runs import Schedule, open_run, run_summary
 
-__all__ = ["train_dqn", "StopFlag", "crossed"]
+__all__ = ["train_dqn", "StopFlag"]
 
 
 class StopFlag:
@@ -44,14 +43,6 @@ class StopFlag:
 
     def __exit__(self, *exc) -> None:
         signal.signal(signal.SIGINT, self._previous)
-
-
-def crossed(before: int, after: int, every: int) -> bool:
-    """Whether a frame counter moving from ``before`` to ``after`` passed a multiple of ``every``.
-
-    ``every <= 0`` never fires.
-    """
-    return every > 0 and after // every > before // every
 
 
 def train_dqn(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
@@ -95,7 +86,7 @@ def train_dqn(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
         seed=cfg.seed + frames,
     )
 
-    stats, last_eval, eval_frames = EpisodeStats(), {}, -1
+    stats = EpisodeStats()
     train_logs: dict[str, float] = {}
     clip = algo.optim.grad_clip
 
@@ -123,7 +114,8 @@ def train_dqn(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
             recorder.video("eval/video", result["frames"], step=frames)
         return result["metrics"]
 
-    t0, frames_t0, finished = time.perf_counter(), frames, False
+    schedule = Schedule(cfg, recorder, run_eval, checkpoint, frames)
+    finished = False
     try:
         with StopFlag() as stop:
             for data in collector:
@@ -145,24 +137,12 @@ def train_dqn(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
                         target.step()
                     collector.update_policy_weights_()
                     train_logs["loss/dqn"] = out["loss"].item()
+                train_logs["train/epsilon"] = float(greedy.eps)
 
-                if crossed(before, frames, cfg.logger.log_every):
-                    elapsed = time.perf_counter() - t0
-                    train_logs["perf/fps"] = (frames - frames_t0) / max(elapsed, 1e-9)
-                    train_logs["train/epsilon"] = float(greedy.eps)
-                    recorder.log(frames, {**train_logs, **stats.pop()})
-                if crossed(before, frames, cfg.eval_every):
-                    last_eval, eval_frames = run_eval(), frames
-                    recorder.log(frames, last_eval)
-                if crossed(before, frames, cfg.checkpoint_every):
-                    checkpoint()
+                schedule.after_batch(before, frames, lambda: {**train_logs, **stats.pop()})
                 if stop.requested:
                     break
-            finished = frames >= cfg.total_frames
-            if finished and eval_frames != frames:
-                last_eval = run_eval()
-                recorder.log(frames, last_eval)
-            checkpoint()
+            finished = schedule.finish(frames)
     finally:
         collector.shutdown()
         plot = recorder.close(title=f"{run_dir.name}")
@@ -171,6 +151,6 @@ def train_dqn(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
         frames=frames,
         buffer_size=len(rb),
         finished=finished,
-        last_eval=last_eval,
+        last_eval=schedule.last_eval,
         plot=plot,
     )

@@ -6,7 +6,6 @@ The same loop runs the paper's comparisons by configuration: ``her`` (future rel
 
 from __future__ import annotations
 
-import time
 from pathlib import Path
 from typing import Any
 
@@ -26,9 +25,9 @@ from reverie.modules.vae import VAE
 from reverie.pipeline import builders
 from reverie.pipeline.checkpoint import load_checkpoint, save_checkpoint
 from reverie.pipeline.evaluate import evaluate_goals
-from reverie.pipeline.offpolicy import StopFlag, crossed
+from reverie.pipeline.offpolicy import StopFlag
 from reverie.pipeline.recorder import EpisodeStats
-from reverie.pipeline.runs import open_run, run_summary
+from reverie.pipeline.runs import Schedule, crossed, open_run, run_summary
 from reverie.transforms.goals import GoalRelabel, StateGoalSpace
 from reverie.transforms.latent import LatentGoalSampler, VAEEncode
 from reverie.transforms.rewards import LatentDistanceReward
@@ -194,8 +193,8 @@ def train_rig(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
             recorder.video("eval/goal_video", result["frames"], step=frames)
         return result["metrics"]
 
-    stats, logs, last_eval, eval_frames, updates = EpisodeStats(), {}, {}, -1, 0
-    t0, frames_t0, finished = time.perf_counter(), frames, False
+    stats, logs, updates, finished = EpisodeStats(), {}, 0, False
+    schedule = Schedule(cfg, recorder, run_eval, checkpoint, frames)
     try:
         with StopFlag() as stop:
             for data in collector:
@@ -227,21 +226,10 @@ def train_rig(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
                             target.step()
                     logs["loss/qvalue"] = out["loss_qvalue"].item()
                     logs["loss/actor"] = out["loss_actor"].item()
-                if crossed(before, frames, cfg.logger.log_every):
-                    fps = (frames - frames_t0) / max(time.perf_counter() - t0, 1e-9)
-                    recorder.log(frames, {**logs, "perf/fps": fps, **stats.pop()})
-                if crossed(before, frames, cfg.eval_every):
-                    last_eval, eval_frames = run_eval(), frames
-                    recorder.log(frames, last_eval)
-                if crossed(before, frames, cfg.checkpoint_every):
-                    checkpoint()
+                schedule.after_batch(before, frames, lambda: {**logs, **stats.pop()})
                 if stop.requested:
                     break
-            finished = frames >= cfg.total_frames
-            if finished and eval_frames != frames:
-                last_eval = run_eval()
-                recorder.log(frames, last_eval)
-            checkpoint()
+            finished = schedule.finish(frames)
     finally:
         collector.shutdown()
         plot = recorder.close(title=run_dir.name)
@@ -250,7 +238,7 @@ def train_rig(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
         frames=frames,
         buffer_size=len(rb),
         finished=finished,
-        last_eval=last_eval,
+        last_eval=schedule.last_eval,
         plot=plot,
     )
 

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -10,7 +12,7 @@ from omegaconf import DictConfig, OmegaConf
 from reverie.pipeline import builders
 from reverie.pipeline.recorder import RunRecorder
 
-__all__ = ["open_run", "run_summary"]
+__all__ = ["open_run", "run_summary", "Schedule", "crossed"]
 
 
 def open_run(
@@ -48,3 +50,65 @@ def run_summary(
         "report": str(plot) if plot else None,
         "videos": sorted(str(p) for p in (run_dir / "videos").glob("*.mp4")),
     }
+
+
+class Schedule:
+    """Logging, evaluation and checkpoints on the frame counter, the same for every loop.
+
+    Args:
+        cfg: the run config (``logger.log_every``, ``eval_every``, ``checkpoint_every``).
+        recorder: the run's recorder.
+        evaluate: runs an evaluation and returns its ``eval/`` metrics.
+        checkpoint: writes a checkpoint.
+        start_frames: the frame counter when the loop starts (for frames/s).
+    """
+
+    def __init__(
+        self,
+        cfg: DictConfig,
+        recorder: RunRecorder,
+        evaluate: Callable[[], dict[str, float]],
+        checkpoint: Callable[[], None],
+        start_frames: int,
+    ):
+        self.cfg, self.recorder = cfg, recorder
+        self.evaluate, self.checkpoint = evaluate, checkpoint
+        self.t0, self.start_frames = time.perf_counter(), start_frames
+        self.last_eval: dict[str, float] = {}
+        self.eval_frames = -1
+
+    def after_batch(self, before: int, frames: int, logs: Callable[[], dict[str, float]]) -> None:
+        """Log, evaluate and checkpoint when ``before -> frames`` crosses their intervals.
+
+        ``logs`` is called only when a row is due (it may pop per-episode statistics).
+        """
+        cfg = self.cfg
+        if crossed(before, frames, cfg.logger.log_every):
+            fps = (frames - self.start_frames) / max(time.perf_counter() - self.t0, 1e-9)
+            self.recorder.log(frames, {**logs(), "perf/fps": fps})
+        if crossed(before, frames, cfg.eval_every):
+            self.last_eval, self.eval_frames = self.evaluate(), frames
+            self.recorder.log(frames, self.last_eval)
+        if crossed(before, frames, cfg.checkpoint_every):
+            self.checkpoint()
+
+    def finish(self, frames: int) -> bool:
+        """Evaluate once more if the budget is spent (and not just evaluated); checkpoint.
+
+        Returns:
+            Whether the run reached ``total_frames``.
+        """
+        finished = frames >= self.cfg.total_frames
+        if finished and self.eval_frames != frames:
+            self.last_eval = self.evaluate()
+            self.recorder.log(frames, self.last_eval)
+        self.checkpoint()
+        return finished
+
+
+def crossed(before: int, after: int, every: int) -> bool:
+    """Whether a frame counter moving from ``before`` to ``after`` passed a multiple of ``every``.
+
+    ``every <= 0`` never fires.
+    """
+    return every > 0 and after // every > before // every
