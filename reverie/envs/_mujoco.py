@@ -244,8 +244,13 @@ class PixelEnv(EnvBase):
         action_low: np.ndarray,
         action_high: np.ndarray,
         renderer: FastRenderer,
+        goal_sampler=None,
     ) -> None:
-        """Set the specs and the renderer; called by subclasses once their instances exist."""
+        """Set the specs and the renderer; called by subclasses once their instances exist.
+
+        ``goal_sampler`` (a :class:`reverie.envs.goals.GoalSampler`, or None) adds the goal
+        entries to the specs and to every output; subclasses still call its ``reset``.
+        """
         batch = self.batch_size
         self._renderer = renderer
         self._shape = (self._n, height, width, 3)
@@ -268,6 +273,10 @@ class PixelEnv(EnvBase):
         self.full_done_spec = Composite(
             done=flag.clone(), terminated=flag.clone(), truncated=flag.clone(), shape=batch
         )
+        #: The goals of every instance (a ``GoalSampler``), or ``None`` without ``goals``.
+        self.goal_sampler = goal_sampler
+        if goal_sampler is not None:
+            self.observation_spec = self.observation_spec.clone().update(goal_sampler.specs(batch))
         self.is_closed = False
 
     # --- per-instance hooks, implemented by subclasses -------------------------------------
@@ -303,7 +312,13 @@ class PixelEnv(EnvBase):
         model, data = self._physics_instance(i)
         self._renderer.render(model, data, pixels[i])
 
+    def _update_goal(self, i: int) -> None:
+        if self.goal_sampler is not None:
+            self.goal_sampler.update(i, *self._physics_instance(i))
+
     def _output(self, pixels, state, extra: dict[str, np.ndarray]) -> TensorDictBase:
+        if self.goal_sampler is not None:
+            extra = {**extra, **self.goal_sampler.entries()}
         batched = self.num_envs is not None
         source = {
             "pixels": torch.from_numpy(pixels if batched else pixels[0]),
@@ -330,6 +345,7 @@ class PixelEnv(EnvBase):
                     continue
                 self._reset_instance(i)
                 self._state_instance(i, state[i])
+                self._update_goal(i)
                 self._render(i, pixels)
         last.pixels, last.state = pixels, state
         flags = np.zeros((self._n, 1), bool)
@@ -363,6 +379,7 @@ class PixelEnv(EnvBase):
                 terminated[i, 0] = term
                 truncated[i, 0] = trunc
                 self._state_instance(i, state[i])
+                self._update_goal(i)
                 self._render(i, pixels)
         last.pixels, last.state = pixels, state
         return self._output(

@@ -139,13 +139,8 @@ class DMCEnv(PixelEnv):
             action_low=low,
             action_high=high,
             renderer=renderer,
+            goal_sampler=None if goal_task is None else GoalSampler(goal_task, self._n, size, size),
         )
-        #: The goals of every instance (a :class:`GoalSampler`), or ``None`` without ``goals``.
-        self.goal_sampler = None
-        if goal_task is not None:
-            self.goal_sampler = GoalSampler(goal_task, self._n, size, size)
-            spec = self.observation_spec.clone()
-            self.observation_spec = spec.update(self.goal_sampler.specs(self.batch_size))
         # The same state as after env.set_seed(seed), whatever construction drew.
         if seed is not None:
             self._set_seed(seed)
@@ -172,17 +167,10 @@ class DMCEnv(PixelEnv):
 
     def _state_instance(self, i: int, out: np.ndarray) -> None:
         np.concatenate([np.ravel(v) for v in self._obs[i].values()], out=out, casting="unsafe")
-        if self.goal_sampler is not None:
-            self.goal_sampler.update(i, *self._physics_instance(i))
 
     def _physics_instance(self, i: int) -> tuple[mujoco.MjModel, mujoco.MjData]:
         physics = self._envs[i].physics
         return physics.model.ptr, physics.data.ptr
-
-    def _output(self, pixels, state, extra):
-        if self.goal_sampler is not None:
-            extra = {**extra, **self.goal_sampler.entries()}
-        return super()._output(pixels, state, extra)
 
     def close(self, *, raise_if_closed: bool = True) -> None:
         """Close the renderer and the suite environments."""

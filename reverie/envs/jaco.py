@@ -176,13 +176,8 @@ class JacoEnv(PixelEnv):
             action_low=np.broadcast_to(action.minimum, action.shape),
             action_high=np.broadcast_to(action.maximum, action.shape),
             renderer=renderer,
+            goal_sampler=None if goal_task is None else GoalSampler(goal_task, self._n, size, size),
         )
-        #: The goals of every instance (a :class:`GoalSampler`), or ``None`` without ``goals``.
-        self.goal_sampler = None
-        if goal_task is not None:
-            self.goal_sampler = GoalSampler(goal_task, self._n, size, size)
-            spec = self.observation_spec.clone()
-            self.observation_spec = spec.update(self.goal_sampler.specs(self.batch_size))
         # The same state as after env.set_seed(seed), whatever construction drew.
         if seed is not None:
             self._set_seed(seed)
@@ -209,17 +204,10 @@ class JacoEnv(PixelEnv):
 
     def _state_instance(self, i: int, out: np.ndarray) -> None:
         self._layouts[i].write(out)
-        if self.goal_sampler is not None:
-            self.goal_sampler.update(i, *self._physics_instance(i))
 
     def _physics_instance(self, i: int) -> tuple[mujoco.MjModel, mujoco.MjData]:
         layout = self._layouts[i]
         return layout.model, layout.data
-
-    def _output(self, pixels, state, extra):
-        if self.goal_sampler is not None:
-            extra = {**extra, **self.goal_sampler.entries()}
-        return super()._output(pixels, state, extra)
 
     def close(self, *, raise_if_closed: bool = True) -> None:
         """Close the renderer and the composer environments."""
