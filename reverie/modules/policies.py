@@ -16,7 +16,7 @@ from tensordict import TensorDictBase
 
 from reverie.envs.crafter import ACTIONS, CrafterEnv
 
-__all__ = ["CircleExpert", "WoodExpert", "count_loops", "LOOP_MOVES"]
+__all__ = ["CircleExpert", "SurvivalExpert", "WoodExpert", "count_loops", "LOOP_MOVES"]
 
 _MOVES = {"move_left": (-1, 0), "move_right": (1, 0), "move_up": (0, -1), "move_down": (0, 1)}
 _WALKABLE = ("grass", "sand", "path")
@@ -57,6 +57,38 @@ class _Expert:
         """The name of the next action."""
         raise NotImplementedError
 
+    def _approach(self, is_target) -> str | None:
+        """Face an adjacent target tile, or step along the shortest free path towards one.
+
+        ``is_target(pos)`` tells whether a tile is a target. Returns ``"do"`` when the player
+        already faces one, and None when no target is reachable.
+        """
+        player, world = self._player, self._world
+        pos = (int(player.pos[0]), int(player.pos[1]))
+        ahead = (pos[0] + int(player.facing[0]), pos[1] + int(player.facing[1]))
+        if is_target(ahead):
+            return "do"
+        for name, (dx, dy) in _MOVES.items():
+            if is_target((pos[0] + dx, pos[1] + dy)):
+                return name  # blocked by the target: the move only turns the player to face it
+        first: dict[tuple[int, int], str | None] = {pos: None}
+        queue = deque([pos])
+        while queue:
+            cur = queue.popleft()
+            for name, (dx, dy) in _MOVES.items():
+                nxt = (cur[0] + dx, cur[1] + dy)
+                if nxt in first or world[nxt][0] is None:
+                    continue
+                if is_target(nxt):
+                    return first[cur] or name
+                if self._free(nxt):
+                    first[nxt] = first[cur] or name
+                    queue.append(nxt)
+        return None
+
+    def _material(self, name: str):
+        return lambda pos: self._world[pos][0] == name
+
     def __call__(self, tensordict: TensorDictBase) -> TensorDictBase:
         """Write the expert's one-hot action into ``tensordict``."""
         tensordict.set("action", _one_hot(self.act()))
@@ -73,36 +105,8 @@ class WoodExpert(_Expert):
 
     def act(self) -> str:
         """Face a tree and ``do``, or take the next step of the shortest path to one."""
-        player, world = self._player, self._world
-        pos = tuple(int(v) for v in player.pos)
-        ahead = (pos[0] + int(player.facing[0]), pos[1] + int(player.facing[1]))
-        if world[ahead][0] == "tree":
-            return "do"
-        for name, (dx, dy) in _MOVES.items():
-            if world[(pos[0] + dx, pos[1] + dy)][0] == "tree":
-                return name  # blocked by the tree: the move only turns the player to face it
-        step = self._path_to_tree(pos)
-        if step is None:
-            return str(self.rng.choice(list(_MOVES)))
-        return step
-
-    def _path_to_tree(self, start: tuple[int, int]) -> str | None:
-        world = self._world
-        first: dict[tuple[int, int], str | None] = {start: None}
-        queue = deque([start])
-        while queue:
-            cur = queue.popleft()
-            for name, (dx, dy) in _MOVES.items():
-                nxt = (cur[0] + dx, cur[1] + dy)
-                if nxt in first:
-                    continue
-                material = world[nxt][0]
-                if material == "tree":
-                    return first[cur] or name
-                if self._free(nxt):
-                    first[nxt] = first[cur] or name
-                    queue.append(nxt)
-        return None
+        step = self._approach(self._material("tree"))
+        return step if step is not None else str(self.rng.choice(list(_MOVES)))
 
 
 class CircleExpert(_Expert):
@@ -135,6 +139,87 @@ class CircleExpert(_Expert):
         name = LOOP_MOVES[self._step % len(LOOP_MOVES)]
         self._step += 1
         return name
+
+
+class SurvivalExpert(_Expert):
+    """Survive and climb Crafter's first tech steps (the thesis's Survival task).
+
+    In order of urgency: fight an adjacent zombie, sleep when energy is low, drink when thirsty,
+    eat a cow when hungry;
+    otherwise collect wood, place a table, make a wood pickaxe and a wood sword, then collect
+    stone, and keep collecting wood.
+
+    Args:
+        env: the unbatched CrafterEnv it acts in.
+        seed: seeds the random moves it makes when nothing useful is reachable.
+        low: the level (out of 9) of food, drink or energy that triggers eating, drinking or
+            sleeping.
+    """
+
+    def __init__(self, env: CrafterEnv, *, seed: int = 0, low: int = 4):
+        super().__init__(env, seed=seed)
+        self.low = low
+
+    def _cow(self, pos) -> bool:
+        obj = self._world[pos][1]
+        return obj is not None and type(obj).__name__ == "Cow"
+
+    def _zombie(self, pos) -> bool:
+        obj = self._world[pos][1]
+        return obj is not None and type(obj).__name__ == "Zombie"
+
+    def _zombie_within(self, distance: int) -> bool:
+        player = self._player
+        return any(
+            type(obj).__name__ == "Zombie" and player.distance(obj) <= distance
+            for obj in self._world.objects
+        )
+
+    def _safe_random_move(self) -> str:
+        pos = (int(self._player.pos[0]), int(self._player.pos[1]))
+        safe = [n for n, (dx, dy) in _MOVES.items() if self._free((pos[0] + dx, pos[1] + dy))]
+        return str(self.rng.choice(safe or list(_MOVES)))
+
+    def _near(self, material: str) -> bool:
+        nearby, _ = self._world.nearby(self._player.pos, 1)
+        return material in nearby
+
+    def act(self) -> str:
+        """The most urgent useful action."""
+        player = self._player
+        inv = player.inventory
+        if player.sleeping:
+            return "noop"
+        pos = (int(player.pos[0]), int(player.pos[1]))
+        for name, (dx, dy) in _MOVES.items():
+            if self._zombie((pos[0] + dx, pos[1] + dy)):  # fight what is next to us first
+                ahead = (pos[0] + int(player.facing[0]), pos[1] + int(player.facing[1]))
+                return "do" if self._zombie(ahead) else name
+        if inv["energy"] < self.low and not self._zombie_within(6):
+            return (
+                "sleep"  # a zombie hits a sleeper for 7 of 9 health: sleep only when none is near
+            )
+        plan = []
+        if inv["drink"] < self.low:
+            plan.append(self._material("water"))
+        if inv["food"] < self.low:
+            plan.append(self._cow)
+        if not inv["wood_pickaxe"] or not inv["wood_sword"]:
+            if self._near("table") and inv["wood"] >= 1:
+                return "make_wood_pickaxe" if not inv["wood_pickaxe"] else "make_wood_sword"
+            if inv["wood"] >= 4 and not self._near("table"):
+                ahead = player.pos + player.facing
+                if self._free(tuple(int(v) for v in ahead)):
+                    return "place_table"
+                plan.append(lambda pos: self._free(pos))  # turn towards free ground
+            plan.append(self._material("tree"))
+        else:
+            plan += [self._material("stone"), self._material("tree")]
+        for target in plan:
+            step = self._approach(target)
+            if step is not None:
+                return step
+        return self._safe_random_move()
 
 
 def count_loops(positions: torch.Tensor | np.ndarray) -> int:

@@ -23,7 +23,7 @@ USAGE = """usage: reverie COMMAND [ARGS]
 commands:
   train recipe=NAME [key=value ...]   train a recipe (Hydra overrides; --config-dir DIR, -m)
   recipes [--config-dir DIR]          list the recipes
-  demos task=wood|circle episodes=N [out=DIR size=64 length=500 seed=0]
+  demos task=wood|circle|survival episodes=N [out=DIR size=64 length=500 seed=0]
                                       record scripted Crafter demonstrations (TensorDict memmap)
   eval RUN_DIR goal_image=PATH [episodes=N]
                                       reach a goal given as an image file with a trained RIG run

@@ -15,12 +15,12 @@ from tensordict import TensorDict
 
 from reverie.envs.crafter import ACTIONS, CrafterEnv
 from reverie.envs.metrics import ACHIEVEMENTS
-from reverie.modules.policies import CircleExpert, WoodExpert
+from reverie.modules.policies import CircleExpert, SurvivalExpert, WoodExpert
 
 __all__ = ["EXPERTS", "record_demos", "load_demos", "load_crafter_episode", "load_crafter_dir"]
 
 # task -> scripted expert
-EXPERTS = {"circle": CircleExpert, "wood": WoodExpert}
+EXPERTS = {"circle": CircleExpert, "survival": SurvivalExpert, "wood": WoodExpert}
 
 
 def record_demos(

@@ -6,7 +6,13 @@ import torch
 
 from reverie.envs.crafter import ACTIONS, STATE_FIELDS, CrafterEnv
 from reverie.envs.metrics import ACHIEVEMENTS
-from reverie.modules.policies import LOOP_MOVES, CircleExpert, WoodExpert, count_loops
+from reverie.modules.policies import (
+    LOOP_MOVES,
+    CircleExpert,
+    SurvivalExpert,
+    WoodExpert,
+    count_loops,
+)
 
 POS = [STATE_FIELDS.index("pos_x"), STATE_FIELDS.index("pos_y")]
 MOVES = {"move_left": (-1, 0), "move_right": (1, 0), "move_up": (0, -1), "move_down": (0, 1)}
@@ -49,6 +55,17 @@ def test_circle_expert_walks_loops():
     positions = torch.cat([ro[:1]["state"], ro["next", "state"]])[:, POS]
     assert count_loops(positions) >= 5
     assert ro["action"].shape[-1] == len(ACTIONS)
+
+
+@pytest.mark.parametrize("seed", [0, 4])
+def test_survival_expert_climbs_the_tech_tree(seed):
+    env = CrafterEnv(size=32, length=600, seed=seed)
+    ro = env.rollout(600, SurvivalExpert(env, seed=seed), break_when_any_done=True)
+    unlocked = {a for a, u in zip(ACHIEVEMENTS, ro["next", "achievements"].any(0)) if u}
+    chain = {"collect_wood", "place_table", "make_wood_pickaxe", "make_wood_sword"}
+    assert chain <= unlocked
+    assert "collect_stone" in unlocked and "collect_drink" in unlocked
+    assert len(unlocked) >= 7
 
 
 def test_experts_refuse_batched_envs():
