@@ -13,7 +13,7 @@ from torchrl.envs import EnvBase, ExplorationType, set_exploration_type
 
 from reverie.envs.metrics import ACHIEVEMENTS, achievement_table, crafter_score
 
-__all__ = ["evaluate", "evaluate_goals", "write_achievement_table"]
+__all__ = ["evaluate", "evaluate_goals", "crafter_task_metrics", "TASKS", "write_achievement_table"]
 
 
 @torch.no_grad()
@@ -113,3 +113,46 @@ def evaluate_goals(
         metrics["eval/final_latent_distance"] = sum(latent_dists) / len(latent_dists)
     frames = torch.cat(clips) if clips else None
     return {"metrics": metrics, "distances": dists, "frames": frames}
+
+
+TASKS = ("circle", "wood", "survival")
+
+
+def crafter_task_metrics(task: str, episodes: list) -> dict[str, float]:
+    """The thesis's per-task metrics over Crafter episodes (rollout tensordicts).
+
+    Every task reports the Crafter score and the per-achievement success rates
+    (``eval/success/<name>``, fractions). Besides:
+
+    - ``wood``: ``eval/collect_wood_rate`` and ``eval/wood_per_episode`` (wood collected, counted
+      from the inventory's increases);
+    - ``circle``: ``eval/loops_per_episode``, completed 3x3 loops;
+    - ``survival``: the Crafter score is the metric.
+    """
+    from reverie.envs.crafter import INVENTORY, STATE_FIELDS
+    from reverie.modules.policies import count_loops
+
+    if task not in TASKS:
+        raise ValueError(f"Unknown Crafter task {task!r}; allowed: {TASKS}.")
+    if not episodes:
+        raise ValueError("crafter_task_metrics needs at least one episode.")
+    table = achievement_table([ep["next", "achievements"] for ep in episodes])
+    metrics = {"eval/crafter_score": crafter_score(table)}
+    metrics.update({f"eval/success/{k}": v for k, v in table.items()})
+    n = len(episodes)
+    if task == "wood":
+        wood = INVENTORY.index("wood")
+        collected = []
+        for ep in episodes:
+            counts = torch.cat([ep[:1]["inventory"], ep["next", "inventory"]])[:, wood]
+            collected.append(float(counts.diff().clamp_min(0).sum()))
+        metrics["eval/collect_wood_rate"] = table["collect_wood"]
+        metrics["eval/wood_per_episode"] = sum(collected) / n
+    if task == "circle":
+        pos = [STATE_FIELDS.index("pos_x"), STATE_FIELDS.index("pos_y")]
+        loops = [
+            count_loops(torch.cat([ep[:1]["state"], ep["next", "state"]])[:, pos])
+            for ep in episodes
+        ]
+        metrics["eval/loops_per_episode"] = sum(loops) / n
+    return metrics
