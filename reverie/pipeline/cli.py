@@ -33,6 +33,7 @@ commands:
 FAMILIES = {
     "dqn": "reverie.pipeline.offpolicy:train_dqn",
     "rig": "reverie.pipeline.rig:train_rig",
+    "bc": "reverie.pipeline.bc:train_bc",
 }
 
 

@@ -21,6 +21,7 @@ __all__ = [
     "OptimConfig",
     "DQNConfig",
     "RIGConfig",
+    "BCConfig",
     "CollectorConfig",
     "BufferConfig",
     "LoggerConfig",
@@ -159,6 +160,30 @@ class RIGConfig:
     random_policy: bool = False
 
 
+class CrafterTask(str, Enum):
+    """The thesis's Crafter tasks."""
+
+    circle = "circle"
+    wood = "wood"
+    survival = "survival"
+
+
+@dataclass
+class BCConfig:
+    """Behaviour cloning of a scripted expert's (or human) Crafter demonstrations."""
+
+    name: str = "bc"
+    task: CrafterTask = CrafterTask.wood
+    demos: Optional[str] = None
+    demo_episodes: int = 16
+    demo_length: int = 500
+    steps: int = 2000
+    batch_size: int = 64
+    lr: float = 3e-4
+    depth: int = 32
+    hidden: int = 256
+
+
 # ---------------------------------------------------------------- collector, buffer, logger
 @dataclass
 class CollectorConfig:
@@ -226,6 +251,7 @@ def register_schemas() -> ConfigStore:
     cs.store(group="env", name="jaco_schema", node=JacoEnvConfig)
     cs.store(group="algo", name="dqn_schema", node=DQNConfig)
     cs.store(group="algo", name="rig_schema", node=RIGConfig)
+    cs.store(group="algo", name="bc_schema", node=BCConfig)
     cs.store(group="collector", name="collector_schema", node=CollectorConfig)
     cs.store(group="buffer", name="buffer_schema", node=BufferConfig)
     cs.store(group="logger", name="logger_schema", node=LoggerConfig)

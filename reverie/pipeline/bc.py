@@ -1,0 +1,124 @@
+"""The behaviour-cloning loop: demonstrations, torchrl's BCLoss, then the task's evaluation."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import torch
+from omegaconf import DictConfig
+from torchrl.envs import ExplorationType, set_exploration_type
+from torchrl.objectives import BCLoss
+
+from reverie.modules.encoders import make_pixel_policy
+from reverie.pipeline import builders
+from reverie.pipeline.checkpoint import load_checkpoint, save_checkpoint
+from reverie.pipeline.demos import load_crafter_dir, load_demos, record_demos
+from reverie.pipeline.evaluate import crafter_task_metrics, write_achievement_table
+from reverie.pipeline.offpolicy import StopFlag
+from reverie.pipeline.runs import crossed, open_run, run_summary
+
+__all__ = ["train_bc"]
+
+
+def _demonstrations(cfg: DictConfig, run_dir: Path):
+    algo = cfg.algo
+    task = str(getattr(algo.task, "value", algo.task))
+    if algo.demos is not None:
+        folder = Path(algo.demos)
+        if (folder / "meta.json").exists():
+            return load_demos(folder)
+        return load_crafter_dir(folder)
+    folder = run_dir / "demos"
+    if (folder / "meta.json").exists():
+        return load_demos(folder)
+    return record_demos(
+        task,
+        algo.demo_episodes,
+        folder,
+        size=cfg.env.size,
+        length=algo.demo_length,
+        seed=cfg.seed + 10_000,
+    )
+
+
+@torch.no_grad()
+def _evaluate(cfg: DictConfig, policy, task: str) -> tuple[dict[str, float], Any]:
+    env = builders.make_env(cfg.env, seed=cfg.seed + 1_000_003)
+    episodes = []
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        for _ in range(cfg.eval_episodes):
+            episodes.append(env.rollout(cfg.eval_max_steps, policy, break_when_any_done=True))
+    env.close()
+    frames = torch.cat([episodes[0]["pixels"], episodes[0]["next", "pixels"][-1:]])
+    return crafter_task_metrics(task, episodes), frames
+
+
+def train_bc(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
+    """Clone the demonstrations into a conv policy and evaluate it on the task's metrics.
+
+    The step counter plays the frame counter's part: logging, checkpoints and ``resume`` count
+    gradient steps.
+    """
+    run_dir, algo = Path(run_dir), cfg.algo
+    task = str(getattr(algo.task, "value", algo.task))
+    ckpt = load_checkpoint(cfg.resume) if cfg.resume else None
+    step = int(ckpt["frames"]) if ckpt else 0
+    torch.manual_seed(cfg.seed + step)
+    if cfg.threads:
+        torch.set_num_threads(cfg.threads)
+    demos = _demonstrations(cfg, run_dir)
+    data = demos.select("pixels", "action").to_tensordict()
+    # torchrl's OneHotCategorical scores float one-hots; the env's are bool
+    data.set("action", data["action"].float())
+    spec = builders.make_env(cfg.env, seed=cfg.seed).action_spec
+    policy = make_pixel_policy(spec, size=cfg.env.size, depth=algo.depth, hidden=algo.hidden)
+    loss = BCLoss(policy)
+    optim = torch.optim.Adam(loss.parameters(), lr=algo.lr)
+    if ckpt:
+        policy.load_state_dict(ckpt["policy"])
+        optim.load_state_dict(ckpt["optim"])
+    config, logger, recorder = open_run(cfg, run_dir, ckpt, step)
+    recorder.bar.total = algo.steps
+
+    def checkpoint() -> None:
+        state = {"frames": step, "policy": policy.state_dict(), "optim": optim.state_dict()}
+        save_checkpoint({**state, "config": config}, run_dir)
+
+    last_eval, finished = {}, False
+    try:
+        with StopFlag() as stop:
+            while step < algo.steps and not stop.requested:
+                batch = data[torch.randint(data.shape[0], (algo.batch_size,))]
+                out = loss(batch)
+                optim.zero_grad()
+                out["loss_bc"].backward()
+                optim.step()
+                step += 1
+                recorder.advance(1)
+                if crossed(step - 1, step, cfg.logger.log_every):
+                    recorder.log(step, {"loss/bc": out["loss_bc"].item()})
+                if crossed(step - 1, step, cfg.checkpoint_every):
+                    checkpoint()
+            finished = step >= algo.steps
+            if finished:
+                last_eval, frames = _evaluate(cfg, policy, task)
+                recorder.log(step, last_eval)
+                table = {k.split("/")[-1]: v for k, v in last_eval.items() if "/success/" in k}
+                write_achievement_table(
+                    table, run_dir / "achievements.csv", step, cfg.eval_episodes
+                )
+                if cfg.logger.video:
+                    recorder.video("eval/video", frames, step=step)
+            checkpoint()
+    finally:
+        plot = recorder.close(title=run_dir.name)
+    summary = {k: v for k, v in last_eval.items() if "/success/" not in k}
+    return run_summary(
+        run_dir,
+        frames=step,
+        buffer_size=data.shape[0],
+        finished=finished,
+        last_eval=summary,
+        plot=plot,
+    )

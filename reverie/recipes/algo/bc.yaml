@@ -1,0 +1,15 @@
+# Behaviour cloning: a conv policy trained on demonstrations with torchrl's BCLoss.
+defaults:
+  - bc_schema
+  - _self_
+
+name: bc  # learner family
+task: wood  # circle, wood or survival: the expert that records the demonstrations, and the metrics
+demos: null  # a demonstrations folder (reverie demos, or crafter .npz episodes); null: record them
+demo_episodes: 16  # episodes to record when demos is null
+demo_length: 500  # step cap of a recorded episode
+steps: 2000  # gradient steps
+batch_size: 64  # transitions per step
+lr: 0.0003  # Adam learning rate
+depth: 32  # encoder width
+hidden: 256  # head width
