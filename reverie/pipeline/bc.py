@@ -71,7 +71,9 @@ def train_bc(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
     data = demos.select("pixels", "action").to_tensordict()
     # torchrl's OneHotCategorical scores float one-hots; the env's are bool
     data.set("action", data["action"].float())
-    spec = builders.make_env(cfg.env, seed=cfg.seed).action_spec
+    probe = builders.make_env(cfg.env, seed=cfg.seed)
+    spec = probe.action_spec
+    probe.close()
     policy = make_pixel_policy(spec, size=cfg.env.size, depth=algo.depth, hidden=algo.hidden)
     loss = BCLoss(policy)
     optim = torch.optim.Adam(loss.parameters(), lr=algo.lr)

@@ -10,7 +10,7 @@ from tensordict.utils import NestedKey
 from torchrl.data import ReplayBuffer
 from torchrl.envs import Transform
 
-from reverie._shim import storage_column
+from reverie._shim import buffer_state, storage_column
 from reverie.modules.vae import VAE
 from reverie.transforms.rewards import latent_distance
 
@@ -112,7 +112,7 @@ class GoalRelabel(Transform):
         traj = storage_column(self._buffer, self.traj_key)[window]
         same = (traj == traj[:, :1]).long().cumprod(-1)
         # never run past the write cursor into older data of a wrapped buffer
-        cursor = int(self._buffer.writer.state_dict()["_cursor"]) % n if n else 0
+        cursor = buffer_state(self._buffer)["cursor"] % n if n else 0
         ahead = (cursor - index) % n
         ahead = torch.where(ahead == 0, torch.full_like(ahead, n), ahead)
         count = torch.minimum(same.sum(-1), ahead).clamp_min(1)
