@@ -13,33 +13,12 @@ from torchrl.objectives import BCLoss
 from reverie.modules.encoders import make_pixel_policy
 from reverie.pipeline import builders
 from reverie.pipeline.checkpoint import load_checkpoint, save_checkpoint
-from reverie.pipeline.demos import load_crafter_dir, load_demos, record_demos
+from reverie.pipeline.demos import run_demonstrations
 from reverie.pipeline.evaluate import crafter_task_metrics, write_achievement_table
 from reverie.pipeline.offpolicy import StopFlag
 from reverie.pipeline.runs import crossed, open_run, run_summary
 
 __all__ = ["train_bc"]
-
-
-def _demonstrations(cfg: DictConfig, run_dir: Path):
-    algo = cfg.algo
-    task = str(getattr(algo.task, "value", algo.task))
-    if algo.demos is not None:
-        folder = Path(algo.demos)
-        if (folder / "meta.json").exists():
-            return load_demos(folder)
-        return load_crafter_dir(folder)
-    folder = run_dir / "demos"
-    if (folder / "meta.json").exists():
-        return load_demos(folder)
-    return record_demos(
-        task,
-        algo.demo_episodes,
-        folder,
-        size=cfg.env.size,
-        length=algo.demo_length,
-        seed=cfg.seed + 10_000,
-    )
 
 
 @torch.no_grad()
@@ -67,7 +46,7 @@ def train_bc(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
     torch.manual_seed(cfg.seed + step)
     if cfg.threads:
         torch.set_num_threads(cfg.threads)
-    demos = _demonstrations(cfg, run_dir)
+    demos = run_demonstrations(cfg, run_dir)
     data = demos.select("pixels", "action").to_tensordict()
     # torchrl's OneHotCategorical scores float one-hots; the env's are bool
     data.set("action", data["action"].float())

@@ -108,17 +108,28 @@ def make_collector(
     return collector
 
 
-def make_replay_buffer(buffer_cfg: Any, run_dir: str | os.PathLike, *, batch_size: int):
+def make_replay_buffer(
+    buffer_cfg: Any, run_dir: str | os.PathLike, *, batch_size: int, sampler: Any = None
+):
     """A replay buffer whose storage is memory-mapped in ``run_dir/buffer``.
 
     Pixels stay uint8 on disk, so resident memory stays bounded by the page cache, and a resumed
     run finds its transitions where it left them.
+
+    Args:
+        buffer_cfg: ``cfg.buffer`` (``size``, ``prefetch``).
+        run_dir: the run folder.
+        batch_size: rows per sample.
+        sampler: a torchrl sampler; ``None``: uniform over rows.
     """
     storage = LazyMemmapStorage(
         int(buffer_cfg.size), scratch_dir=Path(run_dir) / "buffer", existsok=True
     )
     return ReplayBuffer(
-        storage=storage, batch_size=batch_size, prefetch=buffer_cfg.prefetch or None
+        storage=storage,
+        sampler=sampler,
+        batch_size=batch_size,
+        prefetch=buffer_cfg.prefetch or None,
     )
 
 

@@ -34,6 +34,7 @@ FAMILIES = {
     "dqn": "reverie.pipeline.offpolicy:train_dqn",
     "rig": "reverie.pipeline.rig:train_rig",
     "bc": "reverie.pipeline.bc:train_bc",
+    "dreamer": "reverie.pipeline.dreamer:train_dreamer",
 }
 
 
@@ -105,10 +106,41 @@ def validate(cfg: DictConfig) -> None:
             f"collector.workers must be 1 for rig (its transforms hold the live VAE), "
             f"got {cfg.collector.workers}."
         )
+    if cfg.algo.name == "dreamer":
+        _validate_dreamer(cfg)
     if cfg.resume is not None:
         ckpt = Path(cfg.resume) / "checkpoints" / "last.pt"
         if not ckpt.exists():
             raise ValueError(f"resume={cfg.resume!r} has no checkpoint ({ckpt} is missing).")
+
+
+def _validate_dreamer(cfg: DictConfig) -> None:
+    from reverie.modules.world_model import WORLD_MODEL_SIZES
+
+    algo = cfg.algo
+    if cfg.collector.workers != 1:
+        raise ValueError(
+            f"collector.workers must be 1 for dreamer (its policy filters frames through the "
+            f"live world model), got {cfg.collector.workers}."
+        )
+    if algo.size not in WORLD_MODEL_SIZES:
+        raise ValueError(
+            f"algo.size={algo.size!r} is unknown; allowed: {', '.join(WORLD_MODEL_SIZES)}."
+        )
+    if cfg.env.name != "crafter":
+        raise ValueError(f"env.name must be crafter for dreamer, got {cfg.env.name!r}.")
+    if cfg.env.size % 16:
+        raise ValueError(f"env.size must be a multiple of 16 for dreamer, got {cfg.env.size}.")
+    for key in ("batch_length", "horizon", "updates_per_batch", "demo_episodes"):
+        if algo[key] < 1:
+            raise ValueError(f"algo.{key} must be >= 1, got {algo[key]}.")
+    if algo.gradient_penalty < 0:
+        raise ValueError(f"algo.gradient_penalty must be >= 0, got {algo.gradient_penalty}.")
+    if cfg.buffer.size < algo.batch_length:
+        raise ValueError(
+            f"buffer.size ({cfg.buffer.size}) must hold one sequence of algo.batch_length "
+            f"({algo.batch_length})."
+        )
 
 
 def _train(cfg: DictConfig) -> dict:

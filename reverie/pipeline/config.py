@@ -22,6 +22,7 @@ __all__ = [
     "DQNConfig",
     "RIGConfig",
     "BCConfig",
+    "DreamerConfig",
     "CollectorConfig",
     "BufferConfig",
     "LoggerConfig",
@@ -184,6 +185,61 @@ class BCConfig:
     hidden: int = 256
 
 
+class DreamerReward(str, Enum):
+    """What rewards the imagined trajectories of the world-model family."""
+
+    env = "env"  # the model's reward head, trained on the env's reward: DreamerV3
+    ail = "ail"  # a discriminator on expert vs imagined model states: Dreamer + AIL
+
+
+class AILFormula(str, Enum):
+    """The reward a discriminator gives (see ``DiscriminatorReward``)."""
+
+    airl = "airl"  # ln D - ln(1 - D)
+    gail = "gail"  # -ln(1 - D)
+    logd = "logd"  # ln D
+
+
+@dataclass
+class DreamerConfig:
+    """DreamerV3 from pixels, and Dreamer with adversarial imitation in imagination."""
+
+    name: str = "dreamer"
+    reward: DreamerReward = DreamerReward.ail
+    task: CrafterTask = CrafterTask.wood
+    size: str = "cpu"
+    demos: Optional[str] = None
+    demo_episodes: int = 16
+    demo_length: int = 500
+    expert_first_step: bool = True
+    ail_reward: AILFormula = AILFormula.airl
+    disc_action: bool = False
+    disc_hidden: int = 256
+    disc_layers: int = 2
+    gradient_penalty: float = 10.0
+    spectral_norm: bool = False
+    disc_lr: float = 1e-4
+    disc_grad_clip: Optional[float] = 100.0
+    batch_size: int = 16
+    batch_length: int = 64
+    updates_per_batch: int = 1
+    init_random_frames: int = 5000
+    horizon: int = 15
+    gamma: float = 0.997
+    lmbda: float = 0.95
+    entropy: float = 3e-4
+    free_bits: float = 1.0
+    beta_pred: float = 1.0
+    beta_dyn: float = 0.5
+    beta_rep: float = 0.1
+    model_lr: float = 1e-4
+    actor_lr: float = 3e-5
+    critic_lr: float = 3e-5
+    adam_eps: float = 1e-8
+    model_grad_clip: Optional[float] = 1000.0
+    behaviour_grad_clip: Optional[float] = 100.0
+
+
 # ---------------------------------------------------------------- collector, buffer, logger
 @dataclass
 class CollectorConfig:
@@ -252,6 +308,7 @@ def register_schemas() -> ConfigStore:
     cs.store(group="algo", name="dqn_schema", node=DQNConfig)
     cs.store(group="algo", name="rig_schema", node=RIGConfig)
     cs.store(group="algo", name="bc_schema", node=BCConfig)
+    cs.store(group="algo", name="dreamer_schema", node=DreamerConfig)
     cs.store(group="collector", name="collector_schema", node=CollectorConfig)
     cs.store(group="buffer", name="buffer_schema", node=BufferConfig)
     cs.store(group="logger", name="logger_schema", node=LoggerConfig)

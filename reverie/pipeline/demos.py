@@ -17,7 +17,14 @@ from reverie.envs.crafter import ACTIONS, CrafterEnv
 from reverie.envs.metrics import ACHIEVEMENTS
 from reverie.modules.policies import CircleExpert, SurvivalExpert, WoodExpert
 
-__all__ = ["EXPERTS", "record_demos", "load_demos", "load_crafter_episode", "load_crafter_dir"]
+__all__ = [
+    "EXPERTS",
+    "run_demonstrations",
+    "record_demos",
+    "load_demos",
+    "load_crafter_episode",
+    "load_crafter_dir",
+]
 
 # task -> scripted expert
 EXPERTS = {"circle": CircleExpert, "survival": SurvivalExpert, "wood": WoodExpert}
@@ -145,3 +152,30 @@ def load_crafter_dir(directory: str | os.PathLike) -> TensorDict:
     if not files:
         raise FileNotFoundError(f"No .npz episodes in {directory}.")
     return torch.cat([load_crafter_episode(f, episode=i) for i, f in enumerate(files)])
+
+
+def run_demonstrations(cfg, run_dir: str | os.PathLike) -> TensorDict:
+    """The demonstrations of a run: ``cfg.algo.demos`` if set, else recorded into the run.
+
+    ``cfg.algo.demos`` may hold a dataset of :func:`record_demos` or crafter ``.npz`` episodes.
+    Without it the task's scripted expert records ``cfg.algo.demo_episodes`` episodes into
+    ``run_dir/demos`` once; a resumed run loads them from there.
+    """
+    algo = cfg.algo
+    task = str(getattr(algo.task, "value", algo.task))
+    if algo.demos is not None:
+        folder = Path(algo.demos)
+        if (folder / "meta.json").exists():
+            return load_demos(folder)
+        return load_crafter_dir(folder)
+    folder = Path(run_dir) / "demos"
+    if (folder / "meta.json").exists():
+        return load_demos(folder)
+    return record_demos(
+        task,
+        algo.demo_episodes,
+        folder,
+        size=cfg.env.size,
+        length=algo.demo_length,
+        seed=cfg.seed + 10_000,
+    )

@@ -1,0 +1,516 @@
+"""A DreamerV3-style world model for uint8 pixels and one-hot actions, and its actor and critic.
+
+The recurrent state-space model (RSSM) keeps a deterministic state ``h`` (a layer-normalised
+GRU) and a stochastic state ``z`` made of ``stoch`` categoricals of ``classes`` classes each,
+sampled with straight-through gradients and a 1% uniform mix (DreamerV3's ``unimix``).
+
+Data follow TorchRL's transition layout: row ``t`` of a sequence holds the action ``a_t`` and,
+under ``"next"``, the frame, reward and termination it led to. The model advances
+``h_{t+1} = f(h_t, z_t, a_t)``, then infers the posterior ``z_{t+1}`` from ``h_{t+1}`` and the
+next frame. A row flagged ``is_init`` starts from the learned initial state; a sequence that
+starts mid-episode starts from zeros. Only ``("next", "pixels")`` is read, so a replay buffer
+needs to store each frame once.
+
+:class:`WorldModel` writes what torchrl's ``DreamerV3ModelLoss`` reads, so that loss trains it
+unchanged. Everything else the imagination needs (the prior step, the heads) is a method here,
+working on plain tensors: the sequential loops are where the time goes, and TensorDict
+bookkeeping inside them costs more than the small matrix products themselves.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModule, TensorDictModuleBase
+from tensordict.utils import NestedKey
+from torch import nn
+from torch.nn import functional as F
+from torchrl.modules import OneHotCategorical, ProbabilisticActor
+from torchrl.modules.models.model_based import SymExpTwoHot
+
+__all__ = [
+    "WorldModelSize",
+    "WORLD_MODEL_SIZES",
+    "world_model_size",
+    "ConvEncoder",
+    "ConvDecoder",
+    "RSSM",
+    "WorldModel",
+    "Features",
+    "make_dreamer_actor",
+    "make_dreamer_critic",
+    "WorldModelPolicy",
+]
+
+
+@dataclass(frozen=True)
+class WorldModelSize:
+    """The widths of every part of the world model, actor and critic.
+
+    Attributes:
+        depth: channels of the first conv stage (the four stages have 1, 2, 4, 8 times it).
+        deter: size of the GRU state ``h``.
+        stoch: number of categoricals in ``z``.
+        classes: classes per categorical.
+        hidden: width of the MLPs.
+        layers: hidden layers of each MLP head.
+    """
+
+    depth: int
+    deter: int
+    stoch: int
+    classes: int
+    hidden: int
+    layers: int
+
+
+# Named sizes. "cpu" is the default: an update at batch 16x64 takes about a second on a small
+# CPU. "small" matches the sizes TORCHRL-NOTES times torchrl's blocks at; "medium" is the
+# thesis's choice, for a GPU.
+WORLD_MODEL_SIZES: dict[str, WorldModelSize] = {
+    "tiny": WorldModelSize(depth=8, deter=64, stoch=8, classes=8, hidden=64, layers=1),
+    "cpu": WorldModelSize(depth=16, deter=256, stoch=16, classes=16, hidden=256, layers=2),
+    "small": WorldModelSize(depth=32, deter=512, stoch=32, classes=32, hidden=512, layers=2),
+    "medium": WorldModelSize(depth=48, deter=1024, stoch=32, classes=32, hidden=640, layers=3),
+}
+
+
+def world_model_size(name: str) -> WorldModelSize:
+    """The :class:`WorldModelSize` registered as ``name`` in :data:`WORLD_MODEL_SIZES`."""
+    if name not in WORLD_MODEL_SIZES:
+        raise ValueError(
+            f"Unknown world model size {name!r}; allowed: {', '.join(WORLD_MODEL_SIZES)}."
+        )
+    return WORLD_MODEL_SIZES[name]
+
+
+def _mlp(in_features: int, out_features: int, hidden: int, layers: int) -> nn.Sequential:
+    parts: list[nn.Module] = []
+    for i in range(layers):
+        parts += [nn.Linear(in_features if i == 0 else hidden, hidden, bias=False)]
+        parts += [nn.LayerNorm(hidden), nn.SiLU()]
+    parts.append(nn.Linear(hidden if layers else in_features, out_features))
+    return nn.Sequential(*parts)
+
+
+def _zero_last(net: nn.Sequential) -> nn.Sequential:
+    # DreamerV3 starts reward and value heads at zero, so early predictions are 0, not noise.
+    nn.init.zeros_(net[-1].weight)
+    nn.init.zeros_(net[-1].bias)
+    return net
+
+
+class ConvEncoder(nn.Module):
+    """Four stride-2 convolutions from uint8 ``(..., H, W, 3)`` pixels to a flat embedding.
+
+    Args:
+        depth: channels of the first stage.
+        size: image height and width; a multiple of 16.
+
+    Example:
+        >>> ConvEncoder(depth=8)(torch.zeros(2, 5, 64, 64, 3, dtype=torch.uint8)).shape
+        torch.Size([2, 5, 1024])
+    """
+
+    def __init__(self, *, depth: int, size: int = 64):
+        super().__init__()
+        if size % 16:
+            raise ValueError(
+                f"ConvEncoder needs an image size that is a multiple of 16, got {size}."
+            )
+        layers: list[nn.Module] = []
+        channels = 3
+        for i in range(4):
+            layers += [nn.Conv2d(channels, depth * 2**i, 4, 2, 1, bias=False)]
+            layers += [nn.GroupNorm(1, depth * 2**i), nn.SiLU()]
+            channels = depth * 2**i
+        self.net = nn.Sequential(*layers)
+        self.out_features = channels * (size // 16) ** 2
+
+    def forward(self, pixels: torch.Tensor) -> torch.Tensor:
+        """Embed ``pixels``; any leading batch dims."""
+        batch = pixels.shape[:-3]
+        x = pixels.reshape(-1, *pixels.shape[-3:]).permute(0, 3, 1, 2).float()
+        x = self.net(x / 255.0 - 0.5)
+        return x.reshape(*batch, -1)
+
+
+class ConvDecoder(nn.Module):
+    """The mirror of :class:`ConvEncoder`: model features to an image ``(..., H, W, 3)`` in [0, 1].
+
+    Args:
+        in_features: size of the model features ``[h, z]``.
+        depth: channels of the encoder's first stage.
+        size: image height and width.
+    """
+
+    def __init__(self, in_features: int, *, depth: int, size: int = 64):
+        super().__init__()
+        self.start = (depth * 8, size // 16, size // 16)
+        self.linear = nn.Linear(in_features, depth * 8 * (size // 16) ** 2)
+        layers: list[nn.Module] = []
+        for i in (3, 2, 1):
+            layers += [nn.ConvTranspose2d(depth * 2**i, depth * 2 ** (i - 1), 4, 2, 1, bias=False)]
+            layers += [nn.GroupNorm(1, depth * 2 ** (i - 1)), nn.SiLU()]
+        layers.append(nn.ConvTranspose2d(depth, 3, 4, 2, 1))
+        self.net = nn.Sequential(*layers)
+
+    def forward(self, features: torch.Tensor) -> torch.Tensor:
+        """Decode ``features`` of shape (..., in_features)."""
+        batch = features.shape[:-1]
+        x = self.linear(features.reshape(-1, features.shape[-1])).reshape(-1, *self.start)
+        x = self.net(x) + 0.5
+        return x.permute(0, 2, 3, 1).reshape(*batch, *x.shape[-2:], 3)
+
+
+class RSSM(nn.Module):
+    """The recurrent state-space model: a layer-normalised GRU and categorical latents.
+
+    Args:
+        embed: size of the encoder's embedding.
+        num_actions: size of the one-hot action.
+        deter: size of ``h``.
+        stoch: number of categoricals in ``z``.
+        classes: classes per categorical.
+        hidden: width of the input, prior and posterior layers.
+        unimix: the uniform mixture of the latent categoricals.
+    """
+
+    def __init__(
+        self,
+        *,
+        embed: int,
+        num_actions: int,
+        deter: int,
+        stoch: int,
+        classes: int,
+        hidden: int,
+        unimix: float = 0.01,
+    ):
+        super().__init__()
+        self.deter, self.stoch, self.classes, self.unimix = deter, stoch, classes, unimix
+        self.img_in = nn.Sequential(
+            nn.Linear(stoch * classes + num_actions, hidden, bias=False),
+            nn.LayerNorm(hidden),
+            nn.SiLU(),
+        )
+        self.gru = nn.Linear(hidden + deter, 3 * deter, bias=False)
+        self.gru_norm = nn.LayerNorm(3 * deter)
+        self.prior_net = nn.Sequential(
+            nn.Linear(deter, hidden, bias=False),
+            nn.LayerNorm(hidden),
+            nn.SiLU(),
+            nn.Linear(hidden, stoch * classes),
+        )
+        # the posterior's first layer is split so the embedding half runs once per sequence
+        self.post_deter = nn.Linear(deter, hidden, bias=False)
+        self.post_embed = nn.Linear(embed, hidden, bias=False)
+        self.post_out = nn.Sequential(
+            nn.LayerNorm(hidden), nn.SiLU(), nn.Linear(hidden, stoch * classes)
+        )
+        self.initial_deter = nn.Parameter(torch.zeros(deter))
+
+    @property
+    def feature_size(self) -> int:
+        """Size of the model state ``[h, z]``."""
+        return self.deter + self.stoch * self.classes
+
+    def initial(self, batch: tuple[int, ...] | torch.Size) -> tuple[torch.Tensor, torch.Tensor]:
+        """The learned initial state ``(h, z)`` of an episode, for a batch."""
+        h = torch.tanh(self.initial_deter).expand(*batch, self.deter)
+        logits = self.prior_net(h)
+        return h, self.sample(logits, deterministic=True)
+
+    def cell(self, h: torch.Tensor, z: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        """One step of the deterministic path, ``h' = f(h, z, a)``."""
+        x = self.img_in(torch.cat([z, action], -1))
+        reset, cand, update = self.gru_norm(self.gru(torch.cat([x, h], -1))).chunk(3, -1)
+        reset = torch.sigmoid(reset)
+        cand = torch.tanh(reset * cand)
+        update = torch.sigmoid(update - 1.0)
+        return update * cand + (1.0 - update) * h
+
+    def sample(self, logits: torch.Tensor, *, deterministic: bool = False) -> torch.Tensor:
+        """Flat one-hot ``z`` from logits ``(..., stoch * classes)``, straight-through."""
+        shape = logits.shape
+        probs = F.softmax(logits.reshape(*shape[:-1], self.stoch, self.classes), -1)
+        probs = (1.0 - self.unimix) * probs + self.unimix / self.classes
+        if deterministic:
+            index = probs.argmax(-1)
+        else:
+            index = torch.multinomial(probs.reshape(-1, self.classes), 1).reshape(probs.shape[:-1])
+        onehot = F.one_hot(index, self.classes).to(probs.dtype)
+        return (onehot + probs - probs.detach()).reshape(shape)
+
+    def prior(self, h: torch.Tensor) -> torch.Tensor:
+        """Prior logits ``(..., stoch * classes)`` of ``z`` given ``h``."""
+        return self.prior_net(h)
+
+    def observe(
+        self, embed: torch.Tensor, action: torch.Tensor, is_init: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Filter a batch of sequences.
+
+        Args:
+            embed: ``(B, T, E)`` embeddings of the next frames.
+            action: ``(B, T, A)`` actions.
+            is_init: ``(B, T)`` bool, the rows that start an episode.
+
+        Returns:
+            ``h``, ``z`` (the posterior states after each action), the prior and the
+            posterior logits, all ``(B, T, ...)``.
+        """
+        batch, steps = action.shape[:2]
+        h = action.new_zeros(batch, self.deter)
+        z = action.new_zeros(batch, self.stoch * self.classes)
+        h0, z0 = self.initial((batch,))
+        post_in = self.post_embed(embed)
+        hs, zs, posts = [], [], []
+        for t in range(steps):
+            first = is_init[:, t].unsqueeze(-1)
+            h, z = torch.where(first, h0, h), torch.where(first, z0, z)
+            h = self.cell(h, z, action[:, t])
+            post = self.post_out(self.post_deter(h) + post_in[:, t])
+            z = self.sample(post)
+            hs.append(h)
+            zs.append(z)
+            posts.append(post)
+        h, z, post = torch.stack(hs, 1), torch.stack(zs, 1), torch.stack(posts, 1)
+        return h, z, self.prior(h), post
+
+    def imagine_step(self, h: torch.Tensor, z: torch.Tensor, action: torch.Tensor):
+        """Advance the model one imagined step with the prior: returns ``(h', z')``."""
+        h = self.cell(h, z, action)
+        return h, self.sample(self.prior(h))
+
+
+class WorldModel(TensorDictModuleBase):
+    """Encoder, RSSM, decoder, reward and continue heads, as one TensorDict module.
+
+    Reads ``action``, ``is_init`` and ``("next", "pixels")`` of a ``(B, T)`` batch of sequences
+    and writes, under ``"next"``: ``deter`` and ``stoch`` (the posterior model states),
+    ``prior_logits`` and ``posterior_logits`` (``(B, T, stoch, classes)``), ``reco_pixels``,
+    ``reward_logits`` (255 two-hot bins), ``reward`` and ``continue_pred`` (a logit). These are
+    the keys torchrl's ``DreamerV3ModelLoss`` reads, with ``reco_symlog=False``.
+
+    Args:
+        num_actions: size of the one-hot action.
+        size: a :class:`WorldModelSize` (or the name of one).
+        image_size: image height and width.
+        reward_bins: bins of the two-hot reward head.
+        unimix: uniform mixture of the latent categoricals.
+
+    Example:
+        >>> wm = WorldModel(num_actions=17, size="tiny")
+        >>> td = TensorDict({"action": torch.zeros(2, 4, 17), "is_init": torch.zeros(2, 4, 1,
+        ...     dtype=torch.bool), "next": {"pixels": torch.zeros(2, 4, 64, 64, 3,
+        ...     dtype=torch.uint8)}}, [2, 4])
+        >>> wm(td)["next", "deter"].shape
+        torch.Size([2, 4, 64])
+    """
+
+    def __init__(
+        self,
+        *,
+        num_actions: int,
+        size: WorldModelSize | str = "cpu",
+        image_size: int = 64,
+        reward_bins: int = 255,
+        unimix: float = 0.01,
+    ):
+        super().__init__()
+        size = world_model_size(size) if isinstance(size, str) else size
+        self.size, self.num_actions = size, num_actions
+        self.encoder = ConvEncoder(depth=size.depth, size=image_size)
+        self.rssm = RSSM(
+            embed=self.encoder.out_features,
+            num_actions=num_actions,
+            deter=size.deter,
+            stoch=size.stoch,
+            classes=size.classes,
+            hidden=size.hidden,
+            unimix=unimix,
+        )
+        feat = self.rssm.feature_size
+        self.decoder = ConvDecoder(feat, depth=size.depth, size=image_size)
+        self.reward_head = _zero_last(_mlp(feat, reward_bins, size.hidden, size.layers))
+        self.continue_head = _mlp(feat, 1, size.hidden, size.layers)
+        self.two_hot = SymExpTwoHot(reward_bins)
+        self.in_keys = ["action", "is_init", ("next", "pixels")]
+        self.out_keys = [
+            ("next", k)
+            for k in (
+                "deter",
+                "stoch",
+                "prior_logits",
+                "posterior_logits",
+                "reco_pixels",
+                "reward_logits",
+                "reward",
+                "continue_pred",
+            )
+        ]
+
+    def config(self) -> dict:
+        """The sizes, for checkpoints and logs."""
+        return {"num_actions": self.num_actions, **asdict(self.size)}
+
+    def features(self, h: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
+        """The model state ``[h, z]``."""
+        return torch.cat([h, z], -1)
+
+    def reward(self, h: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
+        """The decoded predicted reward ``(..., 1)`` of model states."""
+        return self.two_hot(self.reward_head(self.features(h, z)))
+
+    def continues(self, h: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
+        """The predicted probability ``(..., 1)`` that the episode goes on."""
+        return torch.sigmoid(self.continue_head(self.features(h, z)))
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        """Filter the sequences and predict frames, rewards and continuation."""
+        pixels = tensordict.get(("next", "pixels"))
+        action = tensordict.get("action").float()
+        is_init = tensordict.get("is_init").reshape(tensordict.shape).bool()
+        h, z, prior, post = self.rssm.observe(self.encoder(pixels), action, is_init)
+        feat = self.features(h, z)
+        grid = (*tensordict.shape, self.size.stoch, self.size.classes)
+        reward_logits = self.reward_head(feat)
+        nxt = tensordict.get("next")
+        nxt.set("deter", h)
+        nxt.set("stoch", z)
+        nxt.set("prior_logits", prior.reshape(grid))
+        nxt.set("posterior_logits", post.reshape(grid))
+        nxt.set("reco_pixels", self.decoder(feat))
+        nxt.set("reward_logits", reward_logits)
+        nxt.set("reward", self.two_hot(reward_logits))
+        nxt.set("continue_pred", self.continue_head(feat))
+        return tensordict
+
+
+class Features(nn.Module):
+    """Concatenate the model state ``[h, z]`` and run an MLP on it (actor and critic trunk)."""
+
+    def __init__(self, in_features: int, out_features: int, hidden: int, layers: int):
+        super().__init__()
+        self.net = _mlp(in_features, out_features, hidden, layers)
+
+    def forward(self, deter: torch.Tensor, stoch: torch.Tensor) -> torch.Tensor:
+        """Apply the MLP to ``[deter, stoch]``."""
+        return self.net(torch.cat([deter, stoch], -1))
+
+
+class _UnimixLogits(nn.Module):
+    def __init__(self, net: nn.Module, unimix: float):
+        super().__init__()
+        self.net, self.unimix = net, unimix
+
+    def forward(self, deter: torch.Tensor, stoch: torch.Tensor) -> torch.Tensor:
+        probs = F.softmax(self.net(deter, stoch), -1)
+        return torch.log((1.0 - self.unimix) * probs + self.unimix / probs.shape[-1])
+
+
+def make_dreamer_actor(
+    action_spec,
+    size: WorldModelSize | str = "cpu",
+    *,
+    unimix: float = 0.01,
+    deter_key: NestedKey = "deter",
+    stoch_key: NestedKey = "stoch",
+) -> ProbabilisticActor:
+    """The policy over one-hot actions given model states, as a torchrl ``ProbabilisticActor``.
+
+    Its logits carry DreamerV3's 1% uniform mixture; deterministic exploration takes the mode.
+
+    Args:
+        action_spec: the env's one-hot action spec.
+        size: the model size.
+        unimix: uniform mixture of the action distribution.
+        deter_key: where ``h`` is read.
+        stoch_key: where ``z`` is read.
+    """
+    size = world_model_size(size) if isinstance(size, str) else size
+    feat = size.deter + size.stoch * size.classes
+    net = _UnimixLogits(Features(feat, action_spec.shape[-1], size.hidden, size.layers), unimix)
+    logits = TensorDictModule(net, in_keys=[deter_key, stoch_key], out_keys=["logits"])
+    return ProbabilisticActor(
+        logits,
+        in_keys=["logits"],
+        out_keys=["action"],
+        spec=action_spec,
+        distribution_class=OneHotCategorical,
+        return_log_prob=False,
+    )
+
+
+def make_dreamer_critic(
+    size: WorldModelSize | str = "cpu",
+    *,
+    bins: int = 255,
+    deter_key: NestedKey = "deter",
+    stoch_key: NestedKey = "stoch",
+    out_key: NestedKey = "value_logits",
+) -> TensorDictModule:
+    """The critic: two-hot logits over ``bins`` symexp-spaced returns, starting at zero.
+
+    Args:
+        size: the model size.
+        bins: two-hot bins.
+        deter_key: where ``h`` is read.
+        stoch_key: where ``z`` is read.
+        out_key: where the logits go.
+    """
+    size = world_model_size(size) if isinstance(size, str) else size
+    feat = size.deter + size.stoch * size.classes
+    net = Features(feat, bins, size.hidden, size.layers)
+    _zero_last(net.net)
+    return TensorDictModule(net, in_keys=[deter_key, stoch_key], out_keys=[out_key])
+
+
+class WorldModelPolicy(TensorDictModuleBase):
+    """Act in a real env: filter each frame through the RSSM, then sample the actor.
+
+    The model state lives in the module, one row per env of the batch, and restarts from the
+    learned initial state wherever ``is_init`` is set (add torchrl's ``InitTracker`` to the
+    env). It writes ``deter`` and ``stoch`` beside ``action``, for whoever wants to look.
+
+    Args:
+        world_model: the live :class:`WorldModel`; training updates are seen at once.
+        actor: the actor from :func:`make_dreamer_actor`.
+    """
+
+    def __init__(self, world_model: WorldModel, actor: ProbabilisticActor):
+        super().__init__()
+        self.world_model, self.actor = world_model, actor
+        self.in_keys = ["pixels", "is_init"]
+        self.out_keys = ["action", "deter", "stoch"]
+        self._state: tuple[torch.Tensor, torch.Tensor, torch.Tensor] | None = None
+
+    def reset_state(self) -> None:
+        """Forget the model state; the next call starts every env afresh."""
+        self._state = None
+
+    @torch.no_grad()
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        """Write ``action`` (and the model state) for the frames in ``tensordict``."""
+        wm = self.world_model
+        batch = tensordict.shape
+        is_init = tensordict.get("is_init").reshape(*batch, 1).bool()
+        h0, z0 = wm.rssm.initial(batch)
+        if self._state is None or self._state[0].shape[:-1] != batch:
+            self._state = (h0, z0, torch.zeros(*batch, wm.num_actions))
+        h, z, action = self._state
+        # the frame in hand is the outcome of the previous action; an episode's first frame
+        # is not encoded, exactly as the training filter starts from the initial state
+        rssm = wm.rssm
+        h = rssm.cell(h, z, action)
+        embed = rssm.post_embed(wm.encoder(tensordict.get("pixels")))
+        z = rssm.sample(rssm.post_out(rssm.post_deter(h) + embed))
+        h, z = torch.where(is_init, h0, h), torch.where(is_init, z0, z)
+        tensordict.set("deter", h)
+        tensordict.set("stoch", z)
+        tensordict = self.actor(tensordict)
+        self._state = (h, z, tensordict.get("action").float())
+        return tensordict

@@ -1,0 +1,341 @@
+"""The world-model family: DreamerV3 on the env's reward, or Dreamer with adversarial imitation.
+
+One update, in order (the thesis's Algorithm 2 when ``algo.reward == "ail"``):
+
+1. sample ``batch_size`` chunks of ``batch_length`` steps of the agent's own replay;
+2. world model: torchrl's ``DreamerV3ModelLoss``, backward, step;
+3. imagine ``horizon`` steps from every posterior state with the actor;
+4. reward the imagined states: the model's reward head (plain Dreamer), or
+   ``DiscriminatorReward`` (AIL) after a discriminator step on expert posterior states against
+   imagined states;
+5. actor and critic: :class:`~reverie.losses.dreamer.DreamerBehaviourLoss`, backward, step,
+   slow-critic EMA.
+
+With adversarial imitation the env's reward never reaches the learner: it is zeroed before
+the transitions are stored, and the reward head is not trained.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import torch
+from omegaconf import DictConfig
+from tensordict import TensorDict
+from torchrl.data import LazyTensorStorage, ReplayBuffer
+from torchrl.envs import ExplorationType, InitTracker, set_exploration_type
+
+from reverie._shim import buffer_state, reopen_buffer
+from reverie.losses.ail import DiscriminatorLoss
+from reverie.losses.dreamer import DreamerBehaviourLoss, WorldModelReward, make_world_model_loss
+from reverie.modules.discriminator import make_discriminator
+from reverie.modules.world_model import (
+    WorldModel,
+    WorldModelPolicy,
+    make_dreamer_actor,
+    make_dreamer_critic,
+)
+from reverie.pipeline import builders
+from reverie.pipeline.checkpoint import load_checkpoint, save_checkpoint
+from reverie.pipeline.demos import run_demonstrations
+from reverie.pipeline.evaluate import crafter_task_metrics, write_achievement_table
+from reverie.pipeline.offpolicy import StopFlag
+from reverie.pipeline.recorder import EpisodeStats
+from reverie.pipeline.runs import Schedule, open_run, run_summary
+from reverie.pipeline.sequences import SequenceSampler
+from reverie.transforms.rewards import DiscriminatorReward
+
+__all__ = ["train_dreamer", "build_dreamer", "expert_sequences"]
+
+# what the replay buffer keeps of a transition: each frame once, as the next frame
+STORED = ["action", "is_init", ("next", "pixels"), ("next", "reward"), ("next", "terminated")]
+STORED += [("next", "done")]
+
+
+def _name(value) -> str:
+    return str(getattr(value, "value", value))
+
+
+def _env(cfg: DictConfig, seed: int):
+    return builders.make_env(cfg.env, seed=seed, transforms=[InitTracker()])
+
+
+def build_dreamer(algo: DictConfig, action_spec) -> dict[str, Any]:
+    """Build the world model, actor, critic, their losses and optimisers from ``cfg.algo``.
+
+    Returns:
+        A dict of ``world_model``, ``actor``, ``behaviour`` (the behaviour loss, holding the
+        critic and slow critic), ``model_loss``, ``policy`` (acting in the env) and
+        ``optims`` (``model`` and ``behaviour``); with AIL also ``discriminator``,
+        ``disc_loss`` and ``optims["discriminator"]``.
+    """
+    ail = _name(algo.reward) == "ail"
+    wm = WorldModel(num_actions=action_spec.shape[-1], size=algo.size)
+    actor = make_dreamer_actor(action_spec, wm.size)
+    critic = make_dreamer_critic(wm.size)
+    behaviour = DreamerBehaviourLoss(
+        wm,
+        actor,
+        critic,
+        horizon=algo.horizon,
+        gamma=algo.gamma,
+        lmbda=algo.lmbda,
+        entropy=algo.entropy,
+    )
+    model_loss = make_world_model_loss(
+        wm,
+        free_bits=algo.free_bits,
+        beta_pred=algo.beta_pred,
+        beta_dyn=algo.beta_dyn,
+        beta_rep=algo.beta_rep,
+        reward=not ail,
+    )
+    eps = algo.adam_eps
+    parts = {
+        "world_model": wm,
+        "actor": actor,
+        "behaviour": behaviour,
+        "model_loss": model_loss,
+        "policy": WorldModelPolicy(wm, actor),
+        "optims": {
+            "model": torch.optim.Adam(wm.parameters(), lr=algo.model_lr, eps=eps),
+            "behaviour": torch.optim.Adam(
+                [
+                    {"params": actor.parameters(), "lr": algo.actor_lr},
+                    {"params": critic.parameters(), "lr": algo.critic_lr},
+                ],
+                eps=eps,
+            ),
+        },
+    }
+    if ail:
+        keys = ["deter", "stoch"] + (["action"] if algo.disc_action else [])
+        features = wm.rssm.feature_size + (action_spec.shape[-1] if algo.disc_action else 0)
+        disc = make_discriminator(
+            keys,
+            features,
+            hidden=algo.disc_hidden,
+            depth=algo.disc_layers,
+            spectral_norm=algo.spectral_norm,
+        )
+        parts["discriminator"] = disc
+        parts["disc_loss"] = DiscriminatorLoss(disc, gradient_penalty=algo.gradient_penalty)
+        parts["optims"]["discriminator"] = torch.optim.Adam(
+            disc.parameters(), lr=algo.disc_lr, eps=eps
+        )
+    return parts
+
+
+def expert_sequences(demos: TensorDict, *, first_step: bool) -> TensorDict:
+    """The world model's view of demonstrations: action, ``is_init`` and the next frame.
+
+    Args:
+        demos: transitions with ``is_first`` (see :mod:`reverie.pipeline.demos`).
+        first_step: mark each expert episode's first step as a start (``is_init``), as the
+            agent's own episodes are; ``False`` makes no distinction (the thesis's "NTI"),
+            so the model state runs on across expert episodes.
+    """
+    is_first = demos.get("is_first").reshape(*demos.shape, 1).bool()
+    return TensorDict(
+        {
+            "action": demos.get("action").float(),
+            "is_init": is_first if first_step else torch.zeros_like(is_first),
+            "next": {"pixels": demos.get(("next", "pixels"))},
+        },
+        batch_size=demos.shape,
+    )
+
+
+def _expert_states(wm: WorldModel, chunk: TensorDict, with_action: bool) -> TensorDict:
+    """Expert model states: the posterior of the expert chunk, flattened."""
+    chunk = chunk.clone(False)
+    chunk.set(("next", "reward"), torch.zeros(*chunk.shape, 1))
+    with torch.no_grad():
+        nxt = wm(chunk).get("next")
+    if with_action:
+        # the state after action t is followed by action t + 1
+        out = nxt[:, :-1].select("deter", "stoch")
+        out.set("action", chunk.get("action")[:, 1:])
+    else:
+        out = nxt.select("deter", "stoch")
+    return out.reshape(-1)
+
+
+def _policy_states(imagined: TensorDict, count: int, with_action: bool) -> TensorDict:
+    """``count`` imagined states (never the real start states), drawn at random."""
+    keys = ["deter", "stoch"] + (["action"] if with_action else [])
+    flat = imagined[:, 1:].select(*keys).reshape(-1)
+    return flat[torch.randint(flat.shape[0], (count,))]
+
+
+def _step(optim: torch.optim.Optimizer, loss: torch.Tensor, clip: float | None) -> None:
+    optim.zero_grad(set_to_none=False)
+    loss.backward()
+    if clip:
+        params = [p for group in optim.param_groups for p in group["params"]]
+        torch.nn.utils.clip_grad_norm_(params, clip)
+    optim.step()
+
+
+def train_dreamer(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
+    """Train DreamerV3 (``algo.reward=env``) or Dreamer + AIL (``algo.reward=ail``) on Crafter.
+
+    With ``cfg.resume`` set, continue from that run's last checkpoint: networks, optimisers,
+    return statistics, replay buffer and frame counter.
+
+    Returns:
+        A summary: final frames, buffer size, last evaluation metrics and the file paths.
+    """
+    run_dir, algo = Path(run_dir), cfg.algo
+    ail, task = _name(algo.reward) == "ail", _name(algo.task)
+    ckpt = load_checkpoint(cfg.resume) if cfg.resume else None
+    frames = int(ckpt["frames"]) if ckpt else 0
+    torch.manual_seed(cfg.seed + frames)
+    if cfg.threads:
+        torch.set_num_threads(cfg.threads)
+
+    eval_env = _env(cfg, cfg.seed + 1_000_003)
+    parts = build_dreamer(algo, eval_env.action_spec)
+    wm, behaviour, model_loss = parts["world_model"], parts["behaviour"], parts["model_loss"]
+    policy, optims = parts["policy"], parts["optims"]
+    seq = algo.batch_length
+    rb = builders.make_replay_buffer(
+        cfg.buffer, run_dir, batch_size=algo.batch_size * seq, sampler=SequenceSampler(seq)
+    )
+    if ail:
+        demos = expert_sequences(
+            run_demonstrations(cfg, run_dir), first_step=algo.expert_first_step
+        )
+        expert = ReplayBuffer(
+            storage=LazyTensorStorage(demos.shape[0]),
+            sampler=SequenceSampler(seq),
+            batch_size=algo.batch_size * seq,
+        )
+        expert.extend(demos)
+        reward_fn = DiscriminatorReward(parts["discriminator"], formula=_name(algo.ail_reward))
+    else:
+        reward_fn = WorldModelReward(wm)
+    if ckpt:
+        for name, module in [("world_model", wm), ("behaviour", behaviour)]:
+            module.load_state_dict(ckpt[name])
+        if ail:
+            parts["discriminator"].load_state_dict(ckpt["discriminator"])
+        for name, optim in optims.items():
+            optim.load_state_dict(ckpt["optims"][name])
+        reopen_buffer(rb, run_dir / "buffer", ckpt["buffer"])
+        rb.sampler.load_state_dict(ckpt["sampler"])
+
+    config, logger, recorder = open_run(cfg, run_dir, ckpt, frames)
+    collector = builders.make_collector(
+        cfg.collector,
+        [lambda: _env(cfg, cfg.seed + frames)],
+        policy,
+        total_frames=max(cfg.total_frames - frames, 0),
+        init_random_frames=max(algo.init_random_frames - frames, 0),
+        seed=cfg.seed + frames,
+    )
+    stats, train_logs = EpisodeStats(), {}
+
+    def checkpoint() -> None:
+        state = {
+            "frames": frames,
+            "world_model": wm.state_dict(),
+            "behaviour": behaviour.state_dict(),
+            "optims": {name: optim.state_dict() for name, optim in optims.items()},
+            "buffer": buffer_state(rb),
+            "sampler": rb.sampler.state_dict(),
+            "wandb_id": getattr(getattr(logger, "experiment", None), "id", None),
+            "config": config,
+        }
+        if ail:
+            state["discriminator"] = parts["discriminator"].state_dict()
+        save_checkpoint(state, run_dir)
+
+    @torch.no_grad()
+    def run_eval() -> dict[str, float]:
+        episodes = []
+        with set_exploration_type(ExplorationType.DETERMINISTIC):
+            for _ in range(cfg.eval_episodes):
+                policy.reset_state()
+                episodes.append(
+                    eval_env.rollout(cfg.eval_max_steps, policy, break_when_any_done=True)
+                )
+        policy.reset_state()
+        metrics = crafter_task_metrics(task, episodes)
+        metrics["eval/return"] = float(
+            sum(ep["next", "reward"].sum() for ep in episodes) / len(episodes)
+        )
+        table = {k.split("/")[-1]: v for k, v in metrics.items() if "/success/" in k}
+        write_achievement_table(table, run_dir / "achievements.csv", frames, cfg.eval_episodes)
+        if cfg.logger.video:
+            ep = episodes[0]
+            video = torch.cat([ep["pixels"], ep["next", "pixels"][-1:]])
+            recorder.video("eval/video", video, step=frames)
+        return {k: v for k, v in metrics.items() if "/success/" not in k}
+
+    def update() -> dict[str, float]:
+        batch = rb.sample().reshape(algo.batch_size, seq)
+        losses, out = model_loss(batch)
+        model_total = sum(v for k, v in losses.items() if k.startswith("loss_")).squeeze()
+        _step(optims["model"], model_total, algo.model_grad_clip)
+        start = out.get("next").select("deter", "stoch").reshape(-1)
+        imagined = behaviour.imagine(start)
+        logs = {f"loss/{k[5:]}": v.item() for k, v in losses.items() if k.startswith("loss_")}
+        if ail:
+            with_action = bool(algo.disc_action)
+            expert_states = _expert_states(
+                wm, expert.sample().reshape(algo.batch_size, seq), with_action
+            )
+            sample = TensorDict(
+                expert=expert_states,
+                policy=_policy_states(imagined, expert_states.shape[0], with_action),
+                batch_size=[],
+            )
+            d = parts["disc_loss"](sample)
+            _step(optims["discriminator"], d["loss_discriminator"], algo.disc_grad_clip)
+            logs["loss/discriminator"] = d["loss_discriminator"].item()
+            logs["train/expert_probability"] = d["expert_probability"].item()
+            logs["train/policy_probability"] = d["policy_probability"].item()
+        imagined = reward_fn(imagined)
+        b = behaviour(imagined)
+        _step(optims["behaviour"], b["loss_actor"] + b["loss_value"], algo.behaviour_grad_clip)
+        behaviour.update_slow_critic()
+        logs.update({"loss/actor": b["loss_actor"].item(), "loss/value": b["loss_value"].item()})
+        for key in ("entropy", "imagined_return", "imagined_reward", "return_scale"):
+            logs[f"train/{key}"] = b[key].item()
+        return logs
+
+    schedule = Schedule(cfg, recorder, run_eval, checkpoint, frames)
+    finished = False
+    try:
+        with StopFlag() as stop:
+            for data in collector:
+                stats.update(data)
+                data = data.reshape(-1).select(*STORED)
+                data.set("action", data.get("action").bool())
+                if ail:
+                    # the env's reward never reaches an imitation learner
+                    data.set(("next", "reward"), torch.zeros_like(data.get(("next", "reward"))))
+                rb.extend(data)
+                before, frames = frames, frames + data.numel()
+                recorder.advance(data.numel())
+                if frames >= algo.init_random_frames and len(rb) >= seq:
+                    for _ in range(algo.updates_per_batch):
+                        train_logs.update(update())
+                schedule.after_batch(before, frames, lambda: {**train_logs, **stats.pop()})
+                if stop.requested:
+                    break
+            finished = schedule.finish(frames)
+    finally:
+        collector.shutdown()
+        eval_env.close()
+        plot = recorder.close(title=run_dir.name)
+    return run_summary(
+        run_dir,
+        frames=frames,
+        buffer_size=len(rb),
+        finished=finished,
+        last_eval=schedule.last_eval,
+        plot=plot,
+    )

@@ -1,0 +1,39 @@
+# DreamerV3-style world model with actor-critic in imagination; rewards from the env or from AIL.
+defaults:
+  - dreamer_schema
+  - _self_
+
+name: dreamer  # learner family
+reward: ail  # ail: a discriminator rewards imagined states (env reward never used); env: DreamerV3
+task: wood  # circle, wood or survival: the expert that records the demonstrations, and the metrics
+size: cpu  # world model size: tiny, cpu, small or medium (reverie.modules.world_model)
+demos: null  # a demonstrations folder (reverie demos, or crafter .npz episodes); null: record them
+demo_episodes: 16  # expert episodes to record when demos is null
+demo_length: 500  # step cap of a recorded episode
+expert_first_step: true  # mark expert episodes' first steps as starts in the RSSM, as Dreamer's own
+ail_reward: airl  # airl: ln D - ln(1-D); gail: -ln(1-D); logd: ln D
+disc_action: false  # the discriminator also sees the action
+disc_hidden: 256  # discriminator width
+disc_layers: 2  # discriminator hidden layers
+gradient_penalty: 10.0  # lambda of the discriminator's gradient penalty
+spectral_norm: false  # spectral normalisation of the discriminator's layers
+disc_lr: 0.0001  # discriminator Adam learning rate
+disc_grad_clip: 100.0  # discriminator gradient-norm clip; null: none
+batch_size: 16  # sequences per update
+batch_length: 64  # steps per sequence
+updates_per_batch: 1  # updates after each collector batch (with collector.frames_per_batch: the replay ratio)
+init_random_frames: 5000  # uniformly random frames before the first update
+horizon: 15  # imagination horizon
+gamma: 0.997  # discount
+lmbda: 0.95  # lambda of the returns
+entropy: 0.0003  # actor entropy bonus
+free_bits: 1.0  # nats of KL left unpenalised
+beta_pred: 1.0  # weight of the pixel, reward and continue losses
+beta_dyn: 0.5  # weight of the dynamics KL
+beta_rep: 0.1  # weight of the representation KL
+model_lr: 0.0001  # world model Adam learning rate
+actor_lr: 0.00003  # actor Adam learning rate
+critic_lr: 0.00003  # critic Adam learning rate
+adam_eps: 1.0e-08  # Adam epsilon
+model_grad_clip: 1000.0  # world model gradient-norm clip; null: none
+behaviour_grad_clip: 100.0  # actor and critic gradient-norm clip; null: none
