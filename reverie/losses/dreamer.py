@@ -250,7 +250,13 @@ class DreamerBehaviourLoss(LossModule):
         """The actor and value losses of an imagined rollout carrying ``reward``."""
         keys = self.tensor_keys
         two_hot = self.world_model.two_hot
-        reward = tensordict.get(keys.reward)[:, 1:].detach()
+        reward = tensordict.get(keys.reward, None)
+        if reward is None:
+            raise KeyError(
+                f"The imagined rollout has no {keys.reward!r}; reward it first "
+                f"(WorldModelReward, DiscriminatorReward or your own)."
+            )
+        reward = reward[:, 1:].detach()
         discount = self.gamma * tensordict.get("continue")[:, 1:].detach()
         weight = torch.cumprod(
             torch.cat([torch.ones_like(discount[:, :1]), discount[:, :-1]], 1), 1

@@ -61,8 +61,13 @@ def _env(cfg: DictConfig, seed: int):
     return builders.make_env(cfg.env, seed=seed, transforms=[InitTracker()])
 
 
-def build_dreamer(algo: DictConfig, action_spec) -> dict[str, Any]:
+def build_dreamer(algo: DictConfig, action_spec, image_size: int = 64) -> dict[str, Any]:
     """Build the world model, actor, critic, their losses and optimisers from ``cfg.algo``.
+
+    Args:
+        algo: ``cfg.algo`` of a dreamer recipe.
+        action_spec: the env's one-hot action spec.
+        image_size: the env's image size.
 
     Returns:
         A dict of ``world_model``, ``actor``, ``behaviour`` (the behaviour loss, holding the
@@ -71,7 +76,7 @@ def build_dreamer(algo: DictConfig, action_spec) -> dict[str, Any]:
         ``disc_loss`` and ``optims["discriminator"]``.
     """
     ail = _name(algo.reward) == "ail"
-    wm = WorldModel(num_actions=action_spec.shape[-1], size=algo.size)
+    wm = WorldModel(num_actions=action_spec.shape[-1], size=algo.size, image_size=image_size)
     actor = make_dreamer_actor(action_spec, wm.size)
     critic = make_dreamer_critic(wm.size)
     behaviour = DreamerBehaviourLoss(
@@ -196,7 +201,7 @@ def train_dreamer(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
         torch.set_num_threads(cfg.threads)
 
     eval_env = _env(cfg, cfg.seed + 1_000_003)
-    parts = build_dreamer(algo, eval_env.action_spec)
+    parts = build_dreamer(algo, eval_env.action_spec, image_size=cfg.env.size)
     wm, behaviour, model_loss = parts["world_model"], parts["behaviour"], parts["model_loss"]
     policy, optims = parts["policy"], parts["optims"]
     seq = algo.batch_length

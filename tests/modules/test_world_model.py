@@ -1,0 +1,134 @@
+"""The world model, its policy and the sequence sampler, at tiny sizes on real Crafter frames."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+from tensordict import TensorDict
+from torchrl.data import LazyTensorStorage, ReplayBuffer
+from torchrl.envs import InitTracker, TransformedEnv
+
+from reverie.envs.crafter import CrafterEnv
+from reverie.losses.dreamer import make_world_model_loss
+from reverie.modules.world_model import (
+    WorldModel,
+    WorldModelPolicy,
+    make_dreamer_actor,
+    world_model_size,
+)
+from reverie.pipeline.sequences import SequenceSampler
+
+
+def _crafter_batch(batch=2, steps=8, size=32, seed=0):
+    env = TransformedEnv(CrafterEnv(size=size, length=200, seed=seed), InitTracker())
+    ro = env.rollout(batch * steps, break_when_any_done=False)
+    env.close()
+    td = ro.select("action", "is_init", ("next", "pixels"), ("next", "reward"))
+    td.set(("next", "terminated"), ro["next", "terminated"])
+    td.set(("next", "done"), ro["next", "done"])
+    return td.reshape(batch, steps)
+
+
+def test_world_model_writes_what_dreamer_v3_model_loss_reads():
+    torch.manual_seed(0)
+    wm = WorldModel(num_actions=17, size="tiny", image_size=32)
+    td = _crafter_batch()
+    out = wm(td.clone())
+    nxt = out["next"]
+    assert nxt["deter"].shape == (2, 8, 64)
+    assert nxt["stoch"].shape == (2, 8, 64)
+    assert nxt["prior_logits"].shape == (2, 8, 8, 8)
+    assert nxt["reco_pixels"].shape == (2, 8, 32, 32, 3)
+    assert nxt["reward_logits"].shape == (2, 8, 255)
+    # each categorical of z is one-hot
+    assert torch.allclose(nxt["stoch"].reshape(2, 8, 8, 8).sum(-1), torch.ones(2, 8, 8))
+    losses, _ = make_world_model_loss(wm)(td)
+    expected = {"reco", "reward", "dynamic", "representation", "continue"}
+    assert {k[len("loss_model_") :] for k in losses.keys()} == expected
+    sum(v for v in losses.values()).sum().backward()
+    for part in (wm.encoder, wm.rssm, wm.decoder, wm.reward_head, wm.continue_head):
+        assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in part.parameters())
+
+
+def test_without_reward_the_reward_head_gets_no_gradient():
+    wm = WorldModel(num_actions=17, size="tiny", image_size=32)
+    losses, _ = make_world_model_loss(wm, reward=False)(_crafter_batch())
+    assert losses["loss_model_reward"].item() == 0.0
+    sum(v for v in losses.values()).sum().backward()
+    assert all(p.grad is None or p.grad.abs().sum() == 0 for p in wm.reward_head.parameters())
+
+
+def test_is_init_restarts_the_state_whatever_came_before():
+    torch.manual_seed(0)
+    wm = WorldModel(num_actions=17, size="tiny", image_size=32)
+    td = _crafter_batch(batch=1, steps=6)
+    td["is_init"][:] = False
+    td["is_init"][0, 3] = True
+    other = td.clone()
+    other["next", "pixels"][0, :3] = 255 - other["next", "pixels"][0, :3]
+    with torch.no_grad():
+        a = wm(td.clone())["next", "deter"][0, 3]
+        b = wm(other)["next", "deter"][0, 3]
+    assert torch.allclose(a, b)
+    # without the flag the history matters
+    td["is_init"][0, 3] = False
+    other["is_init"][0, 3] = False
+    with torch.no_grad():
+        c = wm(td)["next", "deter"][0, 3]
+        d = wm(other)["next", "deter"][0, 3]
+    assert not torch.allclose(c, d)
+
+
+def test_unknown_size_names_the_allowed_ones():
+    with pytest.raises(ValueError, match="huge.*tiny, cpu, small, medium"):
+        world_model_size("huge")
+
+
+def test_policy_acts_in_crafter_and_restarts_on_new_episodes():
+    torch.manual_seed(0)
+    env = TransformedEnv(CrafterEnv(size=32, length=5, seed=1), InitTracker())
+    wm = WorldModel(num_actions=17, size="tiny", image_size=32)
+    policy = WorldModelPolicy(wm, make_dreamer_actor(env.action_spec, wm.size))
+    ro = env.rollout(8, policy, break_when_any_done=False)
+    assert ro["action"].shape == (8, 17)
+    assert torch.all(ro["action"].float().sum(-1) == 1)
+    h0 = torch.tanh(wm.rssm.initial_deter)
+    starts = ro["is_init"].reshape(-1)
+    assert starts.sum() >= 2  # the 5-step time limit restarts the episode
+    for t in torch.nonzero(starts).reshape(-1):
+        assert torch.allclose(ro["deter"][t], h0)
+    assert not torch.allclose(ro["deter"][1], h0)
+    env.close()
+
+
+def _rows(n):
+    return TensorDict({"i": torch.arange(n)}, batch_size=[n])
+
+
+def test_sequence_sampler_gives_contiguous_chunks():
+    rb = ReplayBuffer(storage=LazyTensorStorage(100), sampler=SequenceSampler(8), batch_size=32)
+    rb.extend(_rows(50))
+    chunks = rb.sample()["i"].reshape(4, 8)
+    assert torch.all(chunks.diff(dim=1) == 1)
+    assert chunks.max() < 50
+    with pytest.raises(ValueError, match="multiple of the sequence length"):
+        rb.sampler.sample(rb.storage, 30)
+
+
+def test_sequence_sampler_never_crosses_the_write_cursor():
+    rb = ReplayBuffer(storage=LazyTensorStorage(20), sampler=SequenceSampler(5), batch_size=5)
+    rb.extend(_rows(20))
+    rb.extend(TensorDict({"i": torch.arange(100, 107)}, batch_size=[7]))  # cursor at 7
+    # in time order the rows are 7..19 then 100..106; a chunk across the cursor has 106 -> 7
+    allowed = (
+        {(v, v + 1) for v in range(7, 19)} | {(19, 100)} | {(v, v + 1) for v in range(100, 106)}
+    )
+    seen_wrap = False
+    for _ in range(300):
+        values = rb.sample()["i"].tolist()
+        pairs = set(zip(values[:-1], values[1:]))
+        assert pairs <= allowed, values
+        seen_wrap |= (19, 100) in pairs
+    assert seen_wrap  # chunks do run across the storage's end, where time goes on
+    state = rb.sampler.state_dict()
+    assert state == {"cursor": 7}

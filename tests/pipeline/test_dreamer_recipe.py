@@ -1,0 +1,131 @@
+"""Dreamer + AIL and DreamerV3 through the CLI on real Crafter, at tiny sizes."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import pytest
+import torch
+from hydra import compose, initialize_config_module
+from tensordict import TensorDict
+from torchrl.envs import RewardScaling
+
+from reverie.pipeline import dreamer
+from reverie.pipeline.cli import _register, validate
+from reverie.pipeline.recorder import MetricsCSV
+
+pytestmark = pytest.mark.slow
+
+TINY = [
+    "algo.size=tiny",
+    "algo.batch_size=2",
+    "algo.batch_length=16",
+    "algo.init_random_frames=128",
+    "algo.demo_episodes=2",
+    "algo.demo_length=60",
+    "algo.horizon=4",
+    "algo.disc_hidden=32",
+    "collector.frames_per_batch=64",
+    "buffer.size=1000",
+    "env.size=32",
+    "env.length=100",
+    "eval_episodes=1",
+    "eval_max_steps=30",
+    "eval_every=0",
+    "logger.log_every=64",
+    "logger.progress=false",
+]
+
+
+def _train(*args):
+    cmd = [sys.executable, "-m", "reverie.pipeline.cli", "train", *TINY, *args]
+    out = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, out.stderr[-3000:]
+    return out
+
+
+def test_dreamer_ail_wood_trains_evaluates_and_resumes(tmp_path):
+    run = tmp_path / "run"
+    out = _train("recipe=dreamer_ail_wood", "total_frames=256", f"run_dir={run}")
+    assert "eval/collect_wood_rate" in out.stdout
+    rows = MetricsCSV(run / "metrics.csv").rows
+    trained = [r for r in rows if r.get("loss/discriminator") not in (None, "")]
+    assert [int(r["frames"]) for r in trained] == [128, 192, 256]
+    assert 0.0 < float(trained[-1]["train/expert_probability"]) < 1.0
+    _train("recipe=dreamer_ail_wood", "total_frames=384", f"resume={run}")
+    ckpt = torch.load(run / "checkpoints" / "last.pt", weights_only=False)
+    assert ckpt["frames"] == 384 and ckpt["buffer"]["len"] == 384
+    rows = MetricsCSV(run / "metrics.csv").rows
+    assert [int(r["frames"]) for r in rows if r.get("loss/actor")] == [128, 192, 256, 320, 384]
+    assert (run / "achievements.csv").exists() and list((run / "videos").glob("*.mp4"))
+
+
+def test_dreamer_crafter_learns_the_reward_head(tmp_path):
+    run = tmp_path / "run"
+    _train("recipe=dreamer_crafter", "total_frames=192", f"run_dir={run}")
+    rows = MetricsCSV(run / "metrics.csv").rows
+    assert any(float(r.get("loss/model_reward") or 0) > 0 for r in rows)
+    assert not any(r.get("loss/discriminator") for r in rows)
+
+
+def _cfg(run_dir, *overrides):
+    _register()
+    with initialize_config_module("reverie.recipes", version_base="1.3"):
+        cfg = compose(
+            "config",
+            overrides=["recipe=dreamer_ail_wood", *TINY, f"run_dir={run_dir}", *overrides],
+        )
+    validate(cfg)
+    return cfg
+
+
+def _weights(run):
+    ckpt = torch.load(run / "checkpoints" / "last.pt", weights_only=False)
+    return {**ckpt["world_model"], **{f"b.{k}": v for k, v in ckpt["behaviour"].items()}}
+
+
+def test_dreamer_ail_never_uses_the_env_reward(tmp_path, monkeypatch):
+    """The same seed with the env's reward shifted and scaled trains the very same weights."""
+    make = dreamer._env
+    runs = {}
+    for name, scale in [("plain", None), ("scaled", -100.0)]:
+        if scale is not None:
+
+            def scaled_env(cfg, seed, make=make, scale=scale):
+                env = make(cfg, seed)
+                env.append_transform(RewardScaling(loc=5.0, scale=scale))
+                return env
+
+            monkeypatch.setattr(dreamer, "_env", scaled_env)
+        runs[name] = tmp_path / name
+        # demos from the same seed in both runs
+        cfg = _cfg(runs[name], "total_frames=256", "threads=1")
+        dreamer.train_dreamer(cfg, runs[name])
+    plain, scaled = _weights(runs["plain"]), _weights(runs["scaled"])
+    assert plain.keys() == scaled.keys()
+    for key in plain:
+        assert torch.equal(plain[key], scaled[key]), key
+    # the buffer never held a reward, although the scaled env paid 5 - 100 r on every step
+    stored = TensorDict.load_memmap(runs["scaled"] / "buffer")["next", "reward"][:256]
+    assert torch.all(stored == 0)
+    returns = [
+        float(r["train/episode_return"])
+        for r in MetricsCSV(runs["scaled"] / "metrics.csv").rows
+        if r.get("train/episode_return") not in (None, "")
+    ]
+    assert returns and all(abs(ret) > 100 for ret in returns)
+
+
+@pytest.mark.parametrize(
+    "override, message",
+    [
+        ("collector.workers=2", "collector.workers must be 1 for dreamer"),
+        ("algo.size=huge", "algo.size='huge' is unknown"),
+        ("env.size=40", "multiple of 16"),
+        ("algo.horizon=0", "algo.horizon must be >= 1"),
+    ],
+)
+def test_bad_dreamer_settings_stop_before_work(tmp_path, override, message):
+    with pytest.raises(ValueError, match=message):
+        _cfg(tmp_path, override)
