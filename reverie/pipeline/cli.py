@@ -35,6 +35,7 @@ FAMILIES = {
     "rig": "reverie.pipeline.rig:train_rig",
     "bc": "reverie.pipeline.bc:train_bc",
     "dreamer": "reverie.pipeline.dreamer:train_dreamer",
+    "qlearn": "reverie.pipeline.tabular:train_qlearn",
 }
 
 
@@ -108,6 +109,8 @@ def validate(cfg: DictConfig) -> None:
         )
     if cfg.algo.name == "dreamer":
         _validate_dreamer(cfg)
+    if cfg.algo.name == "qlearn":
+        _validate_qlearn(cfg)
     if cfg.resume is not None:
         ckpt = Path(cfg.resume) / "checkpoints" / "last.pt"
         if not ckpt.exists():
@@ -136,11 +139,58 @@ def _validate_dreamer(cfg: DictConfig) -> None:
             raise ValueError(f"algo.{key} must be >= 1, got {algo[key]}.")
     if algo.gradient_penalty < 0:
         raise ValueError(f"algo.gradient_penalty must be >= 0, got {algo.gradient_penalty}.")
-    if cfg.buffer.size < algo.batch_length:
+    streams = cfg.env.get("num_envs") or 1
+    if cfg.buffer.size < algo.batch_length * streams or cfg.buffer.size % streams:
         raise ValueError(
-            f"buffer.size ({cfg.buffer.size}) must hold one sequence of algo.batch_length "
-            f"({algo.batch_length})."
+            f"buffer.size ({cfg.buffer.size}) must be a multiple of env.num_envs ({streams}) "
+            f"holding one sequence of algo.batch_length ({algo.batch_length}) per env."
         )
+    if cfg.collector.frames_per_batch % streams:
+        raise ValueError(
+            f"collector.frames_per_batch ({cfg.collector.frames_per_batch}) must be a multiple "
+            f"of env.num_envs ({streams})."
+        )
+
+
+def _validate_qlearn(cfg: DictConfig) -> None:
+    algo = cfg.algo
+    if cfg.env.name != "soccer_shoot":
+        raise ValueError(f"env.name must be soccer_shoot for qlearn, got {cfg.env.name!r}.")
+    if cfg.collector.workers != 1:
+        raise ValueError(
+            f"collector.workers must be 1 for qlearn (the table learns online), "
+            f"got {cfg.collector.workers}."
+        )
+    if not 0.0 < algo.alpha <= 1.0:
+        raise ValueError(f"algo.alpha must be in (0, 1], got {algo.alpha}.")
+    for key in ("gamma", "keeper_gamma"):
+        if not 0.0 <= algo[key] <= 1.0:
+            raise ValueError(f"algo.{key} must be in [0, 1], got {algo[key]}.")
+    for key in ("max_repeats", "lem_window"):
+        if algo[key] < 1:
+            raise ValueError(f"algo.{key} must be >= 1, got {algo[key]}.")
+    coordination = str(getattr(algo.coordination, "value", algo.coordination))
+    states = str(getattr(algo.states, "value", algo.states))
+    if coordination != "none" and not cfg.env.keeper:
+        raise ValueError(f"algo.coordination={coordination} needs env.keeper=true.")
+    if states == "actions" and not 0 < algo.construct_frames < cfg.total_frames:
+        raise ValueError(
+            f"algo.construct_frames must be in (0, total_frames={cfg.total_frames}), "
+            f"got {algo.construct_frames}."
+        )
+    if coordination != "none":
+        needed = (algo.goal_frames if algo.goal_run is None else 0) + (
+            algo.keeper_frames if algo.keeper_run is None else 0
+        )
+        if cfg.total_frames < needed:
+            raise ValueError(
+                f"total_frames ({cfg.total_frames}) must cover algo.goal_frames and "
+                f"algo.keeper_frames ({needed}) when their tables are learned in the run."
+            )
+        for key in ("goal_run", "keeper_run"):
+            run = algo[key]
+            if run is not None and not (Path(run) / "checkpoints" / "last.pt").exists():
+                raise ValueError(f"algo.{key}={run!r} has no checkpoint.")
 
 
 def _train(cfg: DictConfig) -> dict:

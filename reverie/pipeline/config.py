@@ -18,10 +18,12 @@ __all__ = [
     "CrafterEnvConfig",
     "DMCEnvConfig",
     "JacoEnvConfig",
+    "SoccerEnvConfig",
     "OptimConfig",
     "DQNConfig",
     "RIGConfig",
     "BCConfig",
+    "QLearnConfig",
     "DreamerConfig",
     "CollectorConfig",
     "BufferConfig",
@@ -39,6 +41,7 @@ class CrafterEnvConfig:
     name: str = "crafter"
     size: int = 64
     length: int = 10000
+    num_envs: Optional[int] = None
 
 
 @dataclass
@@ -63,6 +66,29 @@ class JacoEnvConfig:
     task: str = "reach_site_vision"
     size: int = 64
     goals: bool = False
+
+
+class SoccerReward(str, Enum):
+    """The soccer env's reward."""
+
+    shoot = "shoot"  # 3.0 on a goal, else 0
+    avoid = "avoid"  # -1.0 on a collision with the keeper, else 0
+
+
+@dataclass
+class SoccerEnvConfig:
+    """The RoboCup shooting task (see :class:`reverie.envs.soccer.SoccerShootEnv`)."""
+
+    name: str = "soccer_shoot"
+    width: int = 64
+    height: int = 48
+    render: bool = True
+    keeper: bool = False
+    keeper_speed: float = 1.0
+    mission: float = 1.0
+    reward_mode: SoccerReward = SoccerReward.shoot
+    time_limit: int = 500
+    frame_skip: int = 5
 
 
 # ---------------------------------------------------------------- algo
@@ -240,6 +266,59 @@ class DreamerConfig:
     behaviour_grad_clip: Optional[float] = 100.0
 
 
+class Coordination(str, Enum):
+    """How the tabular family combines a shooting table with a keeper-avoiding one."""
+
+    none = "none"  # one table for the env's own task
+    sum = "sum"  # Q_g + Q_k
+    switch = "switch"  # Q_k where the keeper looks large, else Q_g
+    learn = "learn"  # a new table on the combined state, initialised from Q_g + Q_k
+
+
+class StateSpace(str, Enum):
+    """Which discrete states the tabular learner uses."""
+
+    grid = "grid"  # the hand-designed ball-goal grid
+    actions = "actions"  # grid cells merged by their greedy action (action-based states)
+
+
+class SwitchRule(str, Enum):
+    """When the switching coordination hands over to the keeper-avoiding table."""
+
+    keeper_large = "keeper_large"  # the keeper looks large (near) in the image
+    keeper_large_alone = "keeper_large_alone"  # ... and neither ball nor goal is in view
+
+
+@dataclass
+class QLearnConfig:
+    """Tabular Q-learning over visual states with action primitives (Asada et al.)."""
+
+    name: str = "qlearn"
+    gamma: float = 0.8
+    alpha: float = 0.25
+    temperature_init: float = 1.0
+    temperature_end: float = 0.05
+    temperature_frames: int = 100_000
+    max_repeats: int = 30
+    states: StateSpace = StateSpace.grid
+    construct_frames: int = 100_000
+    lem: bool = False
+    lem_start: float = 0.0
+    lem_step: float = 0.25
+    lem_keeper_speeds: List[float] = field(default_factory=lambda: [1.0])  # noqa: UP006
+    lem_window: int = 50
+    lem_threshold: float = 0.5
+    coordination: Coordination = Coordination.none
+    goal_run: Optional[str] = None
+    keeper_run: Optional[str] = None
+    goal_frames: int = 100_000
+    keeper_frames: int = 50_000
+    keeper_gamma: float = 0.1
+    new_state_temperature: float = 10.0
+    collision_penalty: float = 1.0
+    switch_rule: SwitchRule = SwitchRule.keeper_large
+
+
 # ---------------------------------------------------------------- collector, buffer, logger
 @dataclass
 class CollectorConfig:
@@ -305,9 +384,11 @@ def register_schemas() -> ConfigStore:
     cs.store(group="env", name="crafter_schema", node=CrafterEnvConfig)
     cs.store(group="env", name="dmc_schema", node=DMCEnvConfig)
     cs.store(group="env", name="jaco_schema", node=JacoEnvConfig)
+    cs.store(group="env", name="soccer_schema", node=SoccerEnvConfig)
     cs.store(group="algo", name="dqn_schema", node=DQNConfig)
     cs.store(group="algo", name="rig_schema", node=RIGConfig)
     cs.store(group="algo", name="bc_schema", node=BCConfig)
+    cs.store(group="algo", name="qlearn_schema", node=QLearnConfig)
     cs.store(group="algo", name="dreamer_schema", node=DreamerConfig)
     cs.store(group="collector", name="collector_schema", node=CollectorConfig)
     cs.store(group="buffer", name="buffer_schema", node=BufferConfig)

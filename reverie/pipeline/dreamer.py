@@ -21,7 +21,7 @@ from pathlib import Path
 from typing import Any
 
 import torch
-from omegaconf import DictConfig
+from omegaconf import DictConfig, OmegaConf
 from tensordict import TensorDict
 from torchrl.data import LazyTensorStorage, ReplayBuffer
 from torchrl.envs import ExplorationType, InitTracker, set_exploration_type
@@ -57,8 +57,11 @@ def _name(value) -> str:
     return str(getattr(value, "value", value))
 
 
-def _env(cfg: DictConfig, seed: int):
-    return builders.make_env(cfg.env, seed=seed, transforms=[InitTracker()])
+def _env(cfg: DictConfig, seed: int, *, single: bool = False):
+    env_cfg = cfg.env
+    if single:  # evaluation steps one env, for per-episode metrics and videos
+        env_cfg = OmegaConf.merge(env_cfg, {"num_envs": None})
+    return builders.make_env(env_cfg, seed=seed, transforms=[InitTracker()])
 
 
 def build_dreamer(algo: DictConfig, action_spec, image_size: int = 64) -> dict[str, Any]:
@@ -200,13 +203,17 @@ def train_dreamer(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
     if cfg.threads:
         torch.set_num_threads(cfg.threads)
 
-    eval_env = _env(cfg, cfg.seed + 1_000_003)
+    eval_env = _env(cfg, cfg.seed + 1_000_003, single=True)
     parts = build_dreamer(algo, eval_env.action_spec, image_size=cfg.env.size)
     wm, behaviour, model_loss = parts["world_model"], parts["behaviour"], parts["model_loss"]
     policy, optims = parts["policy"], parts["optims"]
-    seq = algo.batch_length
+    eval_policy = WorldModelPolicy(wm, parts["actor"])
+    seq, streams = algo.batch_length, int(cfg.env.get("num_envs") or 1)
     rb = builders.make_replay_buffer(
-        cfg.buffer, run_dir, batch_size=algo.batch_size * seq, sampler=SequenceSampler(seq)
+        cfg.buffer,
+        run_dir,
+        batch_size=algo.batch_size * seq,
+        sampler=SequenceSampler(seq, streams=streams),
     )
     if ail:
         demos = expert_sequences(
@@ -262,11 +269,10 @@ def train_dreamer(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
         episodes = []
         with set_exploration_type(ExplorationType.DETERMINISTIC):
             for _ in range(cfg.eval_episodes):
-                policy.reset_state()
+                eval_policy.reset_state()
                 episodes.append(
-                    eval_env.rollout(cfg.eval_max_steps, policy, break_when_any_done=True)
+                    eval_env.rollout(cfg.eval_max_steps, eval_policy, break_when_any_done=True)
                 )
-        policy.reset_state()
         metrics = crafter_task_metrics(task, episodes)
         metrics["eval/return"] = float(
             sum(ep["next", "reward"].sum() for ep in episodes) / len(episodes)
@@ -317,6 +323,8 @@ def train_dreamer(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
         with StopFlag() as stop:
             for data in collector:
                 stats.update(data)
+                if data.ndim == 2:  # (envs, steps) -> time-major rows, one stream per env
+                    data = data.transpose(0, 1).contiguous()
                 data = data.reshape(-1).select(*STORED)
                 data.set("action", data.get("action").bool())
                 if ail:
@@ -325,7 +333,7 @@ def train_dreamer(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
                 rb.extend(data)
                 before, frames = frames, frames + data.numel()
                 recorder.advance(data.numel())
-                if frames >= algo.init_random_frames and len(rb) >= seq:
+                if frames >= algo.init_random_frames and len(rb) >= rb.sampler.span:
                     for _ in range(algo.updates_per_batch):
                         train_logs.update(update())
                 schedule.after_batch(before, frames, lambda: {**train_logs, **stats.pop()})

@@ -23,8 +23,13 @@ class SequenceSampler(Sampler):
     The batch size must be a multiple of ``length``; reshape the flat sample to
     ``(batch_size // length, length)``.
 
+    A batch of ``streams`` envs is stored time-major (step ``t`` of every env, then step
+    ``t + 1``): a chunk then takes every ``streams``-th row, so it follows one env.
+
     Args:
         length: rows per chunk.
+        streams: envs whose steps are interleaved in the storage; the storage's capacity and
+            every write must be multiples of it.
 
     Example:
         >>> rb = ReplayBuffer(storage=LazyTensorStorage(1000), sampler=SequenceSampler(64),
@@ -33,11 +38,11 @@ class SequenceSampler(Sampler):
         >>> chunks = rb.sample().reshape(16, 64)
     """
 
-    def __init__(self, length: int):
+    def __init__(self, length: int, *, streams: int = 1):
         super().__init__()
-        if length < 1:
-            raise ValueError(f"length must be >= 1, got {length}.")
-        self.length = int(length)
+        if length < 1 or streams < 1:
+            raise ValueError(f"length and streams must be >= 1, got {length} and {streams}.")
+        self.length, self.streams = int(length), int(streams)
         self._cursor = 0
 
     def extend(self, index: torch.Tensor) -> None:
@@ -50,8 +55,13 @@ class SequenceSampler(Sampler):
         """Follow the writer for a single row."""
         self._cursor = int(index) + 1
 
+    @property
+    def span(self) -> int:
+        """Rows from a chunk's first to its last, both included."""
+        return self.streams * (self.length - 1) + 1
+
     def _sampleable_count(self, storage: Storage, batch_size: int) -> int:
-        return max(len(storage) - self.length + 1, 0)
+        return max(len(storage) - self.span + 1, 0)
 
     def sample(self, storage: Storage, batch_size: int) -> tuple[torch.Tensor, dict]:
         """Flat indices of ``batch_size // length`` chunks, chunk after chunk."""
@@ -61,18 +71,24 @@ class SequenceSampler(Sampler):
                 f"({self.length})."
             )
         size, capacity = len(storage), storage.max_size
-        if size < self.length:
+        if capacity % self.streams:
+            raise ValueError(
+                f"The storage capacity ({capacity}) must be a multiple of streams ({self.streams})."
+            )
+        if size < self.span:
             raise RuntimeError(
-                f"The buffer holds {size} rows, fewer than one sequence of {self.length}."
+                f"The buffer holds {size} rows, fewer than one sequence of {self.length} "
+                f"over {self.streams} stream(s)."
             )
         chunks = batch_size // self.length
         gen = self._rng
         if size < capacity:
-            starts = torch.randint(size - self.length + 1, (chunks,), generator=gen)
+            starts = torch.randint(size - self.span + 1, (chunks,), generator=gen)
         else:
-            offset = torch.randint(capacity - self.length + 1, (chunks,), generator=gen)
+            offset = torch.randint(capacity - self.span + 1, (chunks,), generator=gen)
             starts = (self._cursor % capacity) + offset
-        index = (starts.unsqueeze(-1) + torch.arange(self.length)) % capacity
+        steps = torch.arange(self.length) * self.streams
+        index = (starts.unsqueeze(-1) + steps) % capacity
         return index.reshape(-1), {}
 
     def state_dict(self) -> dict[str, Any]:

@@ -132,3 +132,16 @@ def test_sequence_sampler_never_crosses_the_write_cursor():
     assert seen_wrap  # chunks do run across the storage's end, where time goes on
     state = rb.sampler.state_dict()
     assert state == {"cursor": 7}
+
+
+def test_sequence_sampler_follows_one_env_of_a_time_major_batch():
+    # 3 envs stored time-major: row = 3 * t + env, value = 100 * env + t
+    t, env = torch.meshgrid(torch.arange(10), torch.arange(3), indexing="ij")
+    rows = TensorDict({"i": (100 * env + t).reshape(-1)}, batch_size=[30])
+    rb = ReplayBuffer(
+        storage=LazyTensorStorage(30), sampler=SequenceSampler(4, streams=3), batch_size=40
+    )
+    rb.extend(rows)
+    chunks = rb.sample()["i"].reshape(10, 4)
+    assert torch.all(chunks.diff(dim=1) == 1)  # consecutive steps
+    assert torch.all(chunks // 100 == chunks[:, :1] // 100)  # of one env

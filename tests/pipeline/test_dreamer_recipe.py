@@ -27,6 +27,7 @@ TINY = [
     "algo.horizon=4",
     "algo.disc_hidden=32",
     "collector.frames_per_batch=64",
+    "env.num_envs=2",
     "buffer.size=1000",
     "env.size=32",
     "env.length=100",
@@ -92,8 +93,8 @@ def test_dreamer_ail_never_uses_the_env_reward(tmp_path, monkeypatch):
     for name, scale in [("plain", None), ("scaled", -100.0)]:
         if scale is not None:
 
-            def scaled_env(cfg, seed, make=make, scale=scale):
-                env = make(cfg, seed)
+            def scaled_env(cfg, seed, make=make, scale=scale, **kw):
+                env = make(cfg, seed, **kw)
                 env.append_transform(RewardScaling(loc=5.0, scale=scale))
                 return env
 

@@ -6,3 +6,4 @@ defaults:
 name: crafter  # registry name in reverie.envs.ENVS
 size: 64  # image height and width in pixels
 length: 10000  # episode time limit in steps (truncated after it)
+num_envs: null  # envs stepped together as one batch in this process; null: a single env

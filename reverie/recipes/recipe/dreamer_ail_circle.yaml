@@ -5,6 +5,7 @@ defaults:
   - override /algo: dreamer
 
 env:
+  num_envs: 4  # Crafter worlds stepped as one batch: the policy acts on 4 frames at once
   length: 500  # episode cap (the demonstrations' length)
 algo:
   reward: ail  # adversarial imitation; the env's reward is never used

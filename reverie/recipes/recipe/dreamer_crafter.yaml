@@ -5,6 +5,7 @@ defaults:
   - override /algo: dreamer
 
 env:
+  num_envs: 4  # Crafter worlds stepped as one batch: the policy acts on 4 frames at once
   length: 10000  # Crafter's default episode cap
 algo:
   reward: env  # the model's reward head, trained on the env's reward
