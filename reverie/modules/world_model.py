@@ -108,22 +108,26 @@ class ConvEncoder(nn.Module):
     Args:
         depth: channels of the first stage.
         size: image height and width; a multiple of 16.
+        kernel: convolution kernel size (4, or an odd size such as 5).
 
     Example:
         >>> ConvEncoder(depth=8)(torch.zeros(2, 5, 64, 64, 3, dtype=torch.uint8)).shape
         torch.Size([2, 5, 1024])
     """
 
-    def __init__(self, *, depth: int, size: int = 64):
+    def __init__(self, *, depth: int, size: int = 64, kernel: int = 4):
         super().__init__()
         if size % 16:
             raise ValueError(
                 f"ConvEncoder needs an image size that is a multiple of 16, got {size}."
             )
+        if kernel < 3:
+            raise ValueError(f"kernel must be >= 3, got {kernel}.")
         layers: list[nn.Module] = []
         channels = 3
+        pad = (kernel - 1) // 2
         for i in range(4):
-            layers += [nn.Conv2d(channels, depth * 2**i, 4, 2, 1, bias=False)]
+            layers += [nn.Conv2d(channels, depth * 2**i, kernel, 2, pad, bias=False)]
             layers += [nn.GroupNorm(1, depth * 2**i), nn.SiLU()]
             channels = depth * 2**i
         self.net = nn.Sequential(*layers)
@@ -144,17 +148,23 @@ class ConvDecoder(nn.Module):
         in_features: size of the model features ``[h, z]``.
         depth: channels of the encoder's first stage.
         size: image height and width.
+        kernel: transposed-convolution kernel size.
     """
 
-    def __init__(self, in_features: int, *, depth: int, size: int = 64):
+    def __init__(self, in_features: int, *, depth: int, size: int = 64, kernel: int = 4):
         super().__init__()
+        pad, extra = (kernel - 1) // 2, kernel % 2
         self.start = (depth * 8, size // 16, size // 16)
         self.linear = nn.Linear(in_features, depth * 8 * (size // 16) ** 2)
         layers: list[nn.Module] = []
         for i in (3, 2, 1):
-            layers += [nn.ConvTranspose2d(depth * 2**i, depth * 2 ** (i - 1), 4, 2, 1, bias=False)]
+            layers += [
+                nn.ConvTranspose2d(
+                    depth * 2**i, depth * 2 ** (i - 1), kernel, 2, pad, extra, bias=False
+                )
+            ]
             layers += [nn.GroupNorm(1, depth * 2 ** (i - 1)), nn.SiLU()]
-        layers.append(nn.ConvTranspose2d(depth, 3, 4, 2, 1))
+        layers.append(nn.ConvTranspose2d(depth, 3, kernel, 2, pad, extra))
         self.net = nn.Sequential(*layers)
 
     def forward(self, features: torch.Tensor) -> torch.Tensor:
@@ -301,6 +311,7 @@ class WorldModel(TensorDictModuleBase):
         image_size: image height and width.
         reward_bins: bins of the two-hot reward head.
         unimix: uniform mixture of the latent categoricals.
+        kernel: kernel size of the encoder and decoder.
 
     Example:
         >>> wm = WorldModel(num_actions=17, size="tiny")
@@ -319,11 +330,12 @@ class WorldModel(TensorDictModuleBase):
         image_size: int = 64,
         reward_bins: int = 255,
         unimix: float = 0.01,
+        kernel: int = 4,
     ):
         super().__init__()
         size = world_model_size(size) if isinstance(size, str) else size
         self.size, self.num_actions = size, num_actions
-        self.encoder = ConvEncoder(depth=size.depth, size=image_size)
+        self.encoder = ConvEncoder(depth=size.depth, size=image_size, kernel=kernel)
         self.rssm = RSSM(
             embed=self.encoder.out_features,
             num_actions=num_actions,
@@ -334,7 +346,7 @@ class WorldModel(TensorDictModuleBase):
             unimix=unimix,
         )
         feat = self.rssm.feature_size
-        self.decoder = ConvDecoder(feat, depth=size.depth, size=image_size)
+        self.decoder = ConvDecoder(feat, depth=size.depth, size=image_size, kernel=kernel)
         self.reward_head = _zero_last(_mlp(feat, reward_bins, size.hidden, size.layers))
         self.continue_head = _mlp(feat, 1, size.hidden, size.layers)
         self.two_hot = SymExpTwoHot(reward_bins)

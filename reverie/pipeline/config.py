@@ -234,6 +234,7 @@ class DreamerConfig:
     reward: DreamerReward = DreamerReward.ail
     task: CrafterTask = CrafterTask.wood
     size: str = "cpu"
+    kernel: int = 4
     demos: Optional[str] = None
     demo_episodes: int = 16
     demo_length: int = 500

@@ -79,7 +79,12 @@ def build_dreamer(algo: DictConfig, action_spec, image_size: int = 64) -> dict[s
         ``disc_loss`` and ``optims["discriminator"]``.
     """
     ail = _name(algo.reward) == "ail"
-    wm = WorldModel(num_actions=action_spec.shape[-1], size=algo.size, image_size=image_size)
+    wm = WorldModel(
+        num_actions=action_spec.shape[-1],
+        size=algo.size,
+        image_size=image_size,
+        kernel=algo.kernel,
+    )
     actor = make_dreamer_actor(action_spec, wm.size)
     critic = make_dreamer_critic(wm.size)
     behaviour = DreamerBehaviourLoss(

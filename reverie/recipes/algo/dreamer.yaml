@@ -7,6 +7,7 @@ name: dreamer  # learner family
 reward: ail  # ail: a discriminator rewards imagined states (env reward never used); env: DreamerV3
 task: wood  # circle, wood or survival: the expert that records the demonstrations, and the metrics
 size: cpu  # world model size: tiny, cpu, small or medium (reverie.modules.world_model)
+kernel: 4  # conv kernel of the encoder and decoder (4, or odd: 5 as torchrl's blocks need)
 demos: null  # a demonstrations folder (reverie demos, or crafter .npz episodes); null: record them
 demo_episodes: 16  # expert episodes to record when demos is null
 demo_length: 500  # step cap of a recorded episode

@@ -1,0 +1,195 @@
+"""Seconds per world-model plus behaviour update: Reverie's Dreamer against torchrl's blocks.
+
+Each measurement runs in a fresh subprocess (so peak memory is its own), and the two
+implementations alternate round by round, so a busy machine slows both alike. One update is:
+world-model loss, backward, step; imagination of ``horizon`` steps from every posterior state;
+actor and critic losses, backward, steps; slow-critic update. Both run on the same random
+replay-shaped batch (uint8 64x64 pixels, 17 one-hot actions), with the same allocator settings.
+
+- ``reverie``: :mod:`reverie.pipeline.dreamer`'s pieces (``build_dreamer``, plain DreamerV3).
+- ``reverie_ail``: the same plus Dreamer + AIL's discriminator step on expert posterior states.
+- ``torchrl``: torchrl 0.14.1's DreamerV3 blocks and losses (benchmarks/_torchrl_dreamer.py).
+
+torchrl's image blocks accept odd kernels only, so the like-for-like comparison uses kernel 5 for
+both; Reverie's default kernel 4 is timed beside it.
+
+    python benchmarks/dreamer_update.py --size cpu --batch 16 --length 64 --rounds 3
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import resource
+import statistics
+import subprocess
+import sys
+import time
+from datetime import date
+from pathlib import Path
+
+import torch
+
+HERE = Path(__file__).resolve().parent
+# glibc hands freed memory back and faults it in again on every large update; keep it
+ALLOC = {
+    "MALLOC_MMAP_THRESHOLD_": "4294967296",
+    "MALLOC_TRIM_THRESHOLD_": "68719476736",
+    "MALLOC_TOP_PAD_": "1073741824",
+}
+
+
+def _reverie_update(size: str, batch: int, length: int, horizon: int, kernel: int, ail: bool):
+    from omegaconf import OmegaConf
+    from tensordict import TensorDict
+    from torchrl.data import OneHot
+
+    from reverie.pipeline.config import DreamerConfig
+    from reverie.pipeline.dreamer import _expert_states, _policy_states, _step, build_dreamer
+    from reverie.transforms.rewards import DiscriminatorReward
+
+    sys.path.insert(0, str(HERE))
+    from _torchrl_dreamer import _random_batch
+
+    algo = OmegaConf.structured(DreamerConfig)
+    algo.size, algo.kernel, algo.horizon = size, kernel, horizon
+    algo.reward = "ail" if ail else "env"
+    parts = build_dreamer(algo, OneHot(17, dtype=torch.bool))
+    wm, behaviour, model_loss = parts["world_model"], parts["behaviour"], parts["model_loss"]
+    optims = parts["optims"]
+    data = _random_batch(batch, length, 17, torch.Generator().manual_seed(0))
+    if ail:
+        reward_fn = DiscriminatorReward(parts["discriminator"])
+        expert = data.clone()
+    else:
+        from reverie.losses.dreamer import WorldModelReward
+
+        reward_fn = WorldModelReward(wm)
+
+    def update() -> dict:
+        losses, out = model_loss(data)
+        total = sum(v for k, v in losses.items() if k.startswith("loss_")).squeeze()
+        _step(optims["model"], total, algo.model_grad_clip)
+        imagined = behaviour.imagine(out.get("next").select("deter", "stoch").reshape(-1))
+        if ail:
+            states = _expert_states(wm, expert, False)
+            sample = TensorDict(
+                expert=states,
+                policy=_policy_states(imagined, states.shape[0], False),
+                batch_size=[],
+            )
+            d = parts["disc_loss"](sample)
+            _step(optims["discriminator"], d["loss_discriminator"], algo.disc_grad_clip)
+        imagined = reward_fn(imagined)
+        b = behaviour(imagined)
+        _step(optims["behaviour"], b["loss_actor"] + b["loss_value"], algo.behaviour_grad_clip)
+        behaviour.update_slow_critic()
+        return {"loss_actor": b["loss_actor"].item(), "loss_value": b["loss_value"].item()}
+
+    modules = [wm, parts["actor"], behaviour.critic] + ([parts["discriminator"]] if ail else [])
+    params = sum(p.numel() for m in modules for p in m.parameters())
+    return update, {"params": params}
+
+
+def _torchrl_update(size: str, batch: int, length: int, horizon: int, kernel: int):
+    sys.path.insert(0, str(HERE))
+    from _torchrl_dreamer import SIZES, build_torchrl_update
+
+    spec = dict(SIZES[size], kernel=kernel)
+    update, info = build_torchrl_update(spec, batch, length, horizon)
+    return update, {"params": info["params"]["total"]}
+
+
+def measure(args: argparse.Namespace) -> dict:
+    """Build one implementation, warm it up once, time ``--updates`` updates (in this process)."""
+    torch.manual_seed(0)
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    if args.impl == "torchrl":
+        update, info = _torchrl_update(
+            args.size, args.batch, args.length, args.horizon, args.kernel
+        )
+    else:
+        ail = args.impl == "reverie_ail"
+        update, info = _reverie_update(
+            args.size, args.batch, args.length, args.horizon, args.kernel, ail
+        )
+    update()
+    times = []
+    for _ in range(args.updates):
+        t = time.perf_counter()
+        update()
+        times.append(time.perf_counter() - t)
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    return {**info, "update_s": times, "peak_rss_mb": peak}
+
+
+def _child(impl: str, kernel: int, args: argparse.Namespace) -> dict:
+    cmd = [sys.executable, __file__, "--child", "--impl", impl, "--kernel", str(kernel)]
+    cmd += ["--size", args.size, "--batch", str(args.batch), "--length", str(args.length)]
+    cmd += ["--horizon", str(args.horizon), "--updates", str(args.updates)]
+    cmd += ["--threads", str(args.threads)]
+    out = subprocess.run(
+        cmd, capture_output=True, text=True, env={**os.environ, **ALLOC}, check=False
+    )
+    if out.returncode != 0:
+        raise RuntimeError(out.stderr[-3000:])
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--size", default="cpu")
+    parser.add_argument("--batch", type=int, default=16)
+    parser.add_argument("--length", type=int, default=64)
+    parser.add_argument("--horizon", type=int, default=15)
+    parser.add_argument("--updates", type=int, default=3, help="timed updates per subprocess")
+    parser.add_argument("--rounds", type=int, default=3, help="alternating rounds")
+    parser.add_argument("--threads", type=int, default=0, help="torch threads; 0: default")
+    parser.add_argument("--impl", default="reverie")
+    parser.add_argument("--kernel", type=int, default=5)
+    parser.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
+    args = parser.parse_args()
+    if args.child:
+        print(json.dumps(measure(args)))
+        return
+
+    variants = [("torchrl", 5), ("reverie", 5), ("reverie", 4), ("reverie_ail", 4)]
+    runs: dict[str, list[dict]] = {f"{i} k{k}": [] for i, k in variants}
+    for r in range(args.rounds):
+        for impl, kernel in variants:
+            result = _child(impl, kernel, args)
+            runs[f"{impl} k{kernel}"].append(result)
+            times = ", ".join(f"{t:.2f}" for t in result["update_s"])
+            print(f"round {r}: {impl} kernel {kernel}: {times} s", flush=True)
+    summary = {}
+    for name, results in runs.items():
+        times = [t for res in results for t in res["update_s"]]
+        summary[name] = {
+            "median_s": statistics.median(times),
+            "min_s": min(times),
+            "updates": len(times),
+            "peak_rss_mb": max(res["peak_rss_mb"] for res in results),
+            "params": results[0]["params"],
+        }
+    base = summary["torchrl k5"]["median_s"]
+    print(f"\n{date.today()} · {platform.node() or 'this machine'} · {os.cpu_count()} CPUs")
+    print(f"size {args.size}, batch {args.batch}x{args.length}, horizon {args.horizon}\n")
+    print("| update | params | median s | min s | peak RSS (MB) | torchrl / this |")
+    print("|---|---|---|---|---|---|")
+    for name, s in summary.items():
+        ratio = base / s["median_s"]
+        print(
+            f"| {name} | {s['params'] / 1e6:.2f}M | {s['median_s']:.2f} | {s['min_s']:.2f} "
+            f"| {s['peak_rss_mb']:.0f} | {ratio:.2f}x |"
+        )
+    out = HERE / "results" / f"dreamer_update_{args.size}_{args.batch}x{args.length}.json"
+    out.parent.mkdir(exist_ok=True)
+    record = {"date": str(date.today()), "args": vars(args), "summary": summary, "runs": runs}
+    out.write_text(json.dumps(record, indent=1))
+
+
+if __name__ == "__main__":
+    main()
