@@ -21,6 +21,7 @@ ENVS: dict[str, tuple[str, str]] = {
     "crafter": ("reverie.envs.crafter", "CrafterEnv"),
     "dmc": ("reverie.envs.dmc", "DMCEnv"),
     "jaco": ("reverie.envs.jaco", "JacoEnv"),
+    "soccer_shoot": ("reverie.envs.soccer", "SoccerShootEnv"),
 }
 
 
@@ -46,7 +47,7 @@ def make_env(name: str, **kwargs) -> EnvBase:
     """Build the env registered as ``name``.
 
     Args:
-        name: one of ``crafter``, ``dmc``, ``jaco``.
+        name: one of ``crafter``, ``dmc``, ``jaco``, ``soccer_shoot``.
         **kwargs: the env's keyword arguments; an unknown one raises ``TypeError`` listing
             the allowed ones.
 

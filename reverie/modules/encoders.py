@@ -14,7 +14,7 @@ class PixelEncoder(nn.Module):
     The conversion to float CHW in [-0.5, 0.5] happens here, so replay buffers keep uint8.
 
     Args:
-        size: image height and width (square images).
+        size: image side, or ``(height, width)`` for a non-square image.
         depth: channels of the first layer; each later layer doubles them.
         layers: number of stride-2 conv layers.
 
@@ -24,9 +24,10 @@ class PixelEncoder(nn.Module):
         torch.Size([2, 2048])
     """
 
-    def __init__(self, *, size: int = 64, depth: int = 32, layers: int = 4):
+    def __init__(self, *, size: int | tuple[int, int] = 64, depth: int = 32, layers: int = 4):
         super().__init__()
-        if size < 2**layers:
+        height, width = (size, size) if isinstance(size, int) else tuple(size)
+        if min(height, width) < 2**layers:
             raise ValueError(f"Image size {size} is too small for {layers} stride-2 layers.")
         convs: list[nn.Module] = []
         channels = 3
@@ -34,7 +35,7 @@ class PixelEncoder(nn.Module):
             convs += [nn.Conv2d(channels, depth * 2**i, 4, stride=2, padding=1), nn.ELU()]
             channels = depth * 2**i
         self.convs = nn.ModuleList(convs)
-        self.out_features = channels * (size // 2**layers) ** 2
+        self.out_features = channels * (height // 2**layers) * (width // 2**layers)
 
     def forward(self, pixels: torch.Tensor) -> torch.Tensor:
         """Embed ``pixels`` of shape (..., H, W, 3)."""
@@ -51,7 +52,7 @@ class PixelQNetwork(nn.Module):
 
     Args:
         num_actions: size of the discrete action space.
-        size: image height and width.
+        size: image side, or ``(height, width)``.
         depth: encoder channels of the first layer.
         hidden: width of the head.
 
@@ -61,7 +62,14 @@ class PixelQNetwork(nn.Module):
         torch.Size([2, 17])
     """
 
-    def __init__(self, *, num_actions: int, size: int = 64, depth: int = 32, hidden: int = 256):
+    def __init__(
+        self,
+        *,
+        num_actions: int,
+        size: int | tuple[int, int] = 64,
+        depth: int = 32,
+        hidden: int = 256,
+    ):
         super().__init__()
         self.encoder = PixelEncoder(size=size, depth=depth)
         self.head = nn.ModuleList(

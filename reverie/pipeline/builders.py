@@ -194,7 +194,7 @@ def make_dqn(algo_cfg: Any, env: EnvBase):
     pixels = env.observation_spec["pixels"]
     net = PixelQNetwork(
         num_actions=spec.shape[-1],
-        size=pixels.shape[-2],
+        size=tuple(pixels.shape[-3:-1]),  # (height, width): the soccer camera is 48x64
         depth=algo_cfg.depth,
         hidden=algo_cfg.hidden,
     )

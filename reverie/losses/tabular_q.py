@@ -1,0 +1,115 @@
+"""Watkins' Q-learning on a table, as a loss that plain SGD turns into the tabular update."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from tensordict.utils import NestedKey
+from torchrl.objectives import LossModule
+
+from reverie.modules.qtable import QTable
+
+__all__ = ["TabularQLoss"]
+
+
+class TabularQLoss(LossModule):
+    """One-step Q-learning on a :class:`~reverie.modules.qtable.QTable`.
+
+    The loss is ``0.5 * sum_i (y_i - Q(s_i, a_i))^2 / n_i`` with the target
+    ``y = r + gamma * max_a' Q(s', a')`` (no bootstrap when ``terminated``) held fixed, and
+    ``n_i`` the number of samples of the batch that share ``(s_i, a_i)``. Its gradient on the
+    entry ``Q(s, a)`` is ``-(mean y - Q(s, a))``, so one SGD step at learning rate ``alpha`` is
+
+        Q(s, a) <- (1 - alpha) Q(s, a) + alpha (r + gamma max_a' Q(s', a'))
+
+    exactly for a batch of one transition (the paper's eq. 3), and with the batch's mean target
+    where a pair repeats, so a batch never moves an entry further than one update would.
+
+    The state is read through the table's own ``in_keys``, at the root for ``s`` and under
+    ``"next"`` for ``s'``.
+
+    Args:
+        table: the table to learn.
+        gamma: the discount (0.8 for shooting, 0.1 for avoiding in the paper).
+
+    Example:
+        >>> table = QTable(4, 2)
+        >>> loss = TabularQLoss(table, gamma=0.8)
+        >>> td = TensorDict({
+        ...     "discrete_state": torch.tensor([[0]]),
+        ...     "action": torch.tensor([[True, False]]),
+        ...     "next": {"discrete_state": torch.tensor([[1]]), "reward": torch.tensor([[3.0]]),
+        ...              "terminated": torch.tensor([[True]]), "done": torch.tensor([[True]])},
+        ... }, [1])
+        >>> optim = torch.optim.SGD(table.parameters(), lr=0.5)
+        >>> loss(td)["loss_qvalue"].backward(); optim.step()
+        >>> float(table.table[0, 0])
+        1.5
+    """
+
+    @dataclass
+    class _AcceptedKeys:
+        """Keys the loss reads (the state keys are the table's ``in_keys``).
+
+        Attributes:
+            action: the one-hot action taken.
+            reward: the reward, read under ``"next"``.
+            terminated: the true-end flag, read under ``"next"``; no bootstrap where set.
+        """
+
+        action: NestedKey = "action"
+        reward: NestedKey = "reward"
+        terminated: NestedKey = "terminated"
+
+    default_keys = _AcceptedKeys
+    tensor_keys: _AcceptedKeys
+    out_keys = ["loss_qvalue", "td_error", "q_value"]
+
+    def __init__(self, table: QTable, *, gamma: float = 0.8):
+        super().__init__()
+        if not 0.0 <= gamma <= 1.0:
+            raise ValueError(f"gamma must lie in [0, 1], got {gamma}.")
+        self.table = table
+        self.register_buffer("gamma", torch.tensor(float(gamma)))
+
+    def _forward_value_estimator_keys(self, **kwargs) -> None:
+        pass
+
+    def _set_in_keys(self) -> None:
+        self._in_keys = self.in_keys
+
+    @property
+    def in_keys(self):
+        """The keys read from the input."""
+        keys = self.tensor_keys
+        states = list(self.table.in_keys)
+        nxt = [("next", k) for k in [*states, keys.reward, keys.terminated]]
+        return [*states, keys.action, *nxt]
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDict:
+        """Compute the Q-learning loss on a batch of transitions."""
+        keys, table = self.tensor_keys, self.table
+        td = tensordict.reshape(-1)
+        nxt = td.get("next")
+        state, next_state = table.index(td), table.index(nxt)
+        action = td.get(keys.action).reshape(td.shape[0], -1).float().argmax(-1)
+        q = table.table[state, action]
+        with torch.no_grad():
+            reward = nxt.get(keys.reward).reshape(-1).to(q.dtype)
+            terminated = nxt.get(keys.terminated).reshape(-1)
+            bootstrap = table.table[next_state].max(-1).values
+            target = reward + self.gamma * bootstrap * (~terminated).to(q.dtype)
+            pair = state * table.num_actions + action
+            count = torch.bincount(pair, minlength=table.num_states * table.num_actions)[pair]
+        error = target - q
+        loss = 0.5 * (error.pow(2) / count).sum()
+        return TensorDict(
+            {
+                "loss_qvalue": loss,
+                "td_error": error.detach().abs().mean(),
+                "q_value": q.detach().mean(),
+            },
+            [],
+        )

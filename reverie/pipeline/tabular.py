@@ -1,0 +1,462 @@
+"""The tabular family: Q-learning on visual states with action primitives (Asada et al.).
+
+A run is a short list of stages on one frame counter (collected actions), each learning one
+Q-table with torchrl's collector, :class:`~reverie.modules.qtable.BoltzmannPolicy` and
+:class:`~reverie.losses.tabular_q.TabularQLoss`:
+
+- ``coordination=none``: one table for the env's own task (shooting, or avoiding the keeper
+  with ``env.reward_mode=avoid``); with ``states=actions`` a first stage learns on the
+  hand-designed grid, the grid cells are merged by their greedy action
+  (:func:`~reverie.pipeline.statespace.action_based_states`) and a second stage learns on
+  the merged states.
+- ``coordination=sum|switch|learn``: the shooting table ``Q_g`` and the avoiding table ``Q_k``
+  are loaded from earlier runs (``algo.goal_run``, ``algo.keeper_run``) or learned first, for
+  ``algo.goal_frames`` and ``algo.keeper_frames``; then ``sum`` and ``switch`` combine them
+  as they are, and ``learn`` learns a new table on the combined state from their sum for the
+  rest of ``total_frames``.
+
+Evaluation plays the env's task (``cfg.env``) greedily: success rate, mean primitive steps to
+a goal, and mean primitive steps between collisions.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import torch
+from omegaconf import DictConfig, OmegaConf
+from tensordict.nn import TensorDictSequential
+from torchrl.envs import EnvBase, ExplorationType, Transform, set_exploration_type
+
+from reverie.losses.tabular_q import TabularQLoss
+from reverie.modules.qtable import (
+    BoltzmannPolicy,
+    QTable,
+    StateTemperature,
+    SumQ,
+    SwitchQ,
+    combine_tables,
+)
+from reverie.pipeline import builders
+from reverie.pipeline.checkpoint import load_checkpoint, save_checkpoint
+from reverie.pipeline.offpolicy import StopFlag
+from reverie.pipeline.recorder import EpisodeStats
+from reverie.pipeline.runs import Schedule, open_run, run_summary
+from reverie.pipeline.statespace import action_based_states
+from reverie.transforms.curriculum import EasyMissions, mission_stages
+from reverie.transforms.primitives import MergeStates, RepeatUntilStateChange
+from reverie.transforms.vision import ColorBlobs, DiscretizeState
+
+__all__ = ["train_qlearn", "Stage", "plan_stages", "make_soccer_env", "evaluate_soccer"]
+
+BALL_GOAL, KEEPER = "discrete_state", "keeper_state"
+GRID_SHAPE = (3, 3, 3, 3, 3)  # ball position, ball size, goal position, goal size, orientation
+
+
+def _str(value: Any) -> str:
+    return str(getattr(value, "value", value))
+
+
+@dataclass
+class Stage:
+    """One stage of a tabular run.
+
+    Attributes:
+        name: ``main``, ``grid``, ``constructed``, ``goal``, ``keeper``, ``sum``, ``switch`` or
+            ``learn``.
+        frames: its budget of collected actions.
+        learns: whether it updates a table (``sum`` and ``switch`` only play).
+    """
+
+    name: str
+    frames: int
+    learns: bool = True
+
+    @property
+    def keys(self) -> tuple[str, ...]:
+        """The state keys its behaviour reads."""
+        if self.name == "keeper":
+            return (KEEPER,)
+        if self.name in ("sum", "switch", "learn"):
+            return (BALL_GOAL, KEEPER)
+        return (BALL_GOAL,)
+
+
+def plan_stages(cfg: DictConfig) -> list[Stage]:
+    """The stages of a run, in order; their frames add up to ``total_frames``."""
+    algo, total = cfg.algo, int(cfg.total_frames)
+    coordination = _str(algo.coordination)
+    if coordination == "none":
+        if _str(cfg.env.reward_mode) == "avoid":
+            return [Stage("keeper", total)]
+        if _str(algo.states) == "actions":
+            first = int(algo.construct_frames)
+            return [Stage("grid", first), Stage("constructed", total - first)]
+        return [Stage("main", total)]
+    stages = []
+    if algo.goal_run is None:
+        stages.append(Stage("goal", int(algo.goal_frames)))
+    if algo.keeper_run is None:
+        stages.append(Stage("keeper", int(algo.keeper_frames)))
+    rest = total - sum(s.frames for s in stages)
+    return [*stages, Stage(coordination, rest, learns=coordination == "learn")]
+
+
+def _discretizer(keys: tuple[str, ...], *, occluded: bool = False) -> list[Transform]:
+    out: list[Transform] = []
+    if BALL_GOAL in keys:
+        out.append(DiscretizeState(objects=("ball", "goal"), occluded=occluded))
+    if KEEPER in keys:
+        out.append(DiscretizeState(objects=("keeper",), out_keys=[KEEPER]))
+    return out
+
+
+def make_soccer_env(
+    env_cfg: Any,
+    keys: tuple[str, ...],
+    *,
+    seed: int,
+    max_repeats: int,
+    occluded: bool = False,
+    partition: torch.Tensor | None = None,
+    lem: EasyMissions | None = None,
+    **overrides,
+) -> EnvBase:
+    """The soccer env with the transforms of a tabular behaviour.
+
+    ``ColorBlobs`` (from pixels, when the env renders), a ``DiscretizeState`` per state key,
+    ``MergeStates`` when a ``partition`` is given, :class:`RepeatUntilStateChange` over the
+    keys, and the curriculum last (it must see whole actions, not the parent's copies).
+
+    Args:
+        env_cfg: ``cfg.env``.
+        keys: the state keys (``discrete_state`` for ball and goal, ``keeper_state``).
+        seed: the env seed.
+        max_repeats: the cap of primitives per action.
+        occluded: give the ball an "occluded" sub-state.
+        partition: a merged state of each ball-goal state.
+        lem: an :class:`EasyMissions` curriculum to append.
+        **overrides: env keywords that replace ``env_cfg``'s.
+    """
+    kwargs = {**builders._as_dict(env_cfg), **overrides}
+    transforms: list[Transform] = [ColorBlobs()] if kwargs.get("render", True) else []
+    transforms += _discretizer(keys, occluded=occluded)
+    if partition is not None:
+        transforms.insert(len(transforms) - (KEEPER in keys), MergeStates(partition))
+    transforms.append(
+        RepeatUntilStateChange(in_keys=list(keys), max_repeats=max_repeats, any_keys=["collision"])
+    )
+    if lem is not None:
+        transforms.append(lem)
+    return builders.make_env(kwargs, seed=seed, transforms=transforms)
+
+
+@torch.no_grad()
+def evaluate_soccer(env: EnvBase, policy, *, episodes: int, max_steps: int) -> dict[str, float]:
+    """Greedy episodes: success rate, mean primitive steps to a goal and between collisions.
+
+    Steps are primitive steps (the ``repeats`` of each action). With no collision at all the
+    steps between collisions are the total steps played (a lower bound).
+    """
+    scored, to_goal, steps, collisions, returns = 0, [], 0, 0, []
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        for _ in range(episodes):
+            ro = env.rollout(max_steps, policy, break_when_any_done=True)
+            n = int(ro["next", "repeats"].sum())
+            steps += n
+            collisions += int(ro["next", "collision"].sum())
+            returns.append(float(ro["next", "reward"].sum()))
+            if bool(ro["next", "scored"].any()):
+                scored += 1
+                to_goal.append(n)
+    return {
+        "eval/success_rate": scored / episodes,
+        "eval/steps_to_success": sum(to_goal) / len(to_goal) if to_goal else float("nan"),
+        "eval/steps_between_collisions": steps / max(collisions, 1),
+        "eval/collisions_per_episode": collisions / episodes,
+        "eval/return": sum(returns) / episodes,
+        "eval/episode_length": steps / episodes,
+    }
+
+
+def _sizes(keys: tuple[str, ...], occluded: bool = False) -> list[int]:
+    return [t.num_states for t in _discretizer(keys, occluded=occluded)]
+
+
+def _occluded_rows() -> torch.Tensor:
+    """The row of the plain ball-goal table of each state with the "occluded" sub-state."""
+    plain, rich = DiscretizeState(), DiscretizeState(occluded=True)
+    rows = [
+        -1 if rich.decode(i)["ball"] == ("occluded",) else plain.encode(rich.decode(i))
+        for i in range(rich.num_states)
+    ]
+    return torch.tensor(rows)
+
+
+def _switch_masks(rule: str) -> tuple[torch.Tensor, torch.Tensor]:
+    keeper, ball_goal = DiscretizeState(objects=("keeper",)), DiscretizeState()
+    avoid = [keeper.decode(i)["keeper"][-1] == "large" for i in range(keeper.num_states)]
+    alone = [
+        all(v[0] in ("lost", "occluded") for v in ball_goal.decode(i).values())
+        for i in range(ball_goal.num_states)
+    ]
+    goal = alone if rule == "keeper_large_alone" else [True] * len(alone)
+    return torch.tensor(avoid), torch.tensor(goal)
+
+
+def _loaded_table(run: str, names: tuple[str, ...]) -> torch.Tensor:
+    tables = load_checkpoint(run)["tables"]
+    for name in names:
+        if name in tables:
+            return tables[name]
+    raise ValueError(f"The run {run} has no table among {names}; it has {sorted(tables)}.")
+
+
+def _behaviour(stage: Stage, tables: dict, num_actions: int, algo, partition):
+    """The value module of a stage, the table it learns (or None) and its temperature scale."""
+    sizes = {k: n for k, n in zip((BALL_GOAL, KEEPER), _sizes((BALL_GOAL, KEEPER)))}
+    if partition is not None:
+        sizes[BALL_GOAL] = int(partition.max()) + 1
+
+    def single(name, key):
+        q = QTable(sizes[key], num_actions, in_keys=[key])
+        if name in tables:
+            q.table.data.copy_(tables[name])
+        return q
+
+    if stage.name in ("main", "grid", "constructed", "goal"):
+        q = single(stage.name, BALL_GOAL)
+        return q, q, None
+    if stage.name == "keeper":
+        q = single("keeper", KEEPER)
+        return q, q, None
+    q_goal, q_keeper = single("goal", BALL_GOAL), single("keeper", KEEPER)
+    if stage.name == "sum":
+        return SumQ(q_goal, q_keeper), None, None
+    if stage.name == "switch":
+        avoid, avoid_goal = _switch_masks(_str(algo.switch_rule))
+        return SwitchQ(q_goal, q_keeper, avoid=avoid, avoid_goal=avoid_goal), None, None
+    q, new = combine_tables(q_goal, q_keeper, goal_rows=_occluded_rows())
+    if "learn" in tables:
+        q.table.data.copy_(tables["learn"])
+    temps = StateTemperature(q, new, hot=float(algo.new_state_temperature))
+    return q, q, temps
+
+
+def train_qlearn(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
+    """Run the stages of a tabular recipe, writing everything into ``run_dir``.
+
+    With ``cfg.resume`` set, continue from the last checkpoint: the tables, the stage, the
+    temperature schedule, the curriculum and the frame counter.
+    """
+    run_dir, algo = Path(run_dir), cfg.algo
+    ckpt = load_checkpoint(cfg.resume) if cfg.resume else None
+    frames = int(ckpt["frames"]) if ckpt else 0
+    torch.manual_seed(cfg.seed + frames)
+    if cfg.threads:
+        torch.set_num_threads(cfg.threads)
+    stages = plan_stages(cfg)
+    tables: dict[str, torch.Tensor] = dict(ckpt["tables"]) if ckpt else {}
+    if algo.goal_run is not None:
+        tables["goal"] = _loaded_table(algo.goal_run, ("goal", "main"))
+    if algo.keeper_run is not None:
+        tables["keeper"] = _loaded_table(algo.keeper_run, ("keeper",))
+    partition = ckpt.get("partition") if ckpt else None
+    saved = ckpt.get("stage_state", {}) if ckpt else {}
+    max_repeats = int(algo.max_repeats)
+    final = stages[-1]
+    eval_env = make_soccer_env(
+        cfg.env,
+        final.keys,
+        seed=cfg.seed + 1_000_003,
+        max_repeats=max_repeats,
+        occluded=final.name == "learn",
+        partition=partition if final.name == "constructed" else None,
+    )
+    num_actions = eval_env.action_spec.shape[-1]
+    config, logger, recorder = open_run(cfg, run_dir, ckpt, frames)
+    stats = EpisodeStats()
+    train_logs = {"train/primitive_steps": float(ckpt.get("primitive_steps", 0.0)) if ckpt else 0.0}
+    current: dict[str, Any] = {"policy": None, "stage": None}
+
+    def checkpoint() -> None:
+        state = {k: current[k].state_dict() for k in ("boltzmann", "lem") if current.get(k)}
+        save_checkpoint(
+            {
+                "frames": frames,
+                "tables": {k: v.detach().clone() for k, v in tables.items()},
+                "partition": partition,
+                "primitive_steps": train_logs["train/primitive_steps"],
+                "stage_state": {"stage": current["stage"], **state},
+                "config": config,
+            },
+            run_dir,
+        )
+
+    def run_eval() -> dict[str, float]:
+        # the goal table plays the final task alone until a coordinated behaviour exists
+        stage = current["stage"]
+        if stage in ("goal", "keeper") or current["policy"] is None:
+            if "goal" not in tables or final.keys == ("keeper",):
+                return {}
+            env = make_soccer_env(
+                cfg.env, (BALL_GOAL,), seed=cfg.seed + 1_000_003, max_repeats=max_repeats
+            )
+            value = _behaviour(Stage("goal", 0), tables, num_actions, algo, None)[0]
+            policy = TensorDictSequential(value, BoltzmannPolicy(num_actions))
+        else:
+            env, policy = eval_env, current["policy"]
+        return evaluate_soccer(
+            env, policy, episodes=cfg.eval_episodes, max_steps=cfg.eval_max_steps
+        )
+
+    schedule = Schedule(cfg, recorder, run_eval, checkpoint, frames)
+    start, finished = 0, False
+    try:
+        with StopFlag() as stop:
+            for stage in stages:
+                end = start + stage.frames
+                if frames >= end:
+                    start = end
+                    continue
+                if stage.name == "constructed" and partition is None:
+                    grid = tables["grid"]
+                    cells = action_based_states(
+                        grid.argmax(-1), GRID_SHAPE, visited=tables["grid_visits"] > 0
+                    )
+                    partition = cells.mapping
+                    recorder.log(frames, {"train/constructed_states": float(cells.num_states)})
+                value, learned, temps = _behaviour(
+                    stage,
+                    tables,
+                    num_actions,
+                    algo,
+                    partition if stage.name == "constructed" else None,
+                )
+                boltzmann = BoltzmannPolicy(
+                    num_actions,
+                    temperature_init=float(algo.temperature_init),
+                    temperature_end=float(algo.temperature_end),
+                    annealing_num_steps=int(algo.temperature_frames),
+                    scale_key="temperature_scale" if temps is not None else None,
+                )
+                lem = None
+                shooting = stage.name not in ("keeper", "sum", "switch")
+                if algo.lem and shooting:
+                    lem = EasyMissions(
+                        mission_stages(
+                            start=float(algo.lem_start),
+                            step=float(algo.lem_step),
+                            keeper_speeds=list(algo.lem_keeper_speeds),
+                        ),
+                        window=int(algo.lem_window),
+                        threshold=float(algo.lem_threshold),
+                    )
+                if saved.get("stage") == stage.name:
+                    boltzmann.load_state_dict(saved["boltzmann"])
+                    if lem is not None and "lem" in saved:
+                        lem.load_state_dict(saved["lem"])
+                modules = [m for m in (temps, value, boltzmann) if m is not None]
+                policy = TensorDictSequential(*modules)
+                current.update(stage=stage.name, policy=policy, boltzmann=boltzmann, lem=lem)
+                if stage is final:
+                    eval_env = make_soccer_env(
+                        cfg.env,
+                        final.keys,
+                        seed=cfg.seed + 1_000_003,
+                        max_repeats=max_repeats,
+                        occluded=final.name == "learn",
+                        partition=partition if final.name == "constructed" else None,
+                    )
+                overrides = {}
+                if stage.name == "goal":
+                    overrides = {"keeper": False, "reward_mode": "shoot"}
+                if stage.name == "keeper":
+                    overrides = {"keeper": True, "reward_mode": "avoid"}
+                env = make_soccer_env(
+                    cfg.env,
+                    stage.keys,
+                    seed=cfg.seed + frames,
+                    max_repeats=max_repeats,
+                    occluded=stage.name == "learn",
+                    partition=partition if stage.name == "constructed" else None,
+                    lem=lem,
+                    **overrides,
+                )
+                if learned is not None:
+                    gamma = algo.keeper_gamma if stage.name == "keeper" else algo.gamma
+                    loss = TabularQLoss(learned, gamma=float(gamma))
+                    optim = torch.optim.SGD(learned.parameters(), lr=float(algo.alpha))
+                    visits = tables.get(f"{stage.name}_visits", torch.zeros(learned.num_states))
+                    tables[f"{stage.name}_visits"] = visits
+                collector = builders.make_collector(
+                    cfg.collector,
+                    [env],
+                    policy,
+                    total_frames=end - frames,
+                    seed=cfg.seed + frames,
+                )
+                try:
+                    for data in collector:
+                        # collect
+                        stats.update(data)
+                        before, frames = frames, frames + data.numel()
+                        recorder.advance(data.numel())
+                        boltzmann.step(data.numel())
+                        nxt = data["next"]
+                        ended = nxt["done"].reshape(-1)
+                        train_logs["train/primitive_steps"] += float(nxt["repeats"].sum())
+                        if ended.any():
+                            scored = nxt["scored"].reshape(-1)[ended].float().mean()
+                            train_logs["train/success_rate"] = float(scored)
+                        # loss, backward, step: one exact tabular update per distinct pair
+                        if learned is not None:
+                            if stage.name == "learn" and algo.collision_penalty:
+                                penalty = nxt["collision"].float() * float(algo.collision_penalty)
+                                nxt.set(
+                                    "reward", nxt["reward"] - penalty.reshape(nxt["reward"].shape)
+                                )
+                            out = loss(data)
+                            optim.zero_grad()
+                            out["loss_qvalue"].backward()
+                            optim.step()
+                            visits.index_add_(0, learned.index(data), torch.ones(data.numel()))
+                            tables[stage.name] = learned.table.detach()
+                            train_logs["loss/qvalue"] = out["loss_qvalue"].item()
+                            train_logs["loss/td_error"] = out["td_error"].item()
+                        # log
+                        train_logs["train/temperature"] = boltzmann.temperature
+                        train_logs["train/stage"] = float(stages.index(stage))
+                        if lem is not None:
+                            train_logs.update(lem.metrics())
+                        schedule.after_batch(before, frames, lambda: {**train_logs, **stats.pop()})
+                        if stop.requested:
+                            break
+                finally:
+                    collector.shutdown()
+                if stop.requested:
+                    break
+                start = end
+            if not stop.requested and current["stage"] != final.name:
+                # a sum/switch stage without frames of its own: only its evaluation remains
+                value = _behaviour(final, tables, num_actions, algo, None)[0]
+                current.update(
+                    stage=final.name,
+                    policy=TensorDictSequential(value, BoltzmannPolicy(num_actions)),
+                )
+            finished = schedule.finish(frames)
+    finally:
+        plot = recorder.close(title=run_dir.name)
+    OmegaConf.save(
+        OmegaConf.create({"stages": [s.__dict__ for s in stages]}), run_dir / "stages.yaml"
+    )
+    return run_summary(
+        run_dir,
+        frames=frames,
+        buffer_size=0,
+        finished=finished,
+        last_eval=schedule.last_eval,
+        plot=plot,
+    )

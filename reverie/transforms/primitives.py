@@ -1,0 +1,203 @@
+"""Actions built from action primitives, and the state partitions they are defined on.
+
+Asada et al. call a run of one motor primitive, repeated until the visual state changes, an
+*action*: it removes the "state-action deviation" where one forward step far from the goal
+seldom leaves the state "goal far" and the transitions look random.
+
+- :class:`RepeatUntilStateChange` is that action: it repeats the chosen primitive in the env
+  until the discrete state changes, the episode ends or a cap is reached.
+- :class:`MergeStates` relabels a fine discrete state into a coarser partition (for example the
+  one built by :func:`reverie.pipeline.statespace.action_based_states`).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.utils import NestedKey
+from torchrl.data import Bounded
+from torchrl.envs import Transform
+
+__all__ = ["RepeatUntilStateChange", "MergeStates"]
+
+
+class RepeatUntilStateChange(Transform):
+    """Repeat the action until a discrete state key changes, summing the rewards.
+
+    Like torchrl's ``FrameSkipTransform`` it calls its parent's ``_step`` again with the same
+    action, from the latest observation so that memories kept in the tensordict carry on. The
+    parent of a transform inside a ``Compose`` is the base env with the transforms *before* it
+    (copies of them), so place this after the transform that writes the state
+    (``DiscretizeState``, :class:`MergeStates`): each repeated primitive then goes through them
+    and the change is seen on the state they compute. Stateful transforms that must see whole
+    actions (a curriculum) go after it.
+
+    It stops after the first primitive whose next state differs from the state the action was
+    chosen in, on ``done``, or after ``max_repeats`` primitives. It writes the number of
+    primitives taken under ``out_keys[0]`` (0 on reset), and ORs the bool ``any_keys`` (such as
+    ``collision``) over the repeats so that no event of an inner primitive is lost.
+
+    Only unbatched envs are supported: a batch of envs would need each to stop on its own.
+
+    Args:
+        in_keys: the discrete state keys to watch (default ``["discrete_state"]``); a change of
+            any of them ends the action.
+        out_keys: where the repeat count goes (default ``["repeats"]``).
+        max_repeats: the cap on primitives per action.
+        any_keys: bool keys of the next step to OR over the repeats.
+
+    Example:
+        >>> from torchrl.envs import Compose, TransformedEnv
+        >>> from reverie.envs import make_env
+        >>> from reverie.transforms.vision import DiscretizeState
+        >>> env = TransformedEnv(
+        ...     make_env("soccer_shoot", render=False),
+        ...     Compose(DiscretizeState(), RepeatUntilStateChange(max_repeats=20)),
+        ... )
+        >>> td = env.rollout(5)
+        >>> td["next", "repeats"].shape
+        torch.Size([5, 1])
+    """
+
+    def __init__(
+        self,
+        *,
+        in_keys: Sequence[NestedKey] | None = None,
+        out_keys: Sequence[NestedKey] | None = None,
+        max_repeats: int = 50,
+        any_keys: Sequence[NestedKey] = (),
+    ):
+        if max_repeats < 1:
+            raise ValueError(f"max_repeats must be >= 1, got {max_repeats}.")
+        in_keys = list(in_keys) if in_keys is not None else ["discrete_state"]
+        out_keys = list(out_keys) if out_keys is not None else ["repeats"]
+        super().__init__(in_keys=in_keys, out_keys=out_keys)
+        self.max_repeats = int(max_repeats)
+        self.any_keys = list(any_keys)
+
+    def _ended(self, next_tensordict: TensorDictBase, done_keys) -> bool:
+        for key in done_keys:
+            value = next_tensordict.get(key, None)
+            if value is not None and bool(value.any()):
+                return True
+        return False
+
+    def _changed(self, before: list[torch.Tensor], next_tensordict: TensorDictBase) -> bool:
+        return any(
+            bool((next_tensordict.get(key) != value).any())
+            for key, value in zip(self.in_keys, before)
+        )
+
+    def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
+        parent = self.parent
+        if parent is None:
+            raise RuntimeError("RepeatUntilStateChange must sit inside a TransformedEnv.")
+        if parent.batch_size.numel() > 1:
+            raise ValueError("RepeatUntilStateChange supports unbatched envs only.")
+        reward_key, done_keys = parent.reward_key, parent.done_keys
+        before = [tensordict.get(key) for key in self.in_keys]
+        reward = next_tensordict.get(reward_key)
+        flags = {key: next_tensordict.get(key) for key in self.any_keys}
+        repeats = 1
+        while (
+            repeats < self.max_repeats
+            and not self._ended(next_tensordict, done_keys)
+            and not self._changed(before, next_tensordict)
+        ):
+            # the next primitive starts from the latest observation, so that transforms with
+            # memory (DiscretizeState's last-seen positions) carry it through the repeats
+            current = tensordict.copy().update(next_tensordict.exclude(reward_key, *done_keys))
+            next_tensordict = parent._step(current)
+            reward = reward + next_tensordict.get(reward_key)
+            for key in flags:
+                flags[key] = flags[key] | next_tensordict.get(key)
+            repeats += 1
+        next_tensordict.set(reward_key, reward)
+        for key, value in flags.items():
+            next_tensordict.set(key, value)
+        count = torch.full(
+            (*parent.batch_size, 1), repeats, dtype=torch.int64, device=reward.device
+        )
+        return next_tensordict.set(self.out_keys[0], count)
+
+    def _reset(
+        self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase
+    ) -> TensorDictBase:
+        zeros = torch.zeros(
+            (*tensordict_reset.batch_size, 1), dtype=torch.int64, device=tensordict_reset.device
+        )
+        return tensordict_reset.set(self.out_keys[0], zeros)
+
+    def transform_observation_spec(self, observation_spec):
+        """Add the repeat count, an int64 in ``[0, max_repeats]``."""
+        observation_spec[self.out_keys[0]] = Bounded(
+            low=0,
+            high=self.max_repeats,
+            shape=(*observation_spec.shape, 1),
+            dtype=torch.int64,
+            device=observation_spec.device,
+        )
+        return observation_spec
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        """Not available: the transform steps an env, so it only works inside one."""
+        raise RuntimeError("RepeatUntilStateChange only works appended to a TransformedEnv.")
+
+
+class MergeStates(Transform):
+    """Relabel a discrete state through a table: ``state <- mapping[state]``.
+
+    Use it to run a learner on a coarser partition of a fine state (an action-based state
+    space), before :class:`RepeatUntilStateChange` so that an action lasts until the *merged*
+    state changes. It works in an env, in a ``Compose`` and on replay samples.
+
+    Args:
+        mapping: the new state of each old state (int, values in ``[0, num_states)``).
+        in_keys: the fine state (default ``["discrete_state"]``).
+        out_keys: the merged state (default: the same key, overwritten).
+
+    Example:
+        >>> from tensordict import TensorDict
+        >>> t = MergeStates(torch.tensor([0, 0, 1]))
+        >>> t(TensorDict({"discrete_state": torch.tensor([[2]])}, [1]))["discrete_state"]
+        tensor([[1]])
+    """
+
+    def __init__(
+        self,
+        mapping: torch.Tensor,
+        *,
+        in_keys: Sequence[NestedKey] | None = None,
+        out_keys: Sequence[NestedKey] | None = None,
+    ):
+        in_keys = list(in_keys) if in_keys is not None else ["discrete_state"]
+        out_keys = list(out_keys) if out_keys is not None else list(in_keys)
+        super().__init__(in_keys=in_keys, out_keys=out_keys)
+        mapping = torch.as_tensor(mapping).long()
+        if mapping.ndim != 1 or int(mapping.min()) < 0:
+            raise ValueError("mapping must be a 1-D table of non-negative state indices.")
+        self.register_buffer("mapping", mapping)
+        self.num_states = int(mapping.max()) + 1
+
+    def _apply_transform(self, state: torch.Tensor) -> torch.Tensor:
+        return self.mapping[state.long()]
+
+    def _reset(
+        self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase
+    ) -> TensorDictBase:
+        return self._call(tensordict_reset)
+
+    def transform_observation_spec(self, observation_spec):
+        """The merged state: an int64 in ``[0, num_states)`` of the fine state's shape."""
+        for key_in, key_out in zip(self.in_keys, self.out_keys):
+            spec = observation_spec[key_in]
+            observation_spec[key_out] = Bounded(
+                low=0,
+                high=self.num_states - 1,
+                shape=spec.shape,
+                dtype=torch.int64,
+                device=spec.device,
+            )
+        return observation_spec

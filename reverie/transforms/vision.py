@@ -1,0 +1,514 @@
+"""Colour-blob vision for the soccer task: image features from pixels, and a Q-table state.
+
+The soccer env (:class:`reverie.envs.soccer.SoccerShootEnv`) paints every object in one flat
+colour, as the coloured balls and goals of Asada et al.'s robot soccer experiments were painted
+for their colour-tracking hardware. Two transforms turn its camera image into the discrete state
+of their Q-learner:
+
+- :class:`ColorBlobs` segments the ball, the goal (its back panel and two posts) and the
+  goalkeeper by colour and writes their blob features, laid out as :data:`BLOB_FIELDS`;
+- :class:`DiscretizeState` maps those features to one state index: position
+  (left / centre / right) and size (small / medium / large) of each object, the goal's
+  orientation, and "lost" (and optionally "occluded") states for objects out of sight.
+
+The env computes the same ``blobs`` without any pixels by projecting the objects' shapes through
+its camera, so that a learner can run rendering-free and switch to pixels unchanged.
+
+Blob layout (:data:`BLOB_FIELDS`), for each object ``o`` in ``ball``, ``goal``, ``keeper``:
+
+- ``o_present``: 1.0 when at least ``min_pixels`` pixels show the object, else 0.0;
+- ``o_x``, ``o_y``: the centroid of those pixels, normalised to [-1, 1] (left/top is -1);
+- ``o_size``: the height of their bounding box as a fraction of the image height;
+- ``o_width``: the width of their bounding box as a fraction of the image width;
+
+and, after the goal's entries, ``goal_orientation`` in [-1, 1]: ``(h_r - h_l) / (h_r + h_l)``
+from the apparent heights of the right and left posts. The nearer post looks taller, so it is
+negative when the robot stands nearer the left post (to the left of the goal's axis), positive
+nearer the right one, and 0 head-on or when no post is in view. Every entry of an object that is
+not in view is 0.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from collections.abc import Mapping, Sequence
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.utils import NestedKey
+from torchrl.data import Bounded, Categorical, Composite
+from torchrl.envs import ObservationTransform, Transform
+
+__all__ = [
+    "BLOB_OBJECTS",
+    "BLOB_FIELDS",
+    "BLOB_INDEX",
+    "COLOR_CLASSES",
+    "SOCCER_COLORS",
+    "blob_features",
+    "blob_spec",
+    "DEFAULT_SIZE_BOUNDS",
+    "ColorBlobs",
+    "DiscretizeState",
+]
+
+#: The objects that have blob entries, in the order of :data:`BLOB_FIELDS`.
+BLOB_OBJECTS: tuple[str, ...] = ("ball", "goal", "keeper")
+_PER_OBJECT = ("present", "x", "y", "size", "width")
+#: Names of the entries of the ``blobs`` vector (see the module docstring).
+BLOB_FIELDS: tuple[str, ...] = (
+    *(f"ball_{f}" for f in _PER_OBJECT),
+    *(f"goal_{f}" for f in _PER_OBJECT),
+    "goal_orientation",
+    *(f"keeper_{f}" for f in _PER_OBJECT),
+)
+#: Position of each entry of :data:`BLOB_FIELDS` in the ``blobs`` vector.
+BLOB_INDEX: dict[str, int] = {name: i for i, name in enumerate(BLOB_FIELDS)}
+#: The colour classes segmented, in order; the goal blob is the union of the last three but one.
+COLOR_CLASSES: tuple[str, ...] = ("ball", "goal", "left_post", "right_post", "keeper")
+#: The uint8 RGB colour the soccer env renders each class in (flat, unlit).
+SOCCER_COLORS: dict[str, tuple[int, int, int]] = {
+    "ball": (255, 120, 0),
+    "goal": (30, 60, 230),
+    "left_post": (150, 210, 255),
+    "right_post": (10, 20, 120),
+    "keeper": (220, 30, 30),
+}
+
+
+def blob_spec(shape: Sequence[int] = (), device: torch.device | str | None = None) -> Bounded:
+    """The spec of a ``blobs`` entry with batch shape ``shape``: float32, bounded per field."""
+    low = torch.zeros(len(BLOB_FIELDS))
+    for name in BLOB_FIELDS:
+        if name.endswith(("_x", "_y", "orientation")):
+            low[BLOB_INDEX[name]] = -1.0
+    high = torch.ones(len(BLOB_FIELDS))
+    shape = (*shape, len(BLOB_FIELDS))
+    return Bounded(low.expand(shape), high.expand(shape), shape=shape, device=device)
+
+
+def _extent(counts: torch.Tensor) -> torch.Tensor:
+    """Length of the span from the first to the last non-zero entry on the last dim (0: none)."""
+    n = counts.shape[-1]
+    at = torch.arange(n, device=counts.device)
+    seen = counts > 0
+    first = torch.where(seen, at, n).amin(-1)
+    last = torch.where(seen, at, -1).amax(-1)
+    return (last - first + 1).clamp_min(0)
+
+
+def blob_features(
+    row_counts: torch.Tensor, col_counts: torch.Tensor, min_pixels: int = 1
+) -> torch.Tensor:
+    """Blob features laid out as :data:`BLOB_FIELDS` from per-class pixel counts.
+
+    Args:
+        row_counts: ``(..., 5, H)`` pixels of each class of :data:`COLOR_CLASSES` in each row.
+        col_counts: ``(..., 5, W)`` pixels of each class in each column.
+        min_pixels: fewest pixels for an object to count as present.
+
+    Returns:
+        float32 ``(..., len(BLOB_FIELDS))``.
+    """
+    height, width = row_counts.shape[-1], col_counts.shape[-1]
+    device = row_counts.device
+    # per object (ball, goal, keeper, then the two posts alone): pixels per row and column
+    row_counts, col_counts = row_counts.float(), col_counts.float()
+    goal_rows = row_counts[..., 1:4, :].sum(-2, keepdim=True)
+    rows = [row_counts[..., :1, :], goal_rows, row_counts[..., 4:, :], row_counts[..., 2:4, :]]
+    rows = torch.cat(rows, -2)
+    goal_cols = col_counts[..., 1:4, :].sum(-2, keepdim=True)
+    cols = torch.cat([col_counts[..., :1, :], goal_cols, col_counts[..., 4:, :]], -2)
+    row_at = (torch.arange(height, device=device) + 0.5) / height * 2 - 1
+    col_at = (torch.arange(width, device=device) + 0.5) / width * 2 - 1
+    n = rows[..., :3, :].sum(-1)
+    present = n >= min_pixels
+    safe = n.clamp_min(1)
+    heights = _extent(rows)  # (..., 5)
+    per_object = torch.stack(
+        [
+            present.float(),
+            (cols * col_at).sum(-1) / safe,
+            (rows[..., :3, :] * row_at).sum(-1) / safe,
+            heights[..., :3] / height,
+            _extent(cols) / width,
+        ],
+        -1,
+    )
+    per_object = torch.where(present.unsqueeze(-1), per_object, 0.0)
+    left, right = heights[..., 3].float(), heights[..., 4].float()
+    both = left + right
+    orientation = torch.where(
+        (both > 0) & present[..., 1], (right - left) / both.clamp_min(1), 0.0
+    ).unsqueeze(-1)
+    ball, goal, keeper = per_object.unbind(-2)
+    return torch.cat([ball, goal, orientation, keeper], -1)
+
+
+class ColorBlobs(ObservationTransform):
+    """Find the ball, the goal and the goalkeeper in ``pixels`` by colour; write ``blobs``.
+
+    A pixel belongs to a class when every channel is within ``tolerance`` of one of the class's
+    colours. The goal blob is its panel and both posts; the posts are also measured on their own
+    for the goal's orientation. The features are laid out as :data:`BLOB_FIELDS`. Works on any
+    batch of uint8 ``(..., H, W, 3)`` images; the input image is kept.
+
+    Args:
+        in_keys: the image(s) to segment.
+        out_keys: where the blob vector(s) go.
+        colors: RGB colour(s) of each class of :data:`COLOR_CLASSES`, either one ``(r, g, b)``
+            or a list of them; missing classes take :data:`SOCCER_COLORS`.
+        tolerance: largest per-channel difference (0-255) for a pixel to match a colour.
+        min_pixels: fewest pixels for an object to count as present.
+
+    Example:
+        >>> env = SoccerShootEnv(mission=0.0, seed=0)  # the ball right in front
+        >>> env = TransformedEnv(env, ColorBlobs(out_keys=["pixel_blobs"]))
+        >>> td = env.reset()
+        >>> td["pixel_blobs"][BLOB_INDEX["ball_present"]]
+        tensor(1.)
+    """
+
+    def __init__(
+        self,
+        *,
+        in_keys: Sequence[NestedKey] | None = None,
+        out_keys: Sequence[NestedKey] | None = None,
+        colors: Mapping[str, Sequence] | None = None,
+        tolerance: int = 40,
+        min_pixels: int = 1,
+    ):
+        in_keys = ["pixels"] if in_keys is None else list(in_keys)
+        out_keys = ["blobs"] if out_keys is None else list(out_keys)
+        if len(in_keys) != len(out_keys):
+            raise ValueError(f"ColorBlobs needs one out_key per in_key, got {in_keys}, {out_keys}.")
+        colors = dict(colors or {})
+        unknown = sorted(set(colors) - set(COLOR_CLASSES))
+        if unknown:
+            raise ValueError(f"Unknown colour class(es) {unknown}; allowed: {list(COLOR_CLASSES)}.")
+        if not 0 <= tolerance <= 255:
+            raise ValueError(f"tolerance must be in [0, 255], got {tolerance}.")
+        if min_pixels < 1:
+            raise ValueError(f"min_pixels must be >= 1, got {min_pixels}.")
+        super().__init__(in_keys=in_keys, out_keys=out_keys)
+        palette, owner = [], []
+        for k, name in enumerate(COLOR_CLASSES):
+            shades = torch.as_tensor(colors.get(name, SOCCER_COLORS[name]), dtype=torch.int64)
+            shades = shades.reshape(-1, 3)
+            palette.append(shades)
+            owner += [k] * len(shades)
+        palette = torch.cat(palette)
+        if len(palette) > 63:
+            raise ValueError(f"ColorBlobs takes at most 63 colours, got {len(palette)}.")
+        bits = 1 << torch.arange(len(palette))
+        # channel_bits[c, v]: the colours whose channel c is within tolerance of the value v,
+        # as a bit set, so that three lookups and two ands match a pixel against every colour
+        values = torch.arange(256)
+        near = (values[None, :, None] - palette.T[:, None, :]).abs() <= tolerance  # (3, 256, C)
+        self.register_buffer("channel_bits", (near * bits).sum(-1))
+        owner = torch.tensor(owner)
+        self.register_buffer(
+            "class_bits",
+            torch.stack([(bits * (owner == k)).sum() for k in range(len(COLOR_CLASSES))]),
+        )
+        self.register_buffer("_channel_offsets", torch.tensor([0, 256, 512]))
+        self.register_buffer("palette", palette.to(torch.uint8))
+        self.tolerance, self.min_pixels = int(tolerance), int(min_pixels)
+
+    def class_masks(self, pixels: torch.Tensor) -> torch.Tensor:
+        """Boolean masks ``(..., 5, H, W)`` of the pixels of each class of :data:`COLOR_CLASSES`."""
+        # index_select rather than advanced indexing: the latter spreads even a small image
+        # over threads, which on a busy machine costs a hundred times more than it saves
+        index = (pixels.long() + self._channel_offsets).flatten()
+        match = self.channel_bits.flatten().index_select(0, index).view(pixels.shape)
+        match = match[..., 0] & match[..., 1] & match[..., 2]
+        return (match.unsqueeze(-3) & self.class_bits[:, None, None]) != 0
+
+    def _apply_transform(self, pixels: torch.Tensor) -> torch.Tensor:
+        masks = self.class_masks(pixels)
+        return blob_features(masks.sum(-1), masks.sum(-2), self.min_pixels)
+
+    def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase):
+        return self._call(tensordict_reset)
+
+    def transform_observation_spec(self, observation_spec: Composite) -> Composite:
+        """Add a ``blobs`` entry (float32, :data:`BLOB_FIELDS`) for each segmented image."""
+        for in_key, out_key in zip(self.in_keys, self.out_keys):
+            image = observation_spec[in_key]
+            batch = image.shape[:-3]
+            observation_spec[out_key] = blob_spec(batch, image.device)
+        return observation_spec
+
+
+_POSITIONS = ("left", "centre", "right")
+_SIZES = ("small", "medium", "large")
+_ORIENTATIONS = ("left", "front", "right")
+_LOST = {"side": (("lost", "left"), ("lost", "right")), "single": (("lost",),)}
+#: Default small/medium and medium/large boundaries of each object's ``size`` (height fraction).
+DEFAULT_SIZE_BOUNDS: dict[str, tuple[float, float]] = {
+    "ball": (0.15, 0.30),  # about 1.6 m and 0.8 m away in the soccer env
+    "goal": (0.22, 0.34),  # about 2.2 m and 1.4 m
+    "keeper": (0.20, 0.35),  # about 1.8 m and 1.0 m
+}
+
+
+class DiscretizeState(Transform):
+    """Map blob features to one discrete state index, Asada et al.'s hand-designed state space.
+
+    Each object of ``objects`` has sub-states: when in view, its position (left / centre /
+    right, by its centroid's ``x``) and size (small / medium / large), and for the goal its
+    orientation (left / front / right: which post looks nearer); when out of view, "lost",
+    either one state (``lost="single"``) or two (``lost="side"``: lost on the left or the right,
+    from where the object was last seen; one not seen yet in the episode counts as right).
+    With ``occluded=True`` the ball has one more sub-state, "occluded": out of view, while the
+    keeper is in view and covers the column where the ball was last seen.
+
+    With ``objects=("ball", "goal")`` that is the 3^5 = 243 states of the paper while both are
+    in view, and 319 states in all with ``lost="side"``. Indices ``0 .. 242`` are the in-view
+    grid, in the order (ball position, ball size, goal position, goal size, goal orientation);
+    the states with an object out of view follow. :meth:`decode` names the sub-states of an
+    index and :meth:`encode` is its inverse.
+
+    ``lost="side"`` and ``occluded`` need memory, the last ``x`` at which each object was seen.
+    It is kept in the tensordict under ``memory_key`` (an observation entry, carried from step
+    to step like any other) and set afresh at every reset. Applied outside an env (to replay
+    samples), the transform reads the memory stored with the sample, or starts from none.
+
+    Args:
+        objects: which objects make the state, a subset of ``("ball", "goal", "keeper")`` in
+            any order (the order of the mixed-radix index).
+        in_keys: the blob vector (one key).
+        out_keys: the state index (one key); an int64 scalar per batch element.
+        position_bounds: left/centre and centre/right boundaries of ``x``.
+        size_bounds: small/medium and medium/large boundaries of each object's ``size``;
+            objects left out use :data:`DEFAULT_SIZE_BOUNDS`.
+        orientation_bounds: left/front and front/right boundaries of ``goal_orientation``.
+        lost: ``"side"`` or ``"single"``.
+        occluded: add the ball's "occluded" sub-state (needs ``"ball"`` in ``objects``).
+        memory_key: where the last-seen positions go; defaults to ``"<out_key>_last_x"``.
+
+    Example:
+        >>> env = SoccerShootEnv(render=False, mission=0.0, seed=0)
+        >>> env = TransformedEnv(env, DiscretizeState())
+        >>> td = env.rollout(5)
+        >>> td["next", "discrete_state"].shape, env.transform.num_states
+        (torch.Size([5]), 319)
+        >>> env.transform.decode(0)
+        {'ball': ('left', 'small'), 'goal': ('left', 'small', 'left')}
+    """
+
+    def __init__(
+        self,
+        *,
+        objects: Sequence[str] = ("ball", "goal"),
+        in_keys: Sequence[NestedKey] | None = None,
+        out_keys: Sequence[NestedKey] | None = None,
+        position_bounds: tuple[float, float] = (-1 / 3, 1 / 3),
+        size_bounds: Mapping[str, tuple[float, float]] | None = None,
+        orientation_bounds: tuple[float, float] = (-0.1, 0.1),
+        lost: str = "side",
+        occluded: bool = False,
+        memory_key: NestedKey | None = None,
+    ):
+        objects = tuple(objects)
+        if not objects or len(set(objects)) != len(objects) or set(objects) - set(BLOB_OBJECTS):
+            raise ValueError(
+                f"objects must be distinct names from {BLOB_OBJECTS}, got {objects!r}."
+            )
+        if lost not in _LOST:
+            raise ValueError(f"lost must be one of {tuple(_LOST)}, got {lost!r}.")
+        if occluded and "ball" not in objects:
+            raise ValueError("occluded=True is a ball sub-state; add 'ball' to objects.")
+        sizes = dict(DEFAULT_SIZE_BOUNDS)
+        for name, bounds in dict(size_bounds or {}).items():
+            if name not in BLOB_OBJECTS:
+                raise ValueError(
+                    f"size_bounds has unknown object {name!r}; allowed {BLOB_OBJECTS}."
+                )
+            sizes[name] = tuple(bounds)
+        for label, bounds in [
+            ("position_bounds", position_bounds),
+            ("orientation_bounds", orientation_bounds),
+            *((f"size_bounds[{k!r}]", v) for k, v in sizes.items()),
+        ]:
+            if len(bounds) != 2 or not bounds[0] < bounds[1]:
+                raise ValueError(f"{label} must be two increasing numbers, got {bounds!r}.")
+        in_keys = ["blobs"] if in_keys is None else list(in_keys)
+        out_keys = ["discrete_state"] if out_keys is None else list(out_keys)
+        if len(in_keys) != 1 or len(out_keys) != 1:
+            raise ValueError(f"DiscretizeState takes one in_key and one out_key, got {in_keys}.")
+        super().__init__(in_keys=in_keys, out_keys=out_keys)
+        self.objects, self.lost, self.occluded = objects, lost, bool(occluded)
+        self.needs_memory = lost == "side" or self.occluded
+        if memory_key is None:
+            out = out_keys[0]
+            memory_key = (*out[:-1], f"{out[-1]}_last_x") if isinstance(out, tuple) else None
+            memory_key = memory_key or f"{out}_last_x"
+        self.memory_key = memory_key
+        self.register_buffer("position_bounds", torch.tensor(position_bounds, dtype=torch.float32))
+        self.register_buffer(
+            "orientation_bounds", torch.tensor(orientation_bounds, dtype=torch.float32)
+        )
+        self.register_buffer(
+            "size_bounds", torch.tensor([sizes[o] for o in objects], dtype=torch.float32)
+        )
+        self.register_buffer(
+            "_fields",
+            torch.tensor(
+                [[BLOB_INDEX[f"{o}_{f}"] for f in ("present", "x", "size")] for o in objects]
+            ),
+        )
+        # per-object sub-state names, in-view ones first
+        self.substates: dict[str, tuple[tuple[str, ...], ...]] = {}
+        self._visible: dict[str, int] = {}
+        for name in objects:
+            dims = [_POSITIONS, _SIZES] + ([_ORIENTATIONS] if name == "goal" else [])
+            seen = tuple(itertools.product(*dims))
+            hidden = _LOST[lost] + ((("occluded",),) if name == "ball" and self.occluded else ())
+            self.substates[name] = seen + hidden
+            self._visible[name] = len(seen)
+        radix = [len(self.substates[o]) for o in objects]
+        combos = list(itertools.product(*(range(n) for n in radix)))
+        # the all-in-view grid first, each part in lexicographic order
+        limits = [self._visible[o] for o in objects]
+        in_view = [all(s < v for s, v in zip(c, limits)) for c in combos]
+        self._combos = [c for c, v in zip(combos, in_view) if v]
+        self._combos += [c for c, v in zip(combos, in_view) if not v]
+        strides = [math.prod(radix[i + 1 :]) for i in range(len(radix))]
+        lookup = [0] * len(combos)
+        for index, combo in enumerate(self._combos):
+            lookup[sum(s * k for s, k in zip(combo, strides))] = index
+        lookup, strides = torch.tensor(lookup), torch.tensor(strides)
+        self.register_buffer("_lookup", lookup)
+        self.register_buffer("_strides", strides)
+        self.register_buffer("_visible_counts", torch.tensor([self._visible[o] for o in objects]))
+        is_goal = torch.tensor([o == "goal" for o in objects])
+        self.register_buffer("_is_goal", is_goal.long())
+        self.register_buffer("_digit", 1 + 2 * is_goal.long())
+        self.register_buffer("_is_ball", torch.tensor([o == "ball" for o in objects]))
+        self.register_buffer("_occluded_index", self._visible_counts + len(_LOST[lost]))
+
+    @property
+    def num_states(self) -> int:
+        """The number of discrete states (the size of the Q-table's state axis)."""
+        return len(self._combos)
+
+    @property
+    def num_visible_states(self) -> int:
+        """How many of them have every object in view (243 for ball and goal)."""
+        return sum(all(s < self._visible[o] for s, o in zip(c, self.objects)) for c in self._combos)
+
+    def decode(self, index: int) -> dict[str, tuple[str, ...]]:
+        """The named sub-state of each object for a state ``index``.
+
+        In-view sub-states are ``(position, size)``, plus orientation for the goal;
+        out-of-view ones are ``("lost", side)``, ``("lost",)`` or ``("occluded",)``.
+        """
+        if not 0 <= int(index) < self.num_states:
+            raise ValueError(f"State index must be in [0, {self.num_states}), got {index}.")
+        combo = self._combos[int(index)]
+        return {o: self.substates[o][s] for o, s in zip(self.objects, combo)}
+
+    def encode(self, substates: Mapping[str, Sequence[str]]) -> int:
+        """The state index of named sub-states, the inverse of :meth:`decode`."""
+        if set(substates) != set(self.objects):
+            raise ValueError(
+                f"Need sub-states for exactly {self.objects}, got {sorted(substates)}."
+            )
+        flat = 0
+        for o, stride in zip(self.objects, self._strides.tolist()):
+            names = tuple(substates[o])
+            if names not in self.substates[o]:
+                raise ValueError(f"{names!r} is not a sub-state of {o!r}: {self.substates[o]}.")
+            flat += self.substates[o].index(names) * stride
+        return int(self._lookup[flat])
+
+    def _memory(self, blobs: torch.Tensor, previous: torch.Tensor | None) -> torch.Tensor:
+        fields = blobs[..., self._fields]  # (..., objects, [present, x, size])
+        x = fields[..., 1]
+        return torch.where(fields[..., 0] > 0.5, x, 0.0 if previous is None else previous)
+
+    def state_index(self, blobs: torch.Tensor, memory: torch.Tensor | None = None) -> torch.Tensor:
+        """The state index (int64, ``blobs.shape[:-1]``) of ``blobs``.
+
+        Args:
+            blobs: ``(..., len(BLOB_FIELDS))`` blob features.
+            memory: the last-seen ``x`` of each object, ``(..., len(objects))``, already updated
+                with ``blobs``; ``None`` for none seen before.
+        """
+        fields = blobs[..., self._fields]  # (..., objects, [present, x, size])
+        present = fields[..., 0] > 0.5
+        if memory is None:
+            memory = torch.where(present, fields[..., 1], 0.0)
+        # a value's bucket is the number of boundaries at or below it
+        position = (fields[..., 1:2] >= self.position_bounds).sum(-1)
+        size = (fields[..., 2:3] >= self.size_bounds).sum(-1)
+        orientation = blobs[..., BLOB_INDEX["goal_orientation"], None]
+        turn = (orientation >= self.orientation_bounds).sum(-1, keepdim=True)
+        # the goal's sub-state has orientation as its last digit
+        sub = (position * 3 + size) * self._digit + turn * self._is_goal
+        hidden = self._visible_counts
+        if self.lost == "side":
+            hidden = hidden + (memory >= 0).long()
+        if self.occluded:
+            keeper_x = blobs[..., BLOB_INDEX["keeper_x"], None]
+            half = blobs[..., BLOB_INDEX["keeper_width"], None]  # normalised half-extent
+            covered = (blobs[..., BLOB_INDEX["keeper_present"], None] > 0.5) & (
+                (memory - keeper_x).abs() <= half
+            )
+            hidden = torch.where(covered & self._is_ball, self._occluded_index, hidden)
+        sub = torch.where(present, sub, hidden)
+        return self._lookup[(sub * self._strides).sum(-1)]
+
+    def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
+        blobs = next_tensordict.get(self.in_keys[0])
+        memory = None
+        if self.needs_memory:
+            memory = self._memory(blobs, next_tensordict.get(self.memory_key, None))
+            next_tensordict.set(self.memory_key, memory)
+        next_tensordict.set(self.out_keys[0], self.state_index(blobs, memory))
+        return next_tensordict
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        """Write the state index of ``tensordict`` (replay-buffer use), reading its memory."""
+        return self._call(tensordict)
+
+    def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase):
+        if self.needs_memory:
+            next_tensordict.set(self.memory_key, tensordict.get(self.memory_key))
+        return self._call(next_tensordict)
+
+    def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase):
+        if not self.needs_memory:
+            return self._call(tensordict_reset)
+        # the memory starts afresh from the first observation of the episode
+        tensordict_reset = self._call(tensordict_reset.exclude(self.memory_key))
+        previous = None if tensordict is None else tensordict.get(self.memory_key, None)
+        mask = None if tensordict is None else tensordict.get("_reset", None)
+        if previous is not None and mask is not None:
+            # on a partial reset, the elements that were not reset keep their memory
+            keep = ~mask.reshape(*previous.shape[:-1], -1).any(-1, keepdim=True)
+            fresh = tensordict_reset.get(self.memory_key)
+            tensordict_reset.set(self.memory_key, torch.where(keep, previous, fresh))
+        return tensordict_reset
+
+    def transform_observation_spec(self, observation_spec: Composite) -> Composite:
+        """Add the state index (and the memory of last-seen positions) to the spec."""
+        blobs = observation_spec[self.in_keys[0]]
+        batch, device = blobs.shape[:-1], blobs.device
+        observation_spec[self.out_keys[0]] = Categorical(
+            self.num_states, shape=batch, dtype=torch.int64, device=device
+        )
+        if self.needs_memory:
+            observation_spec[self.memory_key] = Bounded(
+                -1.0, 1.0, shape=(*batch, len(self.objects)), device=device
+            )
+        return observation_spec
+
+    def __repr__(self) -> str:
+        return (
+            f"{type(self).__name__}(objects={self.objects}, num_states={self.num_states}, "
+            f"lost={self.lost!r}, occluded={self.occluded}, in_keys={self.in_keys}, "
+            f"out_keys={self.out_keys})"
+        )

@@ -1,0 +1,120 @@
+"""Smoke runs of the tabular soccer recipes and of dqn_shoot through the CLI."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import pytest
+import torch
+
+from reverie.pipeline.recorder import MetricsCSV
+
+pytestmark = pytest.mark.slow
+
+TINY = [
+    "eval_episodes=2",
+    "eval_max_steps=10",
+    "collector.frames_per_batch=10",
+    "logger.log_every=20",
+    "logger.progress=false",
+    "env.time_limit=60",
+]
+
+
+def _train(*args, ok: bool = True):
+    cmd = [sys.executable, "-m", "reverie.pipeline.cli", "train", *TINY, *args]
+    out = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+    if ok:
+        assert out.returncode == 0, out.stderr[-3000:]
+    return out
+
+
+def _ckpt(run):
+    return torch.load(run / "checkpoints" / "last.pt", weights_only=False)
+
+
+def test_qlearn_shoot_trains_evaluates_and_resumes(tmp_path):
+    run = tmp_path / "run"
+    common = ["recipe=qlearn_shoot", "eval_every=40", "checkpoint_every=20"]
+    out = _train(*common, "total_frames=40", f"run_dir={run}")
+    assert "eval/success_rate" in out.stdout
+    first = _ckpt(run)
+    assert first["frames"] == 40 and first["tables"]["main"].shape == (319, 9)
+    assert first["tables"]["main_visits"].sum() == 40
+    _train(*common, "total_frames=80", f"resume={run}")
+    ckpt = _ckpt(run)
+    assert ckpt["frames"] == 80
+    assert ckpt["stage_state"]["boltzmann"]["steps"] == 80  # the schedule carried on
+    assert ckpt["tables"]["main_visits"].sum() == 80
+    rows = MetricsCSV(run / "metrics.csv").rows
+    logged = [int(r["frames"]) for r in rows if r.get("train/temperature")]
+    assert logged == [20, 40, 60, 80]
+    evals = [r for r in rows if r.get("eval/success_rate") not in (None, "")]
+    assert [int(r["frames"]) for r in evals] == [40, 80]
+    assert 0.0 <= float(evals[-1]["eval/success_rate"]) <= 1.0
+    assert (run / "report.png").stat().st_size > 0
+
+
+def test_qlearn_keeper_learn_runs_its_three_stages(tmp_path):
+    run = tmp_path / "run"
+    _train(
+        "recipe=qlearn_keeper_learn",
+        "algo.goal_frames=30",
+        "algo.keeper_frames=20",
+        "total_frames=70",
+        "eval_every=0",
+        "checkpoint_every=0",
+        f"run_dir={run}",
+    )
+    tables = _ckpt(run)["tables"]
+    assert tables["goal"].shape == (319, 9) and tables["keeper"].shape == (11, 9)
+    # the combined state: ball-goal states with "occluded" (348) x keeper states (11)
+    assert tables["learn"].shape == (348 * 11, 9)
+    assert tables["learn_visits"].sum() == 20
+    rows = MetricsCSV(run / "metrics.csv").rows
+    assert {r["train/stage"] for r in rows if r.get("train/stage")} == {"0.0", "1.0", "2.0"}
+    assert any(r.get("eval/steps_between_collisions") not in (None, "") for r in rows)
+
+
+def test_qlearn_keeper_sum_reuses_earlier_runs(tmp_path):
+    goal, keeper, run = tmp_path / "goal", tmp_path / "keeper", tmp_path / "sum"
+    _train("recipe=qlearn_shoot", "total_frames=20", "eval_every=0", f"run_dir={goal}")
+    _train("recipe=qlearn_avoid", "total_frames=20", "eval_every=0", f"run_dir={keeper}")
+    out = _train(
+        "recipe=qlearn_keeper_sum",
+        f"algo.goal_run={goal}",
+        f"algo.keeper_run={keeper}",
+        "total_frames=10",
+        f"run_dir={run}",
+    )
+    assert "eval/steps_between_collisions" in out.stdout
+    assert torch.equal(_ckpt(run)["tables"]["goal"], _ckpt(goal)["tables"]["main"])
+
+
+def test_qlearn_checks_its_config_before_running(tmp_path):
+    out = _train("recipe=qlearn_keeper_sum", "env.keeper=false", f"run_dir={tmp_path}", ok=False)
+    assert out.returncode != 0 and "env.keeper" in out.stderr
+    out = _train("recipe=qlearn_shoot", "algo.alpha=0", f"run_dir={tmp_path}", ok=False)
+    assert out.returncode != 0 and "algo.alpha" in out.stderr
+
+
+def test_dqn_shoot_learns_from_48x64_pixels(tmp_path):
+    run = tmp_path / "run"
+    _train(
+        "recipe=dqn_shoot",
+        "total_frames=200",
+        "algo.init_random_frames=100",
+        "algo.depth=8",
+        "algo.hidden=32",
+        "algo.updates_per_batch=1",
+        "buffer.size=400",
+        "eval_every=200",
+        "checkpoint_every=200",
+        "logger.video=false",
+        f"run_dir={run}",
+    )
+    ckpt = _ckpt(run)
+    assert ckpt["frames"] == 200 and ckpt["buffer"]["len"] == 200
+    rows = MetricsCSV(run / "metrics.csv").rows
+    assert any(r.get("loss/dqn") not in (None, "") for r in rows)

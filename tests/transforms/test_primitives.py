@@ -1,0 +1,118 @@
+"""Contract tests of RepeatUntilStateChange and MergeStates."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+from tensordict import TensorDict
+from torchrl.data import LazyTensorStorage, ReplayBuffer
+from torchrl.data.replay_buffers import SamplerWithoutReplacement
+from torchrl.envs import Compose, TransformedEnv
+from torchrl.envs.utils import check_env_specs
+
+from reverie.transforms.primitives import MergeStates, RepeatUntilStateChange
+from tests.transforms._corridor import Bins, Corridor
+
+RIGHT, LEFT, STAY = (torch.nn.functional.one_hot(torch.tensor(i), 3).bool() for i in range(3))
+
+
+def _env(max_repeats=50, mission=1.0, **kw):
+    env = Corridor(**kw)
+    env.set_mission(mission)
+    return TransformedEnv(env, Compose(Bins(3), RepeatUntilStateChange(max_repeats=max_repeats)))
+
+
+def test_specs_pass_on_a_real_env():
+    check_env_specs(_env())
+
+
+def test_an_action_lasts_until_the_discrete_state_changes():
+    env = _env()  # starts at 0; bins of 3 cells
+    td = env.reset()
+    assert td["repeats"].item() == 0
+    td["action"] = RIGHT
+    out = env.step(td)
+    assert out["next", "repeats"].item() == 3 and out["next", "state"].item() == 3.0
+    assert out["next", "discrete_state"].item() == 1
+    assert out["discrete_state"].item() == 0  # the input is not touched
+
+
+def test_rewards_are_summed_and_the_action_stops_at_done():
+    env = TransformedEnv(Corridor(), Compose(Bins(20), RepeatUntilStateChange(max_repeats=100)))
+    env.base_env.set_mission(0.0)  # start at 10, one cell from the goal
+    td = env.reset()
+    td["action"] = RIGHT
+    out = env.step(td)
+    assert out["next", "repeats"].item() == 1
+    assert out["next", "reward"].item() == 3.0 and out["next", "terminated"].item()
+
+
+def test_the_cap_and_the_time_limit_end_an_action():
+    env = _env(max_repeats=4)
+    td = env.reset()
+    td["action"] = STAY  # the state never changes
+    out = env.step(td)
+    assert out["next", "repeats"].item() == 4
+    env = _env(time_limit=2)
+    td = env.reset()
+    td["action"] = STAY
+    out = env.step(td)
+    assert out["next", "repeats"].item() == 2 and out["next", "truncated"].item()
+
+
+def test_any_keys_are_ored_over_the_repeats():
+    env = TransformedEnv(
+        Corridor(), Compose(Bins(20), RepeatUntilStateChange(max_repeats=100, any_keys=["scored"]))
+    )
+    env.base_env.set_mission(0.0)
+    td = env.reset()
+    td["action"] = RIGHT
+    assert env.step(td)["next", "scored"].item()
+
+
+def test_rollout_in_compose_and_merge_states_in_a_replay_buffer():
+    mapping = torch.tensor([0, 0, 1, 1])  # pairs of bins become one state
+    env = TransformedEnv(
+        Corridor(), Compose(Bins(3), MergeStates(mapping), RepeatUntilStateChange())
+    )
+    check_env_specs(env)
+    td = env.reset()
+    td["action"] = RIGHT
+    out = env.step(td)
+    assert out["next", "repeats"].item() == 6 and out["next", "discrete_state"].item() == 1
+    ro = env.rollout(5, lambda td: td.set("action", RIGHT))
+    assert ro["next", "repeats"].sum() >= 10
+    rb = ReplayBuffer(
+        storage=LazyTensorStorage(4),
+        sampler=SamplerWithoutReplacement(),
+        transform=MergeStates(torch.tensor([2, 1, 0])),
+    )
+    rb.extend(TensorDict({"discrete_state": torch.tensor([[0], [0], [2]])}, [3]))
+    assert sorted(rb.sample(3)["discrete_state"].flatten().tolist()) == [0, 2, 2]
+
+
+def test_outside_an_env_it_refuses():
+    with pytest.raises(RuntimeError, match="TransformedEnv"):
+        RepeatUntilStateChange()(TensorDict({"discrete_state": torch.zeros(1)}, []))
+    with pytest.raises(ValueError, match="max_repeats"):
+        RepeatUntilStateChange(max_repeats=0)
+
+
+def test_on_the_soccer_env_an_action_ends_where_the_state_changes():
+    from reverie.envs.soccer import SoccerShootEnv
+    from reverie.transforms.vision import DiscretizeState
+
+    env = TransformedEnv(
+        SoccerShootEnv(render=False, mission=1.0, time_limit=200, seed=0),
+        Compose(DiscretizeState(), RepeatUntilStateChange(max_repeats=8, any_keys=["collision"])),
+    )
+    check_env_specs(env)
+    torch.manual_seed(0)
+    ro = env.rollout(12, break_when_any_done=True)
+    repeats = ro["next", "repeats"].flatten()
+    changed = ro["next", "discrete_state"] != ro["discrete_state"]
+    ended = ro["next", "done"].flatten()
+    # every action stops on a change of state, on done, or at the cap
+    assert (changed | ended | (repeats == 8)).all()
+    # the state-action deviation: some actions take several primitives to leave their state
+    assert repeats.min() >= 1 and repeats.max() > 1
