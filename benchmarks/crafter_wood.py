@@ -1,11 +1,12 @@
-"""Crafter Wood: the BC baseline against a random policy (the thesis's Table for Wood).
+"""Crafter Wood: Dreamer + AIL, the BC baseline and a random policy (the thesis's Wood table).
 
-Runs ``bc_wood`` through the CLI for each seed (two at a time, one torch thread each) and
-evaluates a uniform random policy on the same number of episodes and seeds, then prints the
-collect_wood success rate, the wood collected per episode and the Crafter score.
-Dreamer+AIL joins this table when its recipe exists.
+Runs ``dreamer_ail_wood`` and ``bc_wood`` through the CLI for each seed (two runs at a time, one
+torch thread each) and evaluates a uniform random policy on the same number of episodes and
+seeds, then prints the collect_wood success rate, the wood collected per episode and the
+Crafter score, and plots Dreamer + AIL's evaluations over its env steps. Finished runs in
+``--out`` are reused.
 
-    python benchmarks/crafter_wood.py --seeds 0 1 2
+    python benchmarks/crafter_wood.py --seeds 0 1 2 --dreamer-frames 100000
 """
 
 from __future__ import annotations
@@ -29,15 +30,25 @@ from reverie.pipeline.recorder import MetricsCSV
 KEYS = ["eval/collect_wood_rate", "eval/wood_per_episode", "eval/crafter_score"]
 
 
-def bc(seed: int, out: Path, episodes: int, extra: list[str]) -> dict[str, float]:
-    run = out / f"bc_wood_seed{seed}"
+# Dreamer + AIL at a CPU budget: a smaller batch and fewer updates than the recipe's defaults
+DREAMER_CPU = [
+    "algo.batch_size=8",
+    "algo.batch_length=32",
+    "collector.frames_per_batch=128",
+    "eval_every=20000",
+]
+
+
+def recipe(name: str, seed: int, out: Path, episodes: int, extra: list[str]) -> dict[str, float]:
+    """Run ``name`` for ``seed`` (unless finished already) and return its last evaluation."""
+    run = out / f"{name}_seed{seed}"
     if not (run / "checkpoints" / "last.pt").exists():
         cmd = [
             sys.executable,
             "-m",
             "reverie.pipeline.cli",
             "train",
-            "recipe=bc_wood",
+            f"recipe={name}",
             f"seed={seed}",
             f"eval_episodes={episodes}",
             "logger.progress=false",
@@ -64,21 +75,50 @@ def random_policy(seed: int, episodes: int, steps: int) -> dict[str, float]:
     return {k: metrics[k] for k in KEYS}
 
 
+def plot_curves(out: Path, seeds: list[int], path: Path) -> None:
+    """Dreamer + AIL's collect_wood rate and Crafter score at each evaluation, one line a seed."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(9, 3.2))
+    for seed in seeds:
+        rows = MetricsCSV(out / f"dreamer_ail_wood_seed{seed}" / "metrics.csv").rows
+        rows = [r for r in rows if r.get(KEYS[0]) not in (None, "")]
+        frames = [int(r["frames"]) for r in rows]
+        for ax, key in zip(axes, (KEYS[0], KEYS[2])):
+            ax.plot(frames, [float(r[key]) for r in rows], marker="o", label=f"seed {seed}")
+    for ax, title in zip(axes, ("collect_wood success rate", "Crafter score (%)")):
+        ax.set_xlabel("env steps")
+        ax.set_title(f"Dreamer + AIL, Wood: {title}", fontsize=9)
+    axes[0].legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     parser.add_argument("--episodes", type=int, default=8)
+    parser.add_argument("--dreamer-frames", type=int, default=100_000)
     parser.add_argument("--out", default="runs/bench_crafter_wood")
     args, extra = parser.parse_known_args()
     out = Path(args.out)
+    dreamer = [*DREAMER_CPU, f"total_frames={args.dreamer_frames}", *extra]
+    jobs = [("dreamer_ail_wood", s, dreamer) for s in args.seeds]
+    jobs += [("bc_wood", s, extra) for s in args.seeds]
     with ThreadPoolExecutor(2) as pool:
-        bcs = list(pool.map(lambda s: bc(s, out, args.episodes, extra), args.seeds))
+        done = list(pool.map(lambda j: recipe(j[0], j[1], out, args.episodes, j[2]), jobs))
+    dreamers, bcs = done[: len(args.seeds)], done[len(args.seeds) :]
     rnd = [random_policy(s, args.episodes, 500) for s in args.seeds]
-    print(f"\n{date.today()} · seeds {args.seeds} · {args.episodes} episodes each, 500 steps\n")
+    print(f"\n{date.today()} · seeds {args.seeds} · {args.episodes} episodes each, 500 steps")
+    print(f"Dreamer + AIL: {args.dreamer_frames} env steps, {' '.join(dreamer)}\n")
     print("| method | collect_wood rate | wood per episode | Crafter score (%) |")
     print("|---|---|---|---|")
-    result = {}
-    for name, runs in (("BC (bc_wood)", bcs), ("random", rnd)):
+    result = {"dreamer_frames": args.dreamer_frames, "dreamer_overrides": dreamer}
+    methods = (("Dreamer + AIL (dreamer_ail_wood)", dreamers), ("BC (bc_wood)", bcs))
+    for name, runs in (*methods, ("random", rnd)):
         cells = []
         for k in KEYS:
             vals = [r[k] for r in runs]
@@ -87,6 +127,7 @@ def main() -> None:
         print(f"| {name} | " + " | ".join(cells) + " |")
     Path("benchmarks/results").mkdir(parents=True, exist_ok=True)
     Path("benchmarks/results/crafter_wood.json").write_text(json.dumps(result, indent=2))
+    plot_curves(out, args.seeds, Path("benchmarks/results/crafter_wood.png"))
 
 
 if __name__ == "__main__":
