@@ -130,3 +130,54 @@ def test_dreamer_ail_never_uses_the_env_reward(tmp_path, monkeypatch):
 def test_bad_dreamer_settings_stop_before_work(tmp_path, override, message):
     with pytest.raises(ValueError, match=message):
         _cfg(tmp_path, override)
+
+
+def test_expert_first_step_flag_marks_or_hides_episode_starts():
+    from reverie.pipeline.dreamer import expert_sequences
+
+    is_first = torch.zeros(6, 1, dtype=torch.bool)
+    is_first[[0, 3]] = True
+    demos = TensorDict(
+        {
+            "action": torch.nn.functional.one_hot(torch.arange(6) % 17, 17).bool(),
+            "is_first": is_first,
+            "next": {"pixels": torch.zeros(6, 32, 32, 3, dtype=torch.uint8)},
+        },
+        batch_size=[6],
+    )
+    marked = expert_sequences(demos, first_step=True)
+    hidden = expert_sequences(demos, first_step=False)
+    assert marked["is_init"].reshape(-1).tolist() == [1, 0, 0, 1, 0, 0]
+    assert not hidden["is_init"].any()
+    assert marked["action"].dtype == torch.float32
+
+
+def test_discriminator_with_actions_pairs_each_state_with_the_next_action():
+    from reverie.modules.world_model import WorldModel
+    from reverie.pipeline.dreamer import _expert_states, _policy_states
+
+    wm = WorldModel(num_actions=17, size="tiny", image_size=32)
+    actions = torch.nn.functional.one_hot(torch.arange(8) % 17, 17).float().reshape(2, 4, 17)
+    chunk = TensorDict(
+        {
+            "action": actions,
+            "is_init": torch.zeros(2, 4, 1, dtype=torch.bool),
+            "next": {"pixels": torch.zeros(2, 4, 32, 32, 3, dtype=torch.uint8)},
+        },
+        batch_size=[2, 4],
+    )
+    states = _expert_states(wm, chunk, with_action=True)
+    assert states.shape == (6,)  # the last state of each chunk has no next action
+    assert torch.equal(states["action"], actions[:, 1:].reshape(6, 17))
+    imagined = TensorDict(
+        {
+            "deter": torch.randn(3, 5, 64),
+            "stoch": torch.randn(3, 5, 64),
+            "action": torch.randn(3, 5, 17),
+        },
+        batch_size=[3, 5],
+    )
+    drawn = _policy_states(imagined, 10, with_action=True)
+    assert drawn.shape == (10,) and set(drawn.keys()) == {"deter", "stoch", "action"}
+    starts = imagined["deter"][:, 0]
+    assert not any(torch.equal(d, s) for d in drawn["deter"] for s in starts)
