@@ -75,8 +75,11 @@ def random_policy(seed: int, episodes: int, steps: int) -> dict[str, float]:
     return {k: metrics[k] for k in KEYS}
 
 
-def plot_curves(out: Path, seeds: list[int], path: Path) -> None:
-    """Dreamer + AIL's collect_wood rate and Crafter score at each evaluation, one line a seed."""
+def plot_curves(out: Path, seeds: list[int], path: Path, references: dict) -> None:
+    """Dreamer + AIL's collect_wood rate and Crafter score at each evaluation, one line a seed.
+
+    ``references`` maps a method's name to its runs' final metrics, drawn as dashed means.
+    """
     import matplotlib
 
     matplotlib.use("Agg")
@@ -88,9 +91,18 @@ def plot_curves(out: Path, seeds: list[int], path: Path) -> None:
         rows = [r for r in rows if r.get(KEYS[0]) not in (None, "")]
         frames = [int(r["frames"]) for r in rows]
         for ax, key in zip(axes, (KEYS[0], KEYS[2])):
-            ax.plot(frames, [float(r[key]) for r in rows], marker="o", label=f"seed {seed}")
+            ax.plot(
+                [f / 1000 for f in frames],
+                [float(r[key]) for r in rows],
+                marker="o",
+                label=f"seed {seed}",
+            )
+    for (name, runs), style in zip(references.items(), (":", "--")):
+        for ax, key in zip(axes, (KEYS[0], KEYS[2])):
+            mean = statistics.mean(r[key] for r in runs)
+            ax.axhline(mean, color="gray", linestyle=style, label=f"{name} (mean)")
     for ax, title in zip(axes, ("collect_wood success rate", "Crafter score (%)")):
-        ax.set_xlabel("env steps")
+        ax.set_xlabel("env steps (thousands)")
         ax.set_title(f"Dreamer + AIL, Wood: {title}", fontsize=9)
     axes[0].legend(fontsize=8)
     fig.tight_layout()
@@ -127,7 +139,12 @@ def main() -> None:
         print(f"| {name} | " + " | ".join(cells) + " |")
     Path("benchmarks/results").mkdir(parents=True, exist_ok=True)
     Path("benchmarks/results/crafter_wood.json").write_text(json.dumps(result, indent=2))
-    plot_curves(out, args.seeds, Path("benchmarks/results/crafter_wood.png"))
+    plot_curves(
+        out,
+        args.seeds,
+        Path("benchmarks/results/crafter_wood.png"),
+        {"BC": bcs, "random": rnd},
+    )
 
 
 if __name__ == "__main__":
