@@ -43,12 +43,10 @@ ALLOC = {
 
 def _reverie_update(size: str, batch: int, length: int, horizon: int, kernel: int, ail: bool):
     from omegaconf import OmegaConf
-    from tensordict import TensorDict
     from torchrl.data import OneHot
 
     from reverie.pipeline.config import DreamerConfig
-    from reverie.pipeline.dreamer import _expert_states, _policy_states, _step, build_dreamer
-    from reverie.transforms.rewards import DiscriminatorReward
+    from reverie.pipeline.dreamer import build_dreamer, dreamer_update
 
     sys.path.insert(0, str(HERE))
     from _torchrl_dreamer import _random_batch
@@ -57,40 +55,13 @@ def _reverie_update(size: str, batch: int, length: int, horizon: int, kernel: in
     algo.size, algo.kernel, algo.horizon = size, kernel, horizon
     algo.reward = "ail" if ail else "env"
     parts = build_dreamer(algo, OneHot(17, dtype=torch.bool))
-    wm, behaviour, model_loss = parts["world_model"], parts["behaviour"], parts["model_loss"]
-    optims = parts["optims"]
     data = _random_batch(batch, length, 17, torch.Generator().manual_seed(0))
-    if ail:
-        reward_fn = DiscriminatorReward(parts["discriminator"])
-        expert = data.clone()
-    else:
-        from reverie.losses.dreamer import WorldModelReward
-
-        reward_fn = WorldModelReward(wm)
-
-    def update() -> dict:
-        losses, out = model_loss(data)
-        total = sum(v for k, v in losses.items() if k.startswith("loss_")).squeeze()
-        _step(optims["model"], total, algo.model_grad_clip)
-        imagined = behaviour.imagine(out.get("next").select("deter", "stoch").reshape(-1))
-        if ail:
-            states = _expert_states(wm, expert, False)
-            sample = TensorDict(
-                expert=states,
-                policy=_policy_states(imagined, states.shape[0], False),
-                batch_size=[],
-            )
-            d = parts["disc_loss"](sample)
-            _step(optims["discriminator"], d["loss_discriminator"], algo.disc_grad_clip)
-        imagined = reward_fn(imagined)
-        b = behaviour(imagined)
-        _step(optims["behaviour"], b["loss_actor"] + b["loss_value"], algo.behaviour_grad_clip)
-        behaviour.update_slow_critic()
-        return {"loss_actor": b["loss_actor"].item(), "loss_value": b["loss_value"].item()}
-
-    modules = [wm, parts["actor"], behaviour.critic] + ([parts["discriminator"]] if ail else [])
+    # the training loop's very update; AIL's expert chunks are another batch of the same shape
+    expert = data.clone() if ail else None
+    modules = [parts["world_model"], parts["actor"], parts["behaviour"].critic]
+    modules += [parts["discriminator"]] if ail else []
     params = sum(p.numel() for m in modules for p in m.parameters())
-    return update, {"params": params}
+    return (lambda: dreamer_update(parts, algo, data, expert)), {"params": params}
 
 
 def _torchrl_update(size: str, batch: int, length: int, horizon: int, kernel: int):

@@ -46,7 +46,7 @@ from reverie.pipeline.runs import Schedule, open_run, run_summary
 from reverie.pipeline.sequences import SequenceSampler
 from reverie.transforms.rewards import DiscriminatorReward
 
-__all__ = ["train_dreamer", "build_dreamer", "expert_sequences"]
+__all__ = ["train_dreamer", "build_dreamer", "dreamer_update", "expert_sequences"]
 
 # what the replay buffer keeps of a transition: each frame once, as the next frame
 STORED = ["action", "is_init", ("next", "pixels"), ("next", "reward"), ("next", "terminated")]
@@ -75,8 +75,9 @@ def build_dreamer(algo: DictConfig, action_spec, image_size: int = 64) -> dict[s
     Returns:
         A dict of ``world_model``, ``actor``, ``behaviour`` (the behaviour loss, holding the
         critic and slow critic), ``model_loss``, ``policy`` (acting in the env) and
-        ``optims`` (``model`` and ``behaviour``); with AIL also ``discriminator``,
-        ``disc_loss`` and ``optims["discriminator"]``.
+        ``optims`` (``model`` and ``behaviour``), ``reward_fn`` (what rewards imagined
+        states: the model's reward head, or ``DiscriminatorReward``); with AIL also
+        ``discriminator``, ``disc_loss`` and ``optims["discriminator"]``.
     """
     ail = _name(algo.reward) == "ail"
     wm = WorldModel(
@@ -137,6 +138,9 @@ def build_dreamer(algo: DictConfig, action_spec, image_size: int = 64) -> dict[s
         parts["optims"]["discriminator"] = torch.optim.Adam(
             disc.parameters(), lr=algo.disc_lr, eps=eps
         )
+        parts["reward_fn"] = DiscriminatorReward(disc, formula=_name(algo.ail_reward))
+    else:
+        parts["reward_fn"] = WorldModelReward(wm)
     return parts
 
 
@@ -191,6 +195,51 @@ def _step(optim: torch.optim.Optimizer, loss: torch.Tensor, clip: float | None) 
     optim.step()
 
 
+def dreamer_update(
+    parts: dict[str, Any],
+    algo: DictConfig,
+    batch: TensorDict,
+    expert_batch: TensorDict | None = None,
+) -> dict[str, float]:
+    """One update of every part, in the order of the module docstring; returns the logs.
+
+    Args:
+        parts: what :func:`build_dreamer` built.
+        algo: ``cfg.algo``.
+        batch: ``(B, T)`` chunks of the agent's replay.
+        expert_batch: ``(B, T)`` chunks of :func:`expert_sequences` (Dreamer + AIL only).
+    """
+    wm, behaviour, optims = parts["world_model"], parts["behaviour"], parts["optims"]
+    losses, out = parts["model_loss"](batch)
+    model_total = sum(v for k, v in losses.items() if k.startswith("loss_")).squeeze()
+    _step(optims["model"], model_total, algo.model_grad_clip)
+    imagined = behaviour.imagine(out.get("next").select("deter", "stoch").reshape(-1))
+    logs = {f"loss/{k[5:]}": v.item() for k, v in losses.items() if k.startswith("loss_")}
+    if "discriminator" in parts:
+        if expert_batch is None:
+            raise ValueError("Dreamer + AIL needs an expert_batch for its discriminator.")
+        with_action = bool(algo.disc_action)
+        expert_states = _expert_states(wm, expert_batch, with_action)
+        sample = TensorDict(
+            expert=expert_states,
+            policy=_policy_states(imagined, expert_states.shape[0], with_action),
+            batch_size=[],
+        )
+        d = parts["disc_loss"](sample)
+        _step(optims["discriminator"], d["loss_discriminator"], algo.disc_grad_clip)
+        logs["loss/discriminator"] = d["loss_discriminator"].item()
+        logs["train/expert_probability"] = d["expert_probability"].item()
+        logs["train/policy_probability"] = d["policy_probability"].item()
+    imagined = parts["reward_fn"](imagined)
+    b = behaviour(imagined)
+    _step(optims["behaviour"], b["loss_actor"] + b["loss_value"], algo.behaviour_grad_clip)
+    behaviour.update_slow_critic()
+    logs.update({"loss/actor": b["loss_actor"].item(), "loss/value": b["loss_value"].item()})
+    for key in ("entropy", "imagined_return", "imagined_reward", "return_scale"):
+        logs[f"train/{key}"] = b[key].item()
+    return logs
+
+
 def train_dreamer(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
     """Train DreamerV3 (``algo.reward=env``) or Dreamer + AIL (``algo.reward=ail``) on Crafter.
 
@@ -210,7 +259,7 @@ def train_dreamer(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
 
     eval_env = _env(cfg, cfg.seed + 1_000_003, single=True)
     parts = build_dreamer(algo, eval_env.action_spec, image_size=cfg.env.size)
-    wm, behaviour, model_loss = parts["world_model"], parts["behaviour"], parts["model_loss"]
+    wm, behaviour = parts["world_model"], parts["behaviour"]
     policy, optims = parts["policy"], parts["optims"]
     eval_policy = WorldModelPolicy(wm, parts["actor"])
     seq, streams = algo.batch_length, int(cfg.env.get("num_envs") or 1)
@@ -230,9 +279,6 @@ def train_dreamer(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
             batch_size=algo.batch_size * seq,
         )
         expert.extend(demos)
-        reward_fn = DiscriminatorReward(parts["discriminator"], formula=_name(algo.ail_reward))
-    else:
-        reward_fn = WorldModelReward(wm)
     if ckpt:
         for name, module in [("world_model", wm), ("behaviour", behaviour)]:
             module.load_state_dict(ckpt[name])
@@ -292,35 +338,8 @@ def train_dreamer(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
 
     def update() -> dict[str, float]:
         batch = rb.sample().reshape(algo.batch_size, seq)
-        losses, out = model_loss(batch)
-        model_total = sum(v for k, v in losses.items() if k.startswith("loss_")).squeeze()
-        _step(optims["model"], model_total, algo.model_grad_clip)
-        start = out.get("next").select("deter", "stoch").reshape(-1)
-        imagined = behaviour.imagine(start)
-        logs = {f"loss/{k[5:]}": v.item() for k, v in losses.items() if k.startswith("loss_")}
-        if ail:
-            with_action = bool(algo.disc_action)
-            expert_states = _expert_states(
-                wm, expert.sample().reshape(algo.batch_size, seq), with_action
-            )
-            sample = TensorDict(
-                expert=expert_states,
-                policy=_policy_states(imagined, expert_states.shape[0], with_action),
-                batch_size=[],
-            )
-            d = parts["disc_loss"](sample)
-            _step(optims["discriminator"], d["loss_discriminator"], algo.disc_grad_clip)
-            logs["loss/discriminator"] = d["loss_discriminator"].item()
-            logs["train/expert_probability"] = d["expert_probability"].item()
-            logs["train/policy_probability"] = d["policy_probability"].item()
-        imagined = reward_fn(imagined)
-        b = behaviour(imagined)
-        _step(optims["behaviour"], b["loss_actor"] + b["loss_value"], algo.behaviour_grad_clip)
-        behaviour.update_slow_critic()
-        logs.update({"loss/actor": b["loss_actor"].item(), "loss/value": b["loss_value"].item()})
-        for key in ("entropy", "imagined_return", "imagined_reward", "return_scale"):
-            logs[f"train/{key}"] = b[key].item()
-        return logs
+        expert_batch = expert.sample().reshape(algo.batch_size, seq) if ail else None
+        return dreamer_update(parts, algo, batch, expert_batch)
 
     schedule = Schedule(cfg, recorder, run_eval, checkpoint, frames)
     finished = False
