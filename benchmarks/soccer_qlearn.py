@@ -1,23 +1,31 @@
 """Tabular Q-learning on the RoboCup shooting task: the paper's Table 1, Table 2 and Fig. 10.
 
-For each seed it runs, through :func:`reverie.pipeline.tabular.train_qlearn` on the
-rendering-free env (blobs from the camera geometry):
+Every run goes through :func:`reverie.pipeline.tabular.train_qlearn` with a shipped recipe, on
+the rendering-free env (blobs from the camera geometry), so that its hyperparameters are the
+recipe's. For each seed:
 
-- ``grid_lem``: the hand-designed ball-goal states, with Learning from Easy Missions;
-- ``grid_nolem``: the same from arbitrary starts throughout (Fig. 10's "without LEM");
-- ``actions``: the action-based states (grid learned for half the budget, cells merged by their
-  greedy action, then learned again) with LEM;
-- ``avoid``: the keeper-avoiding table on the keeper states (gamma 0.1);
-- ``sum``, ``switch``: the coordinations of ``grid_lem``'s Q_g and ``avoid``'s Q_k, evaluated;
-- ``learn``: a new table on the combined state from Q_g + Q_k, with the keeper scheduled
-  still -> half -> full speed;
-- ``only Q_g``: ``grid_lem``'s table playing against the keeper.
+- ``grid_lem`` (``qlearn_shoot_lem``): the hand-designed ball-goal states, with Learning from
+  Easy Missions;
+- ``grid_nolem`` (``qlearn_shoot``): the same from arbitrary starts throughout (no LEM);
+- ``actions`` (``qlearn_shoot_actionstates``): the grid learned first, its cells merged by their
+  greedy action, then the merged states learned;
+- ``avoid`` (``qlearn_avoid``): the keeper-avoiding table on the keeper states (gamma 0.1);
+- ``sum``, ``switch`` (``qlearn_keeper_sum``, ``qlearn_keeper_switch``): ``grid_lem``'s Q_g and
+  ``avoid``'s Q_k combined, evaluated against the keeper;
+- ``learn`` (``qlearn_keeper_learn``): a new table on the combined state from Q_g + Q_k, the
+  keeper scheduled still -> half -> full speed (the opponent LEM of the paper's Fig. 10), and
+  ``learn_nolem``, the same against a full-speed keeper from the start;
+- ``only_q_g``: ``grid_lem``'s table playing against the keeper.
+
+The runs of all seeds share one pool of worker processes: first the four tables, then the
+coordinations that reuse them. Evaluation is greedy, from arbitrary starts (mission 1), each
+trial ending at a goal, off the field or at the env's limit of 500 primitive steps.
 
 Writes ``benchmarks/results/soccer_qlearn.json`` and ``soccer_qlearn_lem.png``.
 
 Usage::
 
-    nice .venv/bin/python benchmarks/soccer_qlearn.py --seeds 0 1 2 --frames 4000 --jobs 2
+    nice .venv/bin/python benchmarks/soccer_qlearn.py --seeds 0 1 2 --jobs 2
 """
 
 from __future__ import annotations
@@ -32,35 +40,53 @@ import time
 from pathlib import Path
 
 import torch
-from omegaconf import OmegaConf
+from hydra import compose, initialize_config_module
+from omegaconf import DictConfig
 from tensordict.nn import TensorDictSequential
 
 from reverie.modules.qtable import BoltzmannPolicy, QTable
 from reverie.pipeline.checkpoint import load_checkpoint
-from reverie.pipeline.config import QLearnConfig, RunConfig, SoccerEnvConfig
+from reverie.pipeline.cli import _register, validate
 from reverie.pipeline.recorder import MetricsCSV
 from reverie.pipeline.tabular import BALL_GOAL, evaluate_soccer, make_soccer_env, train_qlearn
 
 RESULTS = Path(__file__).parent / "results"
+#: the tables learned first, per seed: name -> recipe
+TABLES = {
+    "grid_lem": "qlearn_shoot_lem",
+    "grid_nolem": "qlearn_shoot",
+    "actions": "qlearn_shoot_actionstates",
+    "avoid": "qlearn_avoid",
+}
+#: the runs against the keeper that reuse grid_lem's and avoid's tables: name -> recipe
+COORDINATIONS = {
+    "sum": "qlearn_keeper_sum",
+    "switch": "qlearn_keeper_switch",
+    "learn": "qlearn_keeper_learn",
+    "learn_nolem": "qlearn_keeper_learn",
+}
+CURVES = ("grid_lem", "grid_nolem", "learn", "learn_nolem")
 
 
-def _cfg(run_dir: Path, seed: int, frames: int, eval_episodes: int, env=None, **algo):
-    env = env or {}
-    cfg = OmegaConf.structured(
-        RunConfig(env=SoccerEnvConfig(render=False, **env), algo=QLearnConfig(**algo))
-    )
-    over = {
-        "seed": seed,
-        "total_frames": frames,
-        "eval_every": max(frames // 4, 1),
-        "eval_episodes": eval_episodes,
-        "eval_max_steps": 40,
-        "checkpoint_every": 0,
-        "run_dir": str(run_dir),
-        "collector": {"frames_per_batch": 10},
-        "logger": {"log_every": max(frames // 10, 1), "video": False, "progress": False},
-    }
-    return OmegaConf.merge(cfg, over)
+def _compose(recipe: str, overrides: list[str], *, check: bool = True) -> DictConfig:
+    _register()
+    with initialize_config_module("reverie.recipes", version_base="1.3"):
+        cfg = compose("config", overrides=[f"recipe={recipe}", *overrides])
+    if check:  # sum and switch play with no budget of their own, which the CLI refuses
+        validate(cfg)
+    return cfg
+
+
+def _common(seed: int, run: Path, episodes: int) -> list[str]:
+    return [
+        f"seed={seed}",
+        f"run_dir={run}",
+        f"eval_episodes={episodes}",
+        "checkpoint_every=0",
+        "env.render=false",
+        "logger.video=false",
+        "logger.progress=false",
+    ]
 
 
 def _final(run: Path) -> dict[str, float]:
@@ -77,54 +103,61 @@ def _curve(run: Path) -> list[tuple[int, float]]:
     ]
 
 
-def _primitive_steps(run: Path) -> float:
-    rows = [r for r in MetricsCSV(run / "metrics.csv").rows if r.get("train/primitive_steps")]
-    return float(rows[-1]["train/primitive_steps"]) if rows else float("nan")
+def _last(run: Path, key: str) -> float:
+    rows = [r for r in MetricsCSV(run / "metrics.csv").rows if r.get(key) not in (None, "")]
+    return float(rows[-1][key]) if rows else float("nan")
 
 
-def run_seed(args: tuple[int, int, int, str]) -> dict:
-    """All runs of one seed; returns their final evaluations and curves."""
-    seed, frames, episodes, root = args
+def run_job(job: tuple[int, str, str, int, float, str]) -> dict:
+    """One run of one seed; returns its final evaluation, curve and counters."""
+    seed, name, recipe, episodes, scale, root = job
     torch.set_num_threads(1)
-    root = Path(root) / f"seed{seed}"
-    out: dict = {"seed": seed}
+    base = Path(root) / f"seed{seed}"
+    run = base / name
     t0 = time.perf_counter()
-    lem = {"lem": True, "lem_window": 20, "lem_threshold": 0.5, "temperature_frames": frames}
-    plain = {"temperature_frames": frames}
-    specs = {
-        "grid_lem": ({}, lem, frames),
-        "grid_nolem": ({}, plain, frames),
-        "actions": ({}, {**lem, "states": "actions", "construct_frames": frames // 2}, frames),
-        "avoid": ({"keeper": True, "reward_mode": "avoid"}, {"gamma": 0.1}, frames // 3),
-    }
-    for name, (env, algo, budget) in specs.items():
-        train_qlearn(_cfg(root / name, seed, budget, episodes, env, **algo), root / name)
-        out[name] = _final(root / name) if name != "avoid" else {}
-        out[name]["primitive_steps"] = _primitive_steps(root / name)
-        out[name]["curve"] = _curve(root / name)
-    constructed = load_checkpoint(root / "actions")
-    out["actions"]["num_states"] = int(constructed["partition"].max()) + 1
-    keeper = {"keeper": True}
-    tables = {"goal_run": str(root / "grid_lem"), "keeper_run": str(root / "avoid")}
-    for name in ("sum", "switch"):
-        cfg = _cfg(root / name, seed, 0, episodes, keeper, coordination=name, **tables)
-        train_qlearn(cfg, root / name)
-        out[name] = _final(root / name)
-    learn = {**tables, **lem, "lem_start": 1.0, "lem_keeper_speeds": [0.0, 0.5, 1.0]}
-    cfg = _cfg(root / "learn", seed, frames // 2, episodes, keeper, coordination="learn", **learn)
-    train_qlearn(cfg, root / "learn")
-    out["learn"] = _final(root / "learn")
-    # Q_g alone against the keeper: the shooting table, blind to the keeper
-    env = make_soccer_env(
-        OmegaConf.structured(SoccerEnvConfig(render=False, keeper=True)),
-        (BALL_GOAL,),
-        seed=seed + 1_000_003,
-        max_repeats=30,
-    )
-    q = QTable(319, 9)
-    q.table.data.copy_(load_checkpoint(root / "grid_lem")["tables"]["main"])
-    policy = TensorDictSequential(q, BoltzmannPolicy(9))
-    out["only_q_g"] = evaluate_soccer(env, policy, episodes=episodes, max_steps=40)
+    overrides = _common(seed, run, episodes)
+    tables = [f"algo.goal_run={base / 'grid_lem'}", f"algo.keeper_run={base / 'avoid'}"]
+    if name in ("sum", "switch"):
+        overrides += [*tables, "total_frames=0"]
+    if name == "learn_nolem":
+        overrides += ["algo.lem_keeper_speeds=[1.0]"]
+    if name in ("learn", "learn_nolem"):
+        # only the keeper is scheduled here: Q_g already shoots from arbitrary starts
+        overrides += [*tables, "algo.lem_start=1.0"]
+    if name not in ("sum", "switch", "only_q_g"):
+        total = _compose(recipe, []).total_frames
+        if name in ("learn", "learn_nolem"):
+            # the recipe's budget beyond the Q_g and Q_k it would otherwise learn first
+            algo = _compose(recipe, overrides).algo
+            total -= algo.goal_frames + algo.keeper_frames
+        if name == "actions":
+            construct = int(_compose(recipe, []).algo.construct_frames * scale)
+            overrides.append(f"algo.construct_frames={construct}")
+        total = int(total * scale)
+        # four points on each learning curve
+        overrides += [f"total_frames={total}", f"eval_every={max(total // 4, 1)}"]
+    out: dict = {"seed": seed, "name": name, "recipe": recipe}
+    if name == "only_q_g":
+        cfg = _compose("qlearn_keeper_sum", overrides)
+        env = make_soccer_env(
+            cfg.env, (BALL_GOAL,), seed=seed + 1_000_003, max_repeats=int(cfg.algo.max_repeats)
+        )
+        q = QTable(319, 9)
+        q.table.data.copy_(load_checkpoint(base / "grid_lem")["tables"]["main"])
+        policy = TensorDictSequential(q, BoltzmannPolicy(9))
+        torch.manual_seed(seed)
+        out.update(evaluate_soccer(env, policy, episodes=episodes, max_steps=cfg.eval_max_steps))
+    else:
+        cfg = _compose(recipe, overrides, check=name not in ("sum", "switch"))
+        train_qlearn(cfg, run)
+        out.update(_final(run) if name != "avoid" else {})
+        out["actions"] = int(cfg.total_frames)
+        out["primitive_steps"] = _last(run, "train/primitive_steps")
+        out["curve"] = _curve(run)
+        if name == "grid_lem":
+            out["final_mission"] = _last(run, "train/mission")
+        if name == "actions":
+            out["num_states"] = int(load_checkpoint(run)["partition"].max()) + 1
     out["seconds"] = time.perf_counter() - t0
     return out
 
@@ -137,25 +170,30 @@ def _stat(values: list[float]) -> dict[str, float]:
     return {"mean": statistics.fmean(values), "std": std, "n": len(values)}
 
 
-def _plot(per_seed: list[dict], path: Path) -> None:
+def _plot(runs: dict, seeds: list[int], path: Path) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(5, 3.4))
-    for name, label in (("grid_lem", "with LEM"), ("grid_nolem", "without LEM")):
-        curves = [s[name]["curve"] for s in per_seed]
-        xs = [x for x, _ in curves[0]]
-        ys = [[c[i][1] for c in curves if i < len(c)] for i in range(len(xs))]
-        mean = [statistics.fmean(y) for y in ys]
-        ax.plot(xs, mean, marker="o", label=label)
-        ax.fill_between(xs, [min(y) for y in ys], [max(y) for y in ys], alpha=0.2)
-    ax.set_xlabel("actions learned")
-    ax.set_ylabel("success rate (arbitrary starts)")
-    ax.set_title("Shooting, hand-designed states")
-    ax.grid(alpha=0.3)
-    ax.legend()
+    fig, axes = plt.subplots(1, 2, figsize=(9, 3.4))
+    panels = (
+        (("grid_lem", "with LEM (missions)"), ("grid_nolem", "without LEM")),
+        (("learn", "with LEM (keeper still, half, full)"), ("learn_nolem", "without LEM")),
+    )
+    titles = ("Shooting, no keeper", "Shooting past the keeper (learn)")
+    for ax, panel, title in zip(axes, panels, titles):
+        for name, label in panel:
+            curves = [runs[(s, name)]["curve"] for s in seeds]
+            xs = [x for x, _ in curves[0]]
+            ys = [[c[i][1] * 100 for c in curves if i < len(c)] for i in range(len(xs))]
+            ax.plot(xs, [statistics.fmean(y) for y in ys], marker="o", label=label)
+            ax.fill_between(xs, [min(y) for y in ys], [max(y) for y in ys], alpha=0.2)
+        ax.set_xlabel("actions learned")
+        ax.set_title(title)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    axes[0].set_ylabel("success rate, arbitrary starts (%)")
     fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)
@@ -165,56 +203,80 @@ def main() -> None:
     """Run the seeds, then write the tables and the figure."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
-    parser.add_argument("--frames", type=int, default=4000, help="actions per shooting run")
-    parser.add_argument("--episodes", type=int, default=30, help="evaluation trials")
+    parser.add_argument("--episodes", type=int, default=50, help="evaluation trials")
     parser.add_argument("--jobs", type=int, default=2)
+    parser.add_argument(
+        "--scale", type=float, default=1.0, help="multiply the recipes' budgets (smoke runs)"
+    )
     args = parser.parse_args()
     t0 = time.perf_counter()
+    runs: dict[tuple[int, str], dict] = {}
     with tempfile.TemporaryDirectory() as root:
-        jobs = [(s, args.frames, args.episodes, root) for s in args.seeds]
-        if args.jobs == 1:
-            per_seed = [run_seed(job) for job in jobs]
-        else:
-            # fork: the workers inherit the parent's imports and env registry
-            with multiprocessing.get_context("fork").Pool(args.jobs) as pool:
-                per_seed = pool.map(run_seed, jobs)
+        phases = [
+            [
+                (s, n, r, args.episodes, args.scale, root)
+                for n, r in TABLES.items()
+                for s in args.seeds
+            ],
+            [
+                (s, n, r, args.episodes, args.scale, root)
+                for n, r in [*COORDINATIONS.items(), ("only_q_g", "")]
+                for s in args.seeds
+            ],
+        ]
+        # fork: the workers inherit the parent's imports and env registry
+        with multiprocessing.get_context("fork").Pool(args.jobs) as pool:
+            for jobs in phases:
+                for out in pool.imap_unordered(run_job, jobs):
+                    runs[(out["seed"], out["name"])] = out
+                    print(f"seed {out['seed']} {out['name']}: {out['seconds']:.0f} s", flush=True)
+    seeds = args.seeds
+
+    def stat(name: str, key: str) -> dict[str, float]:
+        return _stat([float(runs[(s, name)][key]) for s in seeds])
+
     table1 = {
         "hand_grid": {
             "num_states": 319,
-            "learning_actions": args.frames,
-            "primitive_steps": _stat([s["grid_lem"]["primitive_steps"] for s in per_seed]),
-            "success_rate": _stat([s["grid_lem"]["eval/success_rate"] for s in per_seed]),
+            "learning_actions": runs[(seeds[0], "grid_lem")]["actions"],
+            "primitive_steps": stat("grid_lem", "primitive_steps"),
+            "success_rate": stat("grid_lem", "eval/success_rate"),
+        },
+        "hand_grid_no_lem": {
+            "num_states": 319,
+            "learning_actions": runs[(seeds[0], "grid_nolem")]["actions"],
+            "primitive_steps": stat("grid_nolem", "primitive_steps"),
+            "success_rate": stat("grid_nolem", "eval/success_rate"),
         },
         "action_based": {
-            "num_states": _stat([s["actions"]["num_states"] for s in per_seed]),
-            "learning_actions": args.frames,
-            "primitive_steps": _stat([s["actions"]["primitive_steps"] for s in per_seed]),
-            "success_rate": _stat([s["actions"]["eval/success_rate"] for s in per_seed]),
+            "num_states": stat("actions", "num_states"),
+            "learning_actions": runs[(seeds[0], "actions")]["actions"],
+            "primitive_steps": stat("actions", "primitive_steps"),
+            "success_rate": stat("actions", "eval/success_rate"),
         },
     }
-    table2 = {}
-    for name in ("only_q_g", "sum", "switch", "learn"):
-        table2[name] = {
-            key: _stat([s[name][f"eval/{key}"] for s in per_seed])
+    table2 = {
+        name: {
+            key: stat(name, f"eval/{key}")
             for key in ("success_rate", "steps_between_collisions", "steps_to_success")
         }
+        for name in ("only_q_g", "sum", "switch", "learn", "learn_nolem")
+    }
     RESULTS.mkdir(exist_ok=True)
-    _plot(per_seed, RESULTS / "soccer_qlearn_lem.png")
+    _plot(runs, seeds, RESULTS / "soccer_qlearn_lem.png")
+    command = "nice .venv/bin/python benchmarks/soccer_qlearn.py"
+    command += f" --seeds {' '.join(map(str, seeds))} --episodes {args.episodes} --jobs {args.jobs}"
+    if args.scale != 1.0:
+        command += f" --scale {args.scale}"
     result = {
-        "command": "nice .venv/bin/python benchmarks/soccer_qlearn.py "
-        + " ".join(
-            [f"--seeds {' '.join(map(str, args.seeds))}", f"--frames {args.frames}"]
-            + [f"--episodes {args.episodes}", f"--jobs {args.jobs}"]
-        ),
+        "command": command,
         "mode": "rendering-free (render=false: blobs from the camera geometry)",
         "date": time.strftime("%Y-%m-%d"),
         "wall_seconds": time.perf_counter() - t0,
         "table1": table1,
         "table2": table2,
-        "lem_curves": {
-            name: [s[name]["curve"] for s in per_seed] for name in ("grid_lem", "grid_nolem")
-        },
-        "per_seed": per_seed,
+        "curves": {name: [runs[(s, name)]["curve"] for s in seeds] for name in CURVES},
+        "per_seed": [runs[key] for key in sorted(runs)],
     }
     (RESULTS / "soccer_qlearn.json").write_text(json.dumps(result, indent=2))
     print(json.dumps({"table1": table1, "table2": table2}, indent=2))

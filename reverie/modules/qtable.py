@@ -108,8 +108,8 @@ class BoltzmannPolicy(TensorDictModuleBase):
     The temperature falls geometrically from ``temperature_init`` to ``temperature_end`` over
     ``annealing_num_steps`` calls of :meth:`step` (one per collected frame), like torchrl's
     ``EGreedyModule``. Under ``ExplorationType.DETERMINISTIC`` (or ``MODE``) it takes
-    ``argmax Q``. With ``scale_key`` set, each sample's temperature is multiplied by that entry
-    (see :class:`StateTemperature`).
+    ``argmax Q``, ties broken uniformly at random. With ``scale_key`` set, each sample's
+    temperature is multiplied by that entry (see :class:`StateTemperature`).
 
     Args:
         num_actions: the number of actions.
@@ -172,7 +172,12 @@ class BoltzmannPolicy(TensorDictModuleBase):
         """Write a one-hot action chosen from the action values in ``tensordict``."""
         q = tensordict.get(self.in_keys[0])
         if exploration_type() in (ExplorationType.DETERMINISTIC, ExplorationType.MODE):
-            choice = q.argmax(-1)
+            # uniform among the best actions: a plain argmax would take the first action in
+            # every state whose values are all still zero (never rewarded), so a greedy robot
+            # would drive straight on (off the field) wherever it has not learned anything
+            q = q.detach()
+            best = q == q.amax(-1, keepdim=True)
+            choice = torch.distributions.Categorical(probs=best.to(q.dtype)).sample()
         else:
             temperature = torch.as_tensor(self.temperature, dtype=q.dtype)
             if self.scale_key is not None:

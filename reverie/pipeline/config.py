@@ -299,7 +299,7 @@ class QLearnConfig:
     alpha: float = 0.25
     temperature_init: float = 1.0
     temperature_end: float = 0.05
-    temperature_frames: int = 100_000
+    temperature_frames: Optional[int] = None
     max_repeats: int = 30
     states: StateSpace = StateSpace.grid
     construct_frames: int = 100_000

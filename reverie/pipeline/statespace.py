@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 import torch
 
-__all__ = ["StatePartition", "action_based_states"]
+__all__ = ["StatePartition", "action_based_states", "construct_states"]
 
 
 @dataclass
@@ -143,3 +143,39 @@ def action_based_states(
         if seen[cell]:
             actions[mapping[cell]] = act[cell]
     return StatePartition(mapping=mapping, num_states=len(number), actions=actions)
+
+
+def construct_states(
+    table: torch.Tensor, visits: torch.Tensor, grid_shape: Sequence[int]
+) -> tuple[StatePartition, torch.Tensor]:
+    """Build action-based states from a table learned on the fine cells, and their first values.
+
+    A cell counts as evidence only when it was visited and some value is no longer zero: a
+    cell whose values are all still zero was never followed by a reward, and its ``argmax``
+    (the first action) says nothing, so it joins a neighbouring region rather than pulling
+    all such cells into one state of the first action. The merged states start from the
+    cells' values, averaged with their visits as weights, so the second stage goes on from
+    what the first learned.
+
+    Args:
+        table: ``(num_cells, num_actions)`` values learned on the cells.
+        visits: visits of each cell.
+        grid_shape: the number of bins on each axis of the grid.
+
+    Returns:
+        The :class:`StatePartition` and the ``(num_states, num_actions)`` first values.
+
+    Example:
+        >>> table = torch.tensor([[1.0, 0.0], [2.0, 0.0], [0.0, 0.0], [0.0, 1.0]])
+        >>> p, init = construct_states(table, torch.tensor([1, 3, 5, 1]), [4])
+        >>> p.mapping.tolist(), init[0].tolist()
+        ([0, 0, 0, 1], [1.75, 0.0])
+    """
+    table, visits = table.detach().float(), visits.float().reshape(-1)
+    evidence = (visits > 0) & (table != 0).any(-1)
+    cells = action_based_states(table.argmax(-1), grid_shape, visited=evidence)
+    weight = torch.where(evidence, visits, 0.0)
+    total = torch.zeros(cells.num_states).index_add_(0, cells.mapping, weight)
+    summed = torch.zeros(cells.num_states, table.shape[-1])
+    summed.index_add_(0, cells.mapping, table * weight[:, None])
+    return cells, summed / total.clamp_min(1e-12)[:, None]

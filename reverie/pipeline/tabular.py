@@ -7,8 +7,8 @@ Q-table with torchrl's collector, :class:`~reverie.modules.qtable.BoltzmannPolic
 - ``coordination=none``: one table for the env's own task (shooting, or avoiding the keeper
   with ``env.reward_mode=avoid``); with ``states=actions`` a first stage learns on the
   hand-designed grid, the grid cells are merged by their greedy action
-  (:func:`~reverie.pipeline.statespace.action_based_states`) and a second stage learns on
-  the merged states.
+  (:func:`~reverie.pipeline.statespace.construct_states`) and a second stage learns on
+  the merged states, starting from the grid's values averaged over each state's cells.
 - ``coordination=sum|switch|learn``: the shooting table ``Q_g`` and the avoiding table ``Q_k``
   are loaded from earlier runs (``algo.goal_run``, ``algo.keeper_run``) or learned first, for
   ``algo.goal_frames`` and ``algo.keeper_frames``; then ``sum`` and ``switch`` combine them
@@ -44,7 +44,7 @@ from reverie.pipeline.checkpoint import load_checkpoint, save_checkpoint
 from reverie.pipeline.offpolicy import StopFlag
 from reverie.pipeline.recorder import EpisodeStats
 from reverie.pipeline.runs import Schedule, open_run, run_summary
-from reverie.pipeline.statespace import action_based_states
+from reverie.pipeline.statespace import construct_states
 from reverie.transforms.curriculum import EasyMissions, mission_stages
 from reverie.transforms.primitives import MergeStates, RepeatUntilStateChange
 from reverie.transforms.vision import ColorBlobs, DiscretizeState
@@ -322,11 +322,10 @@ def train_qlearn(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
                     start = end
                     continue
                 if stage.name == "constructed" and partition is None:
-                    grid = tables["grid"]
-                    cells = action_based_states(
-                        grid.argmax(-1), GRID_SHAPE, visited=tables["grid_visits"] > 0
+                    cells, init = construct_states(
+                        tables["grid"], tables["grid_visits"], GRID_SHAPE
                     )
-                    partition = cells.mapping
+                    partition, tables["constructed"] = cells.mapping, init
                     recorder.log(frames, {"train/constructed_states": float(cells.num_states)})
                 value, learned, temps = _behaviour(
                     stage,
@@ -339,7 +338,8 @@ def train_qlearn(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
                     num_actions,
                     temperature_init=float(algo.temperature_init),
                     temperature_end=float(algo.temperature_end),
-                    annealing_num_steps=int(algo.temperature_frames),
+                    # by default the temperature falls over the stage's own budget
+                    annealing_num_steps=int(algo.temperature_frames or stage.frames),
                     scale_key="temperature_scale" if temps is not None else None,
                 )
                 lem = None

@@ -16,7 +16,7 @@ from reverie.modules.qtable import (
     SwitchQ,
     combine_tables,
 )
-from reverie.pipeline.statespace import action_based_states
+from reverie.pipeline.statespace import action_based_states, construct_states
 
 
 def _td(**keys) -> TensorDict:
@@ -57,6 +57,18 @@ def test_boltzmann_samples_by_temperature_and_is_greedy_when_deterministic():
     with set_exploration_type(ExplorationType.DETERMINISTIC):
         greedy = pi(TensorDict({"action_value": values}, [4000]))["action"]
     assert greedy[:, 1].all()
+
+
+def test_greedy_breaks_ties_at_random():
+    # regression: argmax took action 0 in every all-zero (never rewarded) state
+    torch.manual_seed(0)
+    pi = BoltzmannPolicy(3)
+    values = torch.tensor([[0.0, 0.0, 0.0], [0.0, 2.0, 2.0]]).repeat(3000, 1)
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        action = pi(TensorDict({"action_value": values}, [6000]))["action"].float()
+    zeros, tied = action[0::2].mean(0), action[1::2].mean(0)
+    assert torch.allclose(zeros, torch.full((3,), 1 / 3), atol=0.03)
+    assert tied[0] == 0 and torch.allclose(tied[1:], torch.full((2,), 0.5), atol=0.03)
 
 
 def test_boltzmann_temperature_anneals_geometrically_and_scales_per_state():
@@ -141,3 +153,16 @@ def test_action_based_states_attaches_unvisited_cells_to_a_neighbour():
     p = action_based_states(greedy, [5], visited=visited)
     assert p.num_states == 2
     assert p.mapping[2] in (p.mapping[1], p.mapping[3])
+
+
+def test_constructed_states_ignore_all_zero_cells_and_start_from_the_grid_values():
+    # regression: cells never followed by a reward (values all 0) took argmax 0 and merged as
+    # if "both forward" were their best action, and the merged table restarted from zeros
+    table = torch.tensor([[0.0, 1.0], [0.0, 0.0], [0.0, 0.0], [0.0, 0.0], [2.0, 0.0]])
+    visits = torch.tensor([2, 9, 9, 0, 4])
+    cells, init = construct_states(table, visits, [5])
+    # the cells without evidence join the region next to them, not one another
+    assert cells.mapping.tolist() == [0, 0, 0, 1, 1]
+    assert init.tolist() == [[0.0, 1.0], [2.0, 0.0]]
+    plain = action_based_states(table.argmax(-1), [5], visited=visits > 0)
+    assert plain.mapping.tolist() != cells.mapping.tolist()

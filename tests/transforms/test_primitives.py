@@ -116,3 +116,35 @@ def test_on_the_soccer_env_an_action_ends_where_the_state_changes():
     assert (changed | ended | (repeats == 8)).all()
     # the state-action deviation: some actions take several primitives to leave their state
     assert repeats.min() >= 1 and repeats.max() > 1
+
+
+def test_a_ball_chaser_on_the_discrete_states_scores_and_is_paid_once():
+    # the task through the tabular learner's own stack is learnable and correctly signalled:
+    # turning towards the ball and pushing it, read off the discrete state only, scores from
+    # near-easy starts, and the goal pays 3 exactly once, on the action that ends the trial
+    from omegaconf import OmegaConf
+
+    from reverie.pipeline.config import SoccerEnvConfig
+    from reverie.pipeline.tabular import BALL_GOAL, make_soccer_env
+    from reverie.transforms.vision import DiscretizeState
+
+    cfg = OmegaConf.structured(SoccerEnvConfig(render=False, mission=0.2))
+    env = make_soccer_env(cfg, (BALL_GOAL,), seed=0, max_repeats=30)
+    states = DiscretizeState()
+    turn = {"left": 6, "right": 2, "centre": 0}  # back-forward, forward-back, forward-forward
+
+    def chase(td):
+        ball = states.decode(int(td["discrete_state"]))["ball"]
+        side = ball[1] if ball[0] == "lost" else ball[0]
+        return td.set("action", env.action_spec.encode(torch.tensor(turn[side])))
+
+    goals = 0
+    for _ in range(4):
+        ro = env.rollout(60, chase, break_when_any_done=True)
+        reward, scored = ro["next", "reward"].flatten(), ro["next", "scored"].flatten()
+        assert set(reward.tolist()) <= {0.0, 3.0} and reward.sum() in (0.0, 3.0)
+        assert torch.equal(reward > 0, scored)
+        if scored.any():
+            assert scored[-1] and ro["next", "terminated"][-1].all()
+            goals += 1
+    assert goals >= 3

@@ -6,23 +6,23 @@ defaults:
 name: qlearn  # learner family
 gamma: 0.8  # discount of the shooting task (the paper's gamma_g)
 alpha: 0.25  # learning rate of the tabular update
-temperature_init: 1.0  # Boltzmann temperature at the start
-temperature_end: 0.05  # Boltzmann temperature after annealing
-temperature_frames: 50000  # actions over which the temperature falls (geometrically)
+temperature_init: 0.2  # Boltzmann temperature at the start; values lie in [0, 3], gaps ~0.1
+temperature_end: 0.02  # Boltzmann temperature after annealing (near greedy)
+temperature_frames: null  # actions over which the temperature falls geometrically; null: the stage's
 max_repeats: 30  # cap on the primitives of one action (an action lasts until the state changes)
 states: grid  # grid: the hand-designed states; actions: grid cells merged by greedy action
-construct_frames: 20000  # states=actions: actions learned on the grid before merging
+construct_frames: 7500  # states=actions: actions learned on the grid before merging
 lem: false  # Learning from Easy Missions: start near the goal, move away as success comes
 lem_start: 0.0  # the first mission level (0 easiest)
-lem_step: 0.25  # mission increase per stage
+lem_step: 0.1  # mission increase per stage (0.25 is a jump the learner stalls at)
 lem_keeper_speeds: [1.0]  # keeper speeds scheduled after the missions (e.g. [0.0, 0.5, 1.0])
-lem_window: 50  # episodes over which the success rate is measured
+lem_window: 20  # episodes over which the success rate is measured
 lem_threshold: 0.5  # success rate that opens the next stage
 coordination: none  # none, or how Q_g and Q_k combine against a keeper: sum, switch, learn
 goal_run: null  # a run folder with a learned shooting table; null: learn it first
 keeper_run: null  # a run folder with a learned avoiding table; null: learn it first
-goal_frames: 30000  # actions to learn Q_g when goal_run is null
-keeper_frames: 10000  # actions to learn Q_k when keeper_run is null
+goal_frames: 15000  # actions to learn Q_g when goal_run is null
+keeper_frames: 3000  # actions to learn Q_k when keeper_run is null
 keeper_gamma: 0.1  # discount of the avoiding task (the paper's gamma_r)
 new_state_temperature: 10.0  # coordination=learn: temperature multiplier on new sub-states
 collision_penalty: 1.0  # coordination=learn: reward subtracted per collision

@@ -4,17 +4,17 @@ defaults:
   - override /env: soccer_keeper
   - override /algo: qlearn
 
-total_frames: 20000  # actions in all
-eval_every: 10000  # actions between evaluations
+total_frames: 3000  # actions in all
+eval_every: 3000  # actions between evaluations
 eval_episodes: 20  # trials per evaluation
 eval_max_steps: 500  # action cap of one evaluation trial
-checkpoint_every: 10000  # actions between checkpoints
+checkpoint_every: 3000  # actions between checkpoints
 env:
   reward_mode: avoid  # -1.0 on each collision with the keeper
 collector:
   frames_per_batch: 10  # actions per collected batch
 logger:
-  log_every: 2000  # actions between log rows
+  log_every: 500  # actions between log rows
   video: false  # rendering-free: no frames to film
 algo:
   gamma: 0.1  # a reflex looks one or two actions ahead (the paper's gamma_r)

@@ -4,18 +4,18 @@ defaults:
   - override /env: soccer_keeper
   - override /algo: qlearn
 
-total_frames: 45000  # actions in all: Q_g, then Q_k, then the coordinated stage
-eval_every: 15000  # actions between evaluations (Q_g alone until the coordination starts)
+total_frames: 18000  # actions in all: Q_g, then Q_k, then the coordinated stage
+eval_every: 9000  # actions between evaluations (Q_g alone until the coordination starts)
 eval_episodes: 50  # trials per evaluation
 eval_max_steps: 500  # action cap of one evaluation trial
-checkpoint_every: 15000  # actions between checkpoints
+checkpoint_every: 9000  # actions between checkpoints
 collector:
   frames_per_batch: 10  # actions per collected batch
 logger:
-  log_every: 2500  # actions between log rows
+  log_every: 1000  # actions between log rows
   video: false  # rendering-free: no frames to film
 algo:
   coordination: sum  # how Q_g and Q_k are combined
-  goal_frames: 30000  # actions to learn Q_g (shooting, no keeper, gamma 0.8)
-  keeper_frames: 15000  # actions to learn Q_k (avoiding, gamma 0.1)
+  goal_frames: 15000  # actions to learn Q_g (shooting, no keeper, gamma 0.8)
+  keeper_frames: 3000  # actions to learn Q_k (avoiding, gamma 0.1)
   lem: true  # easy missions for the shooting stages

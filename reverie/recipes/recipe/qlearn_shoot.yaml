@@ -4,13 +4,13 @@ defaults:
   - override /env: soccer_shoot
   - override /algo: qlearn
 
-total_frames: 60000  # actions (each a run of one primitive until the state changes)
-eval_every: 10000  # actions between evaluations
+total_frames: 15000  # actions (each a run of one primitive until the state changes)
+eval_every: 3750  # actions between evaluations
 eval_episodes: 50  # trials per evaluation
 eval_max_steps: 500  # action cap of one evaluation trial (the env truncates at 500 primitives)
-checkpoint_every: 10000  # actions between checkpoints
+checkpoint_every: 3750  # actions between checkpoints
 collector:
   frames_per_batch: 10  # actions per collected batch (one tabular update each)
 logger:
-  log_every: 2000  # actions between log rows
+  log_every: 750  # actions between log rows
   video: false  # rendering-free: no frames to film

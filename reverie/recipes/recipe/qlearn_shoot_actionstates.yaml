@@ -4,17 +4,17 @@ defaults:
   - override /env: soccer_shoot
   - override /algo: qlearn
 
-total_frames: 60000  # actions in all, both stages
-eval_every: 10000  # actions between evaluations
+total_frames: 15000  # actions in all, both stages
+eval_every: 3750  # actions between evaluations
 eval_episodes: 50  # trials per evaluation
 eval_max_steps: 500  # action cap of one evaluation trial
-checkpoint_every: 10000  # actions between checkpoints
+checkpoint_every: 3750  # actions between checkpoints
 collector:
   frames_per_batch: 10  # actions per collected batch
 logger:
-  log_every: 2000  # actions between log rows
+  log_every: 750  # actions between log rows
   video: false  # rendering-free: no frames to film
 algo:
   states: actions  # merge the grid's cells that share a greedy action
-  construct_frames: 30000  # actions on the grid before the merge; the rest on the merged states
+  construct_frames: 7500  # actions on the grid before the merge; the rest on the merged states
   lem: true  # easy missions first, in both stages
