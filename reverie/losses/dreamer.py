@@ -105,9 +105,11 @@ class WorldModelReward(torch.nn.Module):
 
     @torch.no_grad()
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        """Add ``reward`` to an imagined rollout holding ``deter`` and ``stoch``."""
-        reward = self.world_model.reward(tensordict.get("deter"), tensordict.get("stoch"))
-        tensordict.set(self.reward_key, reward)
+        """Add ``reward`` (0 at the start step) to an imagined (N, H + 1) rollout."""
+        # step 0 is where imagination starts: nothing is reached there, so it is not scored
+        h, z = tensordict.get("deter"), tensordict.get("stoch")
+        reward = self.world_model.reward(h[:, 1:], z[:, 1:])
+        tensordict.set(self.reward_key, torch.cat([torch.zeros_like(reward[:, :1]), reward], 1))
         return tensordict
 
 
@@ -226,8 +228,10 @@ class DreamerBehaviourLoss(LossModule):
                 hs.append(h)
                 zs.append(z)
         h, z = torch.stack(hs, 1), torch.stack(zs, 1)
-        cont = self.world_model.continues(h, z)
-        cont[:, 0] = 1.0
+        # the start states are real: they go on; only imagined steps ask the continue head
+        cont = torch.cat(
+            [torch.ones_like(h[:, :1, :1]), self.world_model.continues(h[:, 1:], z[:, 1:])], 1
+        )
         return TensorDict(
             {keys.deter: h, keys.stoch: z, keys.action: torch.stack(actions, 1), "continue": cont},
             batch_size=h.shape[:2],
@@ -264,7 +268,7 @@ class DreamerBehaviourLoss(LossModule):
         states = tensordict.select(keys.deter, keys.stoch)
         logits = self.critic(states.clone(False)).get(keys.value_logits)
         with torch.no_grad():
-            slow = two_hot(self.slow_critic(states.clone(False)).get(keys.value_logits))
+            slow = two_hot(self.slow_critic(states[:, :-1].clone(False)).get(keys.value_logits))
         value = two_hot(logits).detach()
         returns = lambda_returns(reward, value, discount, self.lmbda)
         scale = self._scale(returns)
@@ -277,7 +281,7 @@ class DreamerBehaviourLoss(LossModule):
         actor_loss = -(weight * (log_prob * advantage + self.entropy * entropy)).mean()
 
         value_loss = two_hot.loss(logits[:, :-1], returns) + self.slow_critic_weight * (
-            two_hot.loss(logits[:, :-1], slow[:, :-1])
+            two_hot.loss(logits[:, :-1], slow)
         )
         value_loss = (weight.squeeze(-1) * value_loss).mean()
         return TensorDict(

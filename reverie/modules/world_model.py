@@ -249,8 +249,9 @@ class RSSM(nn.Module):
         probs = (1.0 - self.unimix) * probs + self.unimix / self.classes
         if deterministic:
             index = probs.argmax(-1)
-        else:
-            index = torch.multinomial(probs.reshape(-1, self.classes), 1).reshape(probs.shape[:-1])
+        else:  # inverse-CDF draw: cheaper than multinomial for many small categoricals
+            u = torch.rand(*probs.shape[:-1], 1, dtype=probs.dtype, device=probs.device)
+            index = (probs.detach().cumsum(-1) < u).sum(-1).clamp_max(self.classes - 1)
         onehot = F.one_hot(index, self.classes).to(probs.dtype)
         return (onehot + probs - probs.detach()).reshape(shape)
 
