@@ -21,11 +21,15 @@ The runs of all seeds share one pool of worker processes: first the four tables,
 coordinations that reuse them. Evaluation is greedy, from arbitrary starts (mission 1), each
 trial ending at a goal, off the field or at the env's limit of 500 primitive steps.
 
-Writes ``benchmarks/results/soccer_qlearn.json`` and ``soccer_qlearn_lem.png``.
+Writes ``benchmarks/results/soccer_qlearn.json`` and ``soccer_qlearn_lem.png``. With
+``--table1-only`` it runs only the three shooting learners and keeps Table 2, its curves and its
+runs from the JSON already there (recorded under ``table2_from``).
 
 Usage::
 
     nice .venv/bin/python benchmarks/soccer_qlearn.py --seeds 0 1 2 --jobs 2
+    nice .venv/bin/python benchmarks/soccer_qlearn.py --scale 1.5 --table1-only
+    nice .venv/bin/python benchmarks/soccer_qlearn.py --speed 4000  # actions/s of the loop
 """
 
 from __future__ import annotations
@@ -162,6 +166,21 @@ def run_job(job: tuple[int, str, str, int, float, str]) -> dict:
     return out
 
 
+def speed(actions: int) -> dict[str, float]:
+    """Train ``qlearn_shoot_lem`` (seed 100) for ``actions`` without evaluating; time the loop.
+
+    The rates are the run's last ``perf/fps`` row (collection and updates, after the env and
+    the collector are built), in actions and in primitive steps per second.
+    """
+    torch.set_num_threads(1)
+    with tempfile.TemporaryDirectory() as root:
+        run = Path(root) / "speed"
+        overrides = [*_common(100, run, 1), f"total_frames={actions}", "eval_every=1000000000"]
+        train_qlearn(_compose("qlearn_shoot_lem", overrides), run)
+        fps, steps = _last(run, "perf/fps"), _last(run, "train/primitive_steps")
+    return {"actions_per_s": fps, "primitive_steps_per_s": fps * steps / actions}
+
+
 def _stat(values: list[float]) -> dict[str, float]:
     values = [v for v in values if not math.isnan(v)]
     if not values:
@@ -170,7 +189,7 @@ def _stat(values: list[float]) -> dict[str, float]:
     return {"mean": statistics.fmean(values), "std": std, "n": len(values)}
 
 
-def _plot(runs: dict, seeds: list[int], path: Path) -> None:
+def _plot(curves_of: dict[str, list], path: Path) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -184,7 +203,7 @@ def _plot(runs: dict, seeds: list[int], path: Path) -> None:
     titles = ("Shooting, no keeper", "Shooting past the keeper (learn)")
     for ax, panel, title in zip(axes, panels, titles):
         for name, label in panel:
-            curves = [runs[(s, name)]["curve"] for s in seeds]
+            curves = curves_of[name]
             xs = [x for x, _ in curves[0]]
             ys = [[c[i][1] * 100 for c in curves if i < len(c)] for i in range(len(xs))]
             ax.plot(xs, [statistics.fmean(y) for y in ys], marker="o", label=label)
@@ -208,22 +227,43 @@ def main() -> None:
     parser.add_argument(
         "--scale", type=float, default=1.0, help="multiply the recipes' budgets (smoke runs)"
     )
+    parser.add_argument(
+        "--table1-only",
+        action="store_true",
+        help="run only the three shooting learners; keep Table 2 from the existing JSON",
+    )
+    parser.add_argument(
+        "--speed",
+        type=int,
+        default=0,
+        help="only time one qlearn_shoot_lem run of this many actions",
+    )
     args = parser.parse_args()
+    if args.speed:
+        print(json.dumps(speed(args.speed)))
+        return
     t0 = time.perf_counter()
     runs: dict[tuple[int, str], dict] = {}
+    kept: dict = {}
+    if args.table1_only:
+        kept = json.loads((RESULTS / "soccer_qlearn.json").read_text())
     with tempfile.TemporaryDirectory() as root:
+        tables = {n: r for n, r in TABLES.items() if not (args.table1_only and n == "avoid")}
         phases = [
             [
                 (s, n, r, args.episodes, args.scale, root)
-                for n, r in TABLES.items()
+                for n, r in tables.items()
                 for s in args.seeds
-            ],
-            [
-                (s, n, r, args.episodes, args.scale, root)
-                for n, r in [*COORDINATIONS.items(), ("only_q_g", "")]
-                for s in args.seeds
-            ],
+            ]
         ]
+        if not args.table1_only:
+            phases.append(
+                [
+                    (s, n, r, args.episodes, args.scale, root)
+                    for n, r in [*COORDINATIONS.items(), ("only_q_g", "")]
+                    for s in args.seeds
+                ]
+            )
         # fork: the workers inherit the parent's imports and env registry
         with multiprocessing.get_context("fork").Pool(args.jobs) as pool:
             for jobs in phases:
@@ -255,19 +295,34 @@ def main() -> None:
             "success_rate": stat("actions", "eval/success_rate"),
         },
     }
-    table2 = {
-        name: {
-            key: stat(name, f"eval/{key}")
-            for key in ("success_rate", "steps_between_collisions", "steps_to_success")
-        }
-        for name in ("only_q_g", "sum", "switch", "learn", "learn_nolem")
+    curves = {
+        name: [runs[(s, name)]["curve"] for s in seeds]
+        for name in CURVES
+        if (seeds[0], name) in runs
     }
+    if args.table1_only:
+        # Table 2, its curves and its runs come unchanged from the earlier full run
+        table2 = kept["table2"]
+        curves = {**kept["curves"], **curves}
+        per_seed = [r for r in kept["per_seed"] if r["name"] not in tables]
+        table2_from = kept.get("table2_from", {"command": kept["command"], "date": kept["date"]})
+    else:
+        table2 = {
+            name: {
+                key: stat(name, f"eval/{key}")
+                for key in ("success_rate", "steps_between_collisions", "steps_to_success")
+            }
+            for name in ("only_q_g", "sum", "switch", "learn", "learn_nolem")
+        }
+        per_seed, table2_from = [], None
     RESULTS.mkdir(exist_ok=True)
-    _plot(runs, seeds, RESULTS / "soccer_qlearn_lem.png")
+    _plot(curves, RESULTS / "soccer_qlearn_lem.png")
     command = "nice .venv/bin/python benchmarks/soccer_qlearn.py"
     command += f" --seeds {' '.join(map(str, seeds))} --episodes {args.episodes} --jobs {args.jobs}"
     if args.scale != 1.0:
         command += f" --scale {args.scale}"
+    if args.table1_only:
+        command += " --table1-only"
     result = {
         "command": command,
         "mode": "rendering-free (render=false: blobs from the camera geometry)",
@@ -275,9 +330,11 @@ def main() -> None:
         "wall_seconds": time.perf_counter() - t0,
         "table1": table1,
         "table2": table2,
-        "curves": {name: [runs[(s, name)]["curve"] for s in seeds] for name in CURVES},
-        "per_seed": [runs[key] for key in sorted(runs)],
+        "curves": curves,
+        "per_seed": [*per_seed, *(runs[key] for key in sorted(runs))],
     }
+    if table2_from is not None:
+        result["table2_from"] = table2_from
     (RESULTS / "soccer_qlearn.json").write_text(json.dumps(result, indent=2))
     print(json.dumps({"table1": table1, "table2": table2}, indent=2))
 

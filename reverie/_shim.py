@@ -13,7 +13,7 @@ from tensordict import TensorDict
 from tensordict.utils import NestedKey
 from torchrl.data import ReplayBuffer
 
-__all__ = ["buffer_state", "reopen_buffer", "storage_column"]
+__all__ = ["buffer_state", "reopen_buffer", "storage_column", "complete_done"]
 
 
 def buffer_state(rb: ReplayBuffer) -> dict[str, int]:
@@ -47,3 +47,8 @@ def storage_column(rb: ReplayBuffer, key: NestedKey) -> torch.Tensor:
     """One stored entry of every filled slot, without gathering the other entries (pixels)."""
     storage = rb.storage
     return storage._storage.get(key)[: len(storage)]
+
+
+def complete_done(env, done_spec, next_tensordict: TensorDict) -> TensorDict:
+    """Fill in the done keys an env's step left out, as ``TransformedEnv._step`` does."""
+    return env._complete_done(done_spec, next_tensordict)

@@ -42,6 +42,16 @@ def _state_index(td: TensorDictBase, keys: Sequence[NestedKey], shape: Sequence[
     return index
 
 
+def _sample(probs: torch.Tensor) -> torch.Tensor:
+    """One index per row of ``probs``, as ``torch.distributions.Categorical(probs).sample()``.
+
+    The same draw from the same generator state, without the distribution object, whose
+    construction costs more than the sampling once per action.
+    """
+    flat = probs.reshape(-1, probs.shape[-1])
+    return torch.multinomial(flat, 1, True).reshape(probs.shape[:-1])
+
+
 class QTable(TensorDictModuleBase):
     """A table of action values, one row per discrete state.
 
@@ -176,15 +186,15 @@ class BoltzmannPolicy(TensorDictModuleBase):
             # every state whose values are all still zero (never rewarded), so a greedy robot
             # would drive straight on (off the field) wherever it has not learned anything
             q = q.detach()
-            best = q == q.amax(-1, keepdim=True)
-            choice = torch.distributions.Categorical(probs=best.to(q.dtype)).sample()
+            best = (q == q.amax(-1, keepdim=True)).to(q.dtype)
+            choice = _sample(best / best.sum(-1, keepdim=True))
         else:
             temperature = torch.as_tensor(self.temperature, dtype=q.dtype)
             if self.scale_key is not None:
                 scale = tensordict.get(self.scale_key).reshape(*q.shape[:-1], 1)
                 temperature = temperature * scale
             logits = q.detach() / temperature
-            choice = torch.distributions.Categorical(logits=logits).sample()
+            choice = _sample(torch.softmax(logits - logits.logsumexp(-1, keepdim=True), -1))
         action = nn.functional.one_hot(choice, self.num_actions).to(self.dtype)
         tensordict.set(self.out_keys[0], action)
         return tensordict

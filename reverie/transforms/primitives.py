@@ -20,19 +20,23 @@ from tensordict.utils import NestedKey
 from torchrl.data import Bounded
 from torchrl.envs import Transform
 
+from reverie._shim import complete_done
+
 __all__ = ["RepeatUntilStateChange", "MergeStates"]
 
 
 class RepeatUntilStateChange(Transform):
     """Repeat the action until a discrete state key changes, summing the rewards.
 
-    Like torchrl's ``FrameSkipTransform`` it calls its parent's ``_step`` again with the same
-    action, from the latest observation so that memories kept in the tensordict carry on. The
-    parent of a transform inside a ``Compose`` is the base env with the transforms *before* it
-    (copies of them), so place this after the transform that writes the state
-    (``DiscretizeState``, :class:`MergeStates`): each repeated primitive then goes through them
-    and the change is seen on the state they compute. Stateful transforms that must see whole
-    actions (a curriculum) go after it.
+    Like torchrl's ``FrameSkipTransform`` it steps its parent again with the same action, from
+    the latest observation so that memories kept in the tensordict carry on. The parent of a
+    transform inside a ``Compose`` is the base env with the transforms *before* it (copies of
+    them), so place this after the transform that writes the state (``DiscretizeState``,
+    :class:`MergeStates`): each repeated primitive then goes through them and the change is
+    seen on the state they compute. Stateful transforms that must see whole actions (a
+    curriculum) go after it. A repeat calls the base env's and those transforms' ``_step``
+    directly: the action was already inverted by the outer step, and this loop runs once per
+    primitive, where torchrl's checks and copies cost more than the physics.
 
     It stops after the first primitive whose next state differs from the state the action was
     chosen in, on ``done``, or after ``max_repeats`` primitives. It writes the number of
@@ -77,19 +81,6 @@ class RepeatUntilStateChange(Transform):
         self.max_repeats = int(max_repeats)
         self.any_keys = list(any_keys)
 
-    def _ended(self, next_tensordict: TensorDictBase, done_keys) -> bool:
-        for key in done_keys:
-            value = next_tensordict.get(key, None)
-            if value is not None and bool(value.any()):
-                return True
-        return False
-
-    def _changed(self, before: list[torch.Tensor], next_tensordict: TensorDictBase) -> bool:
-        return any(
-            bool((next_tensordict.get(key) != value).any())
-            for key, value in zip(self.in_keys, before)
-        )
-
     def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
         parent = self.parent
         if parent is None:
@@ -97,22 +88,35 @@ class RepeatUntilStateChange(Transform):
         if parent.batch_size.numel() > 1:
             raise ValueError("RepeatUntilStateChange supports unbatched envs only.")
         reward_key, done_keys = parent.reward_key, parent.done_keys
+        # torchrl's "done" entries are the OR of the others, so they alone say the episode ended
+        ends = [k for k in done_keys if (k if isinstance(k, str) else k[-1]) == "done"]
         before = [tensordict.get(key) for key in self.in_keys]
-        reward = next_tensordict.get(reward_key)
-        flags = {key: next_tensordict.get(key) for key in self.any_keys}
-        repeats = 1
-        while (
-            repeats < self.max_repeats
-            and not self._ended(next_tensordict, done_keys)
-            and not self._changed(before, next_tensordict)
-        ):
-            # the next primitive starts from the latest observation, so that transforms with
-            # memory (DiscretizeState's last-seen positions) carry it through the repeats
-            current = tensordict.copy().update(next_tensordict.exclude(reward_key, *done_keys))
-            next_tensordict = parent._step(current)
-            reward = reward + next_tensordict.get(reward_key)
-            for key in flags:
-                flags[key] = flags[key] | next_tensordict.get(key)
+        # copies, so that the sums below do not write into the first primitive's tensors
+        reward = next_tensordict.get(reward_key).clone()
+        flags = {key: next_tensordict.get(key).clone() for key in self.any_keys}
+        repeats, current = 1, None
+        while repeats < self.max_repeats and not self._stops(before, next_tensordict, ends):
+            if current is None:
+                # the next primitive starts from the latest observation, so that transforms
+                # with memory (DiscretizeState's last-seen positions) carry it through the
+                # repeats; ``tensordict`` already went through the inverse transforms
+                current = tensordict.copy()
+                skip = {reward_key, *done_keys}
+                carried = [k for k in next_tensordict.keys(True, True) if k not in skip]
+                base, transforms = parent.base_env, parent.transform
+                done_spec, complete = base.full_done_spec, None
+            for key in carried:
+                current.set(key, next_tensordict.get(key))
+            # what the parent's ``_step`` does, without inverting the action a second time
+            next_tensordict = base._step(current)
+            if complete is None:  # an env's step output keeps its keys from step to step
+                complete = all(k in next_tensordict.keys(True, True) for k in done_keys)
+            if not complete:  # as TransformedEnv._step does for envs that leave some out
+                next_tensordict = complete_done(base, done_spec, next_tensordict)
+            next_tensordict = transforms._step(current, next_tensordict)
+            reward.add_(next_tensordict.get(reward_key))
+            for key, value in flags.items():
+                value.logical_or_(next_tensordict.get(key))
             repeats += 1
         next_tensordict.set(reward_key, reward)
         for key, value in flags.items():
@@ -121,6 +125,16 @@ class RepeatUntilStateChange(Transform):
             (*parent.batch_size, 1), repeats, dtype=torch.int64, device=reward.device
         )
         return next_tensordict.set(self.out_keys[0], count)
+
+    def _stops(self, before: list[torch.Tensor], next_tensordict: TensorDictBase, ends):
+        """Whether the action ends here: an episode end or a change of a watched state."""
+        for key in ends:
+            value = next_tensordict.get(key, None)
+            if value is not None and value.any():
+                return True
+        return any(
+            (next_tensordict.get(key) != value).any() for key, value in zip(self.in_keys, before)
+        )
 
     def _reset(
         self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase

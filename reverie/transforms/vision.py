@@ -34,6 +34,7 @@ import itertools
 import math
 from collections.abc import Mapping, Sequence
 
+import numpy as np
 import torch
 from tensordict import TensorDictBase
 from tensordict.utils import NestedKey
@@ -86,6 +87,10 @@ def blob_spec(shape: Sequence[int] = (), device: torch.device | str | None = Non
     high = torch.ones(len(BLOB_FIELDS))
     shape = (*shape, len(BLOB_FIELDS))
     return Bounded(low.expand(shape), high.expand(shape), shape=shape, device=device)
+
+
+def _numpy(value: torch.Tensor | None) -> np.ndarray | None:
+    return None if value is None else value.detach().cpu().numpy()
 
 
 def _extent(counts: torch.Tensor) -> torch.Tensor:
@@ -424,10 +429,37 @@ class DiscretizeState(Transform):
             flat += self.substates[o].index(names) * stride
         return int(self._lookup[flat])
 
+    def _tables(self) -> dict[str, np.ndarray]:
+        # the index is a couple of dozen operations on a few numbers: in numpy each costs about
+        # a microsecond, in torch several, and it runs once per primitive step. The numpy
+        # copies of the constant buffers are dropped whenever the buffers move or are loaded.
+        tables = self.__dict__.get("_numpy_tables")
+        if tables is None:
+            names = ("_fields", "position_bounds", "size_bounds", "orientation_bounds")
+            names += ("_lookup", "_strides", "_visible_counts", "_is_goal", "_digit")
+            names += ("_is_ball", "_occluded_index")
+            tables = {n: getattr(self, n).detach().cpu().numpy().copy() for n in names}
+            self.__dict__["_numpy_tables"] = tables
+        return tables
+
+    def _apply(self, *args, **kwargs):
+        self.__dict__["_numpy_tables"] = None
+        return super()._apply(*args, **kwargs)
+
+    def _load_from_state_dict(self, *args, **kwargs):
+        self.__dict__["_numpy_tables"] = None
+        return super()._load_from_state_dict(*args, **kwargs)
+
     def _memory(self, blobs: torch.Tensor, previous: torch.Tensor | None) -> torch.Tensor:
-        fields = blobs[..., self._fields]  # (..., objects, [present, x, size])
-        x = fields[..., 1]
-        return torch.where(fields[..., 0] > 0.5, x, 0.0 if previous is None else previous)
+        memory = self._memory_np(self._tables(), _numpy(blobs), _numpy(previous))
+        return torch.from_numpy(memory).to(blobs.device)
+
+    def _memory_np(self, t, blobs: np.ndarray, previous: np.ndarray | None) -> np.ndarray:
+        fields = blobs[..., t["_fields"]]  # (..., objects, [present, x, size])
+        fallback = np.float32(0.0) if previous is None else previous
+        return np.where(fields[..., 0] > 0.5, fields[..., 1], fallback).astype(
+            np.float32, copy=False
+        )
 
     def state_index(self, blobs: torch.Tensor, memory: torch.Tensor | None = None) -> torch.Tensor:
         """The state index (int64, ``blobs.shape[:-1]``) of ``blobs``.
@@ -437,37 +469,43 @@ class DiscretizeState(Transform):
             memory: the last-seen ``x`` of each object, ``(..., len(objects))``, already updated
                 with ``blobs``; ``None`` for none seen before.
         """
-        fields = blobs[..., self._fields]  # (..., objects, [present, x, size])
+        index = self._index_np(self._tables(), _numpy(blobs), _numpy(memory))
+        return torch.from_numpy(index).to(blobs.device)
+
+    def _index_np(self, t, blobs: np.ndarray, memory: np.ndarray | None) -> np.ndarray:
+        fields = blobs[..., t["_fields"]]  # (..., objects, [present, x, size])
         present = fields[..., 0] > 0.5
         if memory is None:
-            memory = torch.where(present, fields[..., 1], 0.0)
+            memory = np.where(present, fields[..., 1], np.float32(0.0))
         # a value's bucket is the number of boundaries at or below it
-        position = (fields[..., 1:2] >= self.position_bounds).sum(-1)
-        size = (fields[..., 2:3] >= self.size_bounds).sum(-1)
+        position = (fields[..., 1:2] >= t["position_bounds"]).sum(-1)
+        size = (fields[..., 2:3] >= t["size_bounds"]).sum(-1)
         orientation = blobs[..., BLOB_INDEX["goal_orientation"], None]
-        turn = (orientation >= self.orientation_bounds).sum(-1, keepdim=True)
+        turn = (orientation >= t["orientation_bounds"]).sum(-1, keepdims=True)
         # the goal's sub-state has orientation as its last digit
-        sub = (position * 3 + size) * self._digit + turn * self._is_goal
-        hidden = self._visible_counts
+        sub = (position * 3 + size) * t["_digit"] + turn * t["_is_goal"]
+        hidden = t["_visible_counts"]
         if self.lost == "side":
-            hidden = hidden + (memory >= 0).long()
+            hidden = hidden + (memory >= 0)
         if self.occluded:
             keeper_x = blobs[..., BLOB_INDEX["keeper_x"], None]
             half = blobs[..., BLOB_INDEX["keeper_width"], None]  # normalised half-extent
             covered = (blobs[..., BLOB_INDEX["keeper_present"], None] > 0.5) & (
-                (memory - keeper_x).abs() <= half
+                np.abs(memory - keeper_x) <= half
             )
-            hidden = torch.where(covered & self._is_ball, self._occluded_index, hidden)
-        sub = torch.where(present, sub, hidden)
-        return self._lookup[(sub * self._strides).sum(-1)]
+            hidden = np.where(covered & t["_is_ball"], t["_occluded_index"], hidden)
+        sub = np.where(present, sub, hidden)
+        return np.asarray(t["_lookup"][(sub * t["_strides"]).sum(-1)], dtype=np.int64)
 
     def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
         blobs = next_tensordict.get(self.in_keys[0])
-        memory = None
+        tables, values, memory = self._tables(), _numpy(blobs), None
         if self.needs_memory:
-            memory = self._memory(blobs, next_tensordict.get(self.memory_key, None))
-            next_tensordict.set(self.memory_key, memory)
-        next_tensordict.set(self.out_keys[0], self.state_index(blobs, memory))
+            previous = _numpy(next_tensordict.get(self.memory_key, None))
+            memory = self._memory_np(tables, values, previous)
+            next_tensordict.set(self.memory_key, torch.from_numpy(memory).to(blobs.device))
+        index = torch.from_numpy(self._index_np(tables, values, memory))
+        next_tensordict.set(self.out_keys[0], index.to(blobs.device))
         return next_tensordict
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:

@@ -59,6 +59,18 @@ def test_boltzmann_samples_by_temperature_and_is_greedy_when_deterministic():
     assert greedy[:, 1].all()
 
 
+def test_boltzmann_draws_as_torch_categorical_does():
+    # the policy samples without building a distribution; the draws must be Categorical's
+    values = torch.randn(5, 9) * 0.3
+    pi = BoltzmannPolicy(9, temperature_init=0.2)
+    for seed in range(20):
+        torch.manual_seed(seed)
+        action = pi(TensorDict({"action_value": values}, [5]))["action"].float().argmax(-1)
+        torch.manual_seed(seed)
+        expected = torch.distributions.Categorical(logits=values / 0.2).sample()
+        assert torch.equal(action, expected)
+
+
 def test_greedy_breaks_ties_at_random():
     # regression: argmax took action 0 in every all-zero (never rewarded) state
     torch.manual_seed(0)

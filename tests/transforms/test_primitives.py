@@ -148,3 +148,46 @@ def test_a_ball_chaser_on_the_discrete_states_scores_and_is_paid_once():
             assert scored[-1] and ro["next", "terminated"][-1].all()
             goals += 1
     assert goals >= 3
+
+
+def test_the_repeats_match_primitives_stepped_one_by_one():
+    # the fast inner loop must be the same as stepping the env primitive by primitive through
+    # DiscretizeState: the same repeat counts, summed rewards, ORed flags and final states
+    from torchrl.envs.utils import step_mdp
+
+    from reverie.envs.soccer import SoccerShootEnv
+    from reverie.transforms.vision import DiscretizeState
+
+    def soccer():
+        return SoccerShootEnv(render=False, mission=0.3, time_limit=120, seed=3)
+
+    cap = 6
+    env = TransformedEnv(
+        soccer(),
+        Compose(DiscretizeState(), RepeatUntilStateChange(max_repeats=cap, any_keys=["scored"])),
+    )
+    ref = TransformedEnv(soccer(), DiscretizeState())
+    actions = torch.randint(0, 9, (60,), generator=torch.Generator().manual_seed(0))
+    td, td_ref, counts = env.reset(), ref.reset(), []
+    for a in actions.tolist():
+        action = env.action_spec.encode(torch.tensor(a))
+        out = env.step(td.set("action", action))["next"]
+        start, n, reward, scored = td_ref["discrete_state"], 0, 0.0, False
+        while True:
+            stepped = ref.step(td_ref.set("action", action))
+            nxt, td_ref = stepped["next"], step_mdp(stepped)
+            n, reward = n + 1, reward + float(nxt["reward"])
+            scored = scored or bool(nxt["scored"])
+            if n == cap or bool(nxt["done"]) or nxt["discrete_state"] != start:
+                break
+        counts.append(n)
+        assert int(out["repeats"]) == n and float(out["reward"]) == reward
+        assert bool(out["scored"]) == scored
+        for key in ("discrete_state", "discrete_state_last_x", "blobs", "state", "done"):
+            assert torch.equal(out[key], nxt[key]), key
+        if bool(out["done"]):
+            td, td_ref = env.reset(), ref.reset()
+        else:
+            td = step_mdp(td.set("next", out))
+    # the comparison covered actions of one primitive, of several and at the cap
+    assert min(counts) == 1 and cap in counts and any(1 < c < cap for c in counts)

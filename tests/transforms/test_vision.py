@@ -180,6 +180,23 @@ def test_state_index_of_hand_made_blobs():
     assert both.shape == (2,) and both.dtype == torch.int64
 
 
+def test_state_index_follows_bounds_that_are_loaded_or_moved():
+    # the index runs on numpy copies of the buffers: they must not go stale
+    ball = blobs(ball_present=1, ball_x=0.2, ball_size=0.05, goal_present=1, goal_size=0.5)
+    ds = DiscretizeState()
+    assert ds.decode(int(ds.state_index(ball)))["ball"] == ("centre", "small")
+    ds.load_state_dict(DiscretizeState(position_bounds=(-0.5, 0.1)).state_dict())
+    assert ds.decode(int(ds.state_index(ball)))["ball"] == ("right", "small")
+    ds = ds.to(torch.float64).to(torch.float32)  # a move rebuilds them from the buffers
+    assert ds.decode(int(ds.state_index(ball)))["ball"] == ("right", "small")
+    # replay samples of any batch shape, and memory, still index as in the env
+    batch = torch.stack([ball, blobs(goal_present=1, goal_size=0.5)]).expand(3, 2, -1)
+    memory = torch.tensor([[0.2, 0.0], [-0.4, 0.0]]).expand(3, 2, -1)
+    index = ds.state_index(batch, memory)
+    assert index.shape == (3, 2) and index.dtype == torch.int64
+    assert ds.decode(int(index[1, 1]))["ball"] == ("lost", "left")
+
+
 def test_every_sub_state_is_reached():
     """With the default thresholds, each sub-state of ball and goal occurs in random play."""
     ds = DiscretizeState()
