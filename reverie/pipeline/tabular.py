@@ -267,14 +267,19 @@ def train_qlearn(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
     saved = ckpt.get("stage_state", {}) if ckpt else {}
     max_repeats = int(algo.max_repeats)
     final = stages[-1]
-    eval_env = make_soccer_env(
-        cfg.env,
-        final.keys,
-        seed=cfg.seed + 1_000_003,
-        max_repeats=max_repeats,
-        occluded=final.name == "learn",
-        partition=partition if final.name == "constructed" else None,
-    )
+
+    def final_env():
+        # the constructed states' partition is known only once its stage starts
+        return make_soccer_env(
+            cfg.env,
+            final.keys,
+            seed=cfg.seed + 1_000_003,
+            max_repeats=max_repeats,
+            occluded=final.name == "learn",
+            partition=partition if final.name == "constructed" else None,
+        )
+
+    eval_env = final_env()
     num_actions = eval_env.action_spec.shape[-1]
     config, logger, recorder = open_run(cfg, run_dir, ckpt, frames)
     stats = EpisodeStats()
@@ -362,14 +367,8 @@ def train_qlearn(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
                 policy = TensorDictSequential(*modules)
                 current.update(stage=stage.name, policy=policy, boltzmann=boltzmann, lem=lem)
                 if stage is final:
-                    eval_env = make_soccer_env(
-                        cfg.env,
-                        final.keys,
-                        seed=cfg.seed + 1_000_003,
-                        max_repeats=max_repeats,
-                        occluded=final.name == "learn",
-                        partition=partition if final.name == "constructed" else None,
-                    )
+                    eval_env.close()
+                    eval_env = final_env()
                 overrides = {}
                 if stage.name == "goal":
                     overrides = {"keeper": False, "reward_mode": "shoot"}
