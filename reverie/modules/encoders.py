@@ -5,7 +5,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-__all__ = ["PixelEncoder", "PixelQNetwork", "make_pixel_policy"]
+__all__ = ["PixelEncoder", "PixelQNetwork", "make_pixel_policy", "one_hot_actor"]
 
 
 class PixelEncoder(nn.Module):
@@ -97,10 +97,22 @@ def make_pixel_policy(action_spec, *, size: int = 64, depth: int = 32, hidden: i
         hidden: head width.
     """
     from tensordict.nn import TensorDictModule
-    from torchrl.modules import OneHotCategorical, ProbabilisticActor
 
     net = PixelQNetwork(num_actions=action_spec.shape[-1], size=size, depth=depth, hidden=hidden)
-    logits = TensorDictModule(net, in_keys=["pixels"], out_keys=["logits"])
+    return one_hot_actor(
+        TensorDictModule(net, in_keys=["pixels"], out_keys=["logits"]), action_spec
+    )
+
+
+def one_hot_actor(logits, action_spec):
+    """A torchrl ``ProbabilisticActor`` sampling one-hot ``action`` from ``logits``' output.
+
+    Args:
+        logits: a TensorDictModule writing ``"logits"``.
+        action_spec: the env's one-hot action spec.
+    """
+    from torchrl.modules import OneHotCategorical, ProbabilisticActor
+
     return ProbabilisticActor(
         logits,
         in_keys=["logits"],

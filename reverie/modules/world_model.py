@@ -27,8 +27,10 @@ from tensordict.nn import TensorDictModule, TensorDictModuleBase
 from tensordict.utils import NestedKey
 from torch import nn
 from torch.nn import functional as F
-from torchrl.modules import OneHotCategorical, ProbabilisticActor
+from torchrl.modules import ProbabilisticActor
 from torchrl.modules.models.model_based import SymExpTwoHot
+
+from reverie.modules.encoders import one_hot_actor
 
 __all__ = [
     "WorldModelSize",
@@ -349,7 +351,7 @@ class WorldModel(TensorDictModuleBase):
         feat = self.rssm.feature_size
         self.decoder = ConvDecoder(feat, depth=size.depth, size=image_size, kernel=kernel)
         # (H, W, 3) frames permuted to NCHW already have channels-last strides; convolutions in
-        # that layout skip a copy each way and run faster on CPU (about 20% for the decoder)
+        # that layout skip a copy each way and ran faster on this CPU
         self.encoder.net.to(memory_format=torch.channels_last)
         self.decoder.net.to(memory_format=torch.channels_last)
         self.reward_head = _zero_last(_mlp(feat, reward_bins, size.hidden, size.layers))
@@ -452,14 +454,7 @@ def make_dreamer_actor(
     feat = size.deter + size.stoch * size.classes
     net = _UnimixLogits(Features(feat, action_spec.shape[-1], size.hidden, size.layers), unimix)
     logits = TensorDictModule(net, in_keys=[deter_key, stoch_key], out_keys=["logits"])
-    return ProbabilisticActor(
-        logits,
-        in_keys=["logits"],
-        out_keys=["action"],
-        spec=action_spec,
-        distribution_class=OneHotCategorical,
-        return_log_prob=False,
-    )
+    return one_hot_actor(logits, action_spec)
 
 
 def make_dreamer_critic(
