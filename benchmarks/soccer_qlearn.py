@@ -112,6 +112,48 @@ def _last(run: Path, key: str) -> float:
     return float(rows[-1][key]) if rows else float("nan")
 
 
+MISSIONS = (0.0, 0.25, 0.5, 0.75, 1.0)
+
+
+class _Chaser(torch.nn.Module):
+    """A three-rule policy on the discrete state: turn to the ball's side, push when centred."""
+
+    TURN = {"left": 6, "right": 2, "centre": 0}  # back-forward, forward-back, forward-forward
+
+    def __init__(self):
+        super().__init__()
+        from reverie.transforms.vision import DiscretizeState
+
+        self.states = DiscretizeState()
+
+    def forward(self, td):
+        ball = self.states.decode(int(td["discrete_state"]))["ball"]
+        side = ball[1] if ball[0] == "lost" else ball[0]
+        return td.set(
+            "action", torch.nn.functional.one_hot(torch.tensor(self.TURN[side]), 9).bool()
+        )
+
+
+def by_mission(cfg: DictConfig, policy, partition, *, seed: int, episodes: int) -> dict:
+    """Greedy success rate of ``policy`` from the start positions of each mission level."""
+    out = {}
+    for level in MISSIONS:
+        env_cfg = cfg.env.copy()
+        env_cfg.mission = level
+        env = make_soccer_env(
+            env_cfg,
+            (BALL_GOAL,),
+            seed=seed + 2_000_003,
+            max_repeats=int(cfg.algo.max_repeats),
+            partition=partition,
+        )
+        torch.manual_seed(seed)
+        result = evaluate_soccer(env, policy, episodes=episodes, max_steps=cfg.eval_max_steps)
+        out[str(level)] = result["eval/success_rate"]
+        env.close()
+    return out
+
+
 def run_job(job: tuple[int, str, str, int, float, str]) -> dict:
     """One run of one seed; returns its final evaluation, curve and counters."""
     seed, name, recipe, episodes, scale, root = job
@@ -162,6 +204,18 @@ def run_job(job: tuple[int, str, str, int, float, str]) -> dict:
             out["final_mission"] = _last(run, "train/mission")
         if name == "actions":
             out["num_states"] = int(load_checkpoint(run)["partition"].max()) + 1
+        if name in ("grid_lem", "grid_nolem", "actions"):
+            ckpt = load_checkpoint(run)
+            partition = ckpt["partition"] if name == "actions" else None
+            table = ckpt["tables"]["constructed" if name == "actions" else "main"]
+            q = QTable(table.shape[0], table.shape[1])
+            q.table.data.copy_(table)
+            policy = TensorDictSequential(q, BoltzmannPolicy(table.shape[1]))
+            out["by_mission"] = by_mission(cfg, policy, partition, seed=seed, episodes=episodes)
+            if name == "grid_lem":
+                out["chaser_by_mission"] = by_mission(
+                    cfg, _Chaser(), None, seed=seed, episodes=episodes
+                )
     out["seconds"] = time.perf_counter() - t0
     return out
 
@@ -294,6 +348,20 @@ def main() -> None:
             "primitive_steps": stat("actions", "primitive_steps"),
             "success_rate": stat("actions", "eval/success_rate"),
         },
+    }
+    for entry, name in (
+        ("hand_grid", "grid_lem"),
+        ("hand_grid_no_lem", "grid_nolem"),
+        ("action_based", "actions"),
+    ):
+        table1[entry]["by_mission"] = {
+            str(m): _stat([runs[(s, name)]["by_mission"][str(m)] for s in seeds]) for m in MISSIONS
+        }
+    table1["scripted_chaser"] = {
+        "by_mission": {
+            str(m): _stat([runs[(s, "grid_lem")]["chaser_by_mission"][str(m)] for s in seeds])
+            for m in MISSIONS
+        }
     }
     curves = {
         name: [runs[(s, name)]["curve"] for s in seeds]

@@ -459,8 +459,7 @@ class SoccerShootEnv(EnvBase):
             d.qpos[self._keeper_qpos] = np.clip(keeper_y, -KEEPER_RANGE, KEEPER_RANGE)
         d.qvel[:] = 0.0
         mujoco.mj_forward(self._model, d)
-        false = np.zeros(1, bool)
-        return self._output(false, false, false, false, None)
+        return self._output(False, False, False, False, None)
 
     @property
     def labels(self) -> np.ndarray:
@@ -527,8 +526,7 @@ class SoccerShootEnv(EnvBase):
             d.qpos[self._keeper_qpos] = keeper_y
         mujoco.mj_forward(self._model, d)
         self._steps = 0
-        false = np.zeros(1, bool)
-        return self._output(false, false, false, false, None)
+        return self._output(False, False, False, False, None)
 
     def _start(self) -> tuple[np.ndarray, np.ndarray, float, float]:
         """Draw start positions for the current mission (see the class docstring)."""
@@ -556,6 +554,18 @@ class SoccerShootEnv(EnvBase):
         return ball, robot, heading, keeper_y
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        return self.pack_arrays(self.step_arrays(tensordict))
+
+    def step_arrays(self, tensordict: TensorDictBase) -> dict[str, np.ndarray]:
+        """One step, as :meth:`_step` takes it, with its outputs as numpy arrays, not tensors.
+
+        :class:`~reverie.transforms.primitives.RepeatUntilStateChange` repeats primitives
+        through this, and :meth:`pack_arrays` turns the last output into the step's
+        tensordict; ``_step`` is the two in a row.
+
+        Args:
+            tensordict: holds the one-hot ``action``.
+        """
         action = tensordict.get("action")
         if action.dtype == torch.bool:
             action = action.view(torch.uint8)  # argmax has no bool kernel
@@ -592,13 +602,7 @@ class SoccerShootEnv(EnvBase):
             reward = SHOOT_REWARD if scored else 0.0
         else:
             reward = COLLISION_REWARD if collision else 0.0
-        return self._output(
-            np.array([scored]),
-            np.array([collision]),
-            np.array([terminated]),
-            np.array([truncated]),
-            np.array([reward], np.float32),
-        )
+        return self._arrays(scored, collision, terminated, truncated, reward)
 
     def _keeper_velocity(self) -> float:
         d, rng = self._data, self._rng
@@ -612,6 +616,10 @@ class SoccerShootEnv(EnvBase):
         return direction * speed
 
     def _output(self, scored, collision, terminated, truncated, reward) -> TensorDictBase:
+        return self.pack_arrays(self._arrays(scored, collision, terminated, truncated, reward))
+
+    def _arrays(self, scored, collision, terminated, truncated, reward) -> dict[str, np.ndarray]:
+        """The observation of the current scene and the step's flags, as numpy arrays."""
         q = self._data.qpos
         ball = q[self._ball_qpos : self._ball_qpos + 3]
         keeper_y = q[self._keeper_qpos] if self.keeper else 0.0
@@ -621,26 +629,39 @@ class SoccerShootEnv(EnvBase):
             self._boxes[-1, 0, 1] = keeper_y - KEEPER_HALF[1]
             self._boxes[-1, 1, 1] = keeper_y + KEEPER_HALF[1]
         heading = q[2]
-        ahead = CAMERA_AHEAD * np.array([math.cos(heading), math.sin(heading)])
-        camera = np.array([q[0] + ahead[0], q[1] + ahead[1], CAMERA_HEIGHT])
+        camera = np.array(
+            [
+                q[0] + CAMERA_AHEAD * math.cos(heading),
+                q[1] + CAMERA_AHEAD * math.sin(heading),
+                CAMERA_HEIGHT,
+            ]
+        )
         blobs = np.empty(len(BLOB_FIELDS), np.float32)
         _view(camera, heading, ball, self._boxes, self._slopes, self._focal, self._labels, blobs)
         out = {
-            "blobs": torch.from_numpy(blobs),
-            "state": torch.from_numpy(state),
-            "scored": torch.from_numpy(scored),
-            "collision": torch.from_numpy(collision),
-            "terminated": torch.from_numpy(terminated),
-            "truncated": torch.from_numpy(truncated),
-            "done": torch.from_numpy(terminated | truncated),
+            "blobs": blobs,
+            "state": state,
+            "scored": np.array([scored]),
+            "collision": np.array([collision]),
+            "terminated": np.array([terminated]),
+            "truncated": np.array([truncated]),
+            "done": np.array([terminated or truncated]),
         }
         if reward is not None:
-            out["reward"] = torch.from_numpy(reward)
+            out["reward"] = np.array([reward], np.float32)
         if self._renderer is not None:
             pixels = np.empty((self.height, self.width, 3), np.uint8)
             with self._renderer.current():
                 self._renderer.render(self._model, self._data, pixels)
-            out["pixels"] = torch.from_numpy(pixels)
+            out["pixels"] = pixels
+        return out
+
+    def pack_arrays(self, arrays: dict[str, np.ndarray]) -> TensorDictBase:
+        """The tensordict of a step's numpy outputs (:meth:`step_arrays`), on the env's device.
+
+        The tensors share memory with the arrays.
+        """
+        out = {key: torch.from_numpy(value) for key, value in arrays.items()}
         if self._cpu:
             return TensorDict(out, batch_size=(), device=self.device)
         return TensorDict(out, batch_size=()).to(self.device)

@@ -166,9 +166,12 @@ def _validate_qlearn(cfg: DictConfig) -> None:
     for key in ("gamma", "keeper_gamma"):
         if not 0.0 <= algo[key] <= 1.0:
             raise ValueError(f"algo.{key} must be in [0, 1], got {algo[key]}.")
-    for key in ("max_repeats", "lem_window"):
+    for key in ("max_repeats", "lem_window", "replay_batch"):
         if algo[key] < 1:
             raise ValueError(f"algo.{key} must be >= 1, got {algo[key]}.")
+    for key in ("replay_size", "replay_updates"):
+        if algo[key] < 0:
+            raise ValueError(f"algo.{key} must be >= 0, got {algo[key]}.")
     coordination = str(getattr(algo.coordination, "value", algo.coordination))
     states = str(getattr(algo.states, "value", algo.states))
     if coordination != "none" and not cfg.env.keeper:

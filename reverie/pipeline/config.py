@@ -318,6 +318,9 @@ class QLearnConfig:
     new_state_temperature: float = 10.0
     collision_penalty: float = 1.0
     switch_rule: SwitchRule = SwitchRule.keeper_large
+    replay_size: int = 0
+    replay_batch: int = 64
+    replay_updates: int = 1
 
 
 # ---------------------------------------------------------------- collector, buffer, logger

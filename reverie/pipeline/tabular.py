@@ -28,6 +28,7 @@ from typing import Any
 import torch
 from omegaconf import DictConfig, OmegaConf
 from tensordict.nn import TensorDictSequential
+from torchrl.data import LazyTensorStorage, ReplayBuffer
 from torchrl.envs import EnvBase, ExplorationType, Transform, set_exploration_type
 
 from reverie.losses.tabular_q import TabularQLoss
@@ -245,6 +246,27 @@ def _behaviour(stage: Stage, tables: dict, num_actions: int, algo, partition):
     return q, q, temps
 
 
+def _replay_buffer(algo) -> ReplayBuffer | None:
+    """The stage's replay of its own transitions (``None`` with ``algo.replay_size=0``).
+
+    Each stage has its own state space, so its buffer starts empty; it is kept in memory (a
+    transition is a few numbers) and saved whole with the checkpoint.
+    """
+    if not int(algo.replay_size):
+        return None
+    storage = LazyTensorStorage(int(algo.replay_size))
+    return ReplayBuffer(storage=storage, batch_size=int(algo.replay_batch))
+
+
+def _tabular_step(loss: TabularQLoss, optim: torch.optim.Optimizer, data) -> Any:
+    """One tabular update from a batch of transitions: loss, backward, SGD step."""
+    out = loss(data)
+    optim.zero_grad()
+    out["loss_qvalue"].backward()
+    optim.step()
+    return out
+
+
 def train_qlearn(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
     """Run the stages of a tabular recipe, writing everything into ``run_dir``.
 
@@ -287,7 +309,9 @@ def train_qlearn(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
     current: dict[str, Any] = {"policy": None, "stage": None}
 
     def checkpoint() -> None:
-        state = {k: current[k].state_dict() for k in ("boltzmann", "lem") if current.get(k)}
+        state = {
+            k: current[k].state_dict() for k in ("boltzmann", "lem", "replay") if current.get(k)
+        }
         save_checkpoint(
             {
                 "frames": frames,
@@ -359,13 +383,18 @@ def train_qlearn(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
                         window=int(algo.lem_window),
                         threshold=float(algo.lem_threshold),
                     )
+                replay = _replay_buffer(algo) if learned is not None else None
                 if saved.get("stage") == stage.name:
                     boltzmann.load_state_dict(saved["boltzmann"])
                     if lem is not None and "lem" in saved:
                         lem.load_state_dict(saved["lem"])
+                    if replay is not None and "replay" in saved:
+                        replay.load_state_dict(saved["replay"])
                 modules = [m for m in (temps, value, boltzmann) if m is not None]
                 policy = TensorDictSequential(*modules)
-                current.update(stage=stage.name, policy=policy, boltzmann=boltzmann, lem=lem)
+                current.update(
+                    stage=stage.name, policy=policy, boltzmann=boltzmann, lem=lem, replay=replay
+                )
                 if stage is final:
                     eval_env.close()
                     eval_env = final_env()
@@ -417,10 +446,12 @@ def train_qlearn(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
                                 nxt.set(
                                     "reward", nxt["reward"] - penalty.reshape(nxt["reward"].shape)
                                 )
-                            out = loss(data)
-                            optim.zero_grad()
-                            out["loss_qvalue"].backward()
-                            optim.step()
+                            out = _tabular_step(loss, optim, data)
+                            if replay is not None:
+                                # the stored transitions, replayed: value travels back faster
+                                replay.extend(data.select(*loss.in_keys).reshape(-1))
+                                for _ in range(int(algo.replay_updates)):
+                                    _tabular_step(loss, optim, replay.sample())
                             visits.index_add_(0, learned.index(data), torch.ones(data.numel()))
                             tables[stage.name] = learned.table.detach()
                             train_logs["loss/qvalue"] = out["loss_qvalue"].item()

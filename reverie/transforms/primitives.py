@@ -12,8 +12,9 @@ seldom leaves the state "goal far" and the transitions look random.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 
+import numpy as np
 import torch
 from tensordict import TensorDictBase
 from tensordict.utils import NestedKey
@@ -95,6 +96,13 @@ class RepeatUntilStateChange(Transform):
         reward = next_tensordict.get(reward_key).clone()
         flags = {key: next_tensordict.get(key).clone() for key in self.any_keys}
         repeats, current = 1, None
+        arrays = self._array_path(parent)
+        if (
+            arrays is not None
+            and self.max_repeats > 1
+            and not self._stops(before, next_tensordict, ends)
+        ):
+            return self._repeat_arrays(tensordict, next_tensordict, arrays, before, ends)
         while repeats < self.max_repeats and not self._stops(before, next_tensordict, ends):
             if current is None:
                 # the next primitive starts from the latest observation, so that transforms
@@ -125,6 +133,64 @@ class RepeatUntilStateChange(Transform):
             (*parent.batch_size, 1), repeats, dtype=torch.int64, device=reward.device
         )
         return next_tensordict.set(self.out_keys[0], count)
+
+    def _array_path(self, parent) -> list | None:
+        """The base env and transforms of the numpy path, or ``None`` where one lacks it.
+
+        The numpy path needs a base env with ``step_arrays`` and ``pack_arrays`` (as
+        :class:`~reverie.envs.soccer.SoccerShootEnv` has) and, before this transform, only
+        transforms with ``step_arrays`` (:class:`~reverie.transforms.vision.DiscretizeState`,
+        :class:`MergeStates`), all on string keys.
+        """
+        cached = self.__dict__.get("_arrays_of")
+        if cached is not None and cached[0] is parent:
+            return cached[1]
+        base, transforms = parent.base_env, list(parent.transform)
+        keys = [*self.in_keys, *self.any_keys, parent.reward_key, *parent.done_keys]
+        ok = (
+            hasattr(base, "step_arrays")
+            and hasattr(base, "pack_arrays")
+            and all(hasattr(t, "step_arrays") for t in transforms)
+            and all(isinstance(k, str) for k in keys)
+        )
+        path = [base, transforms] if ok else None
+        self.__dict__["_arrays_of"] = (parent, path)
+        return path
+
+    def _repeat_arrays(self, tensordict, next_tensordict, path, before, ends):
+        """The repeats on numpy arrays: one tensordict at the end instead of one per primitive.
+
+        The same steps as the tensordict loop of :meth:`_step`, without its per-primitive
+        cost: only the last primitive's output becomes a tensordict, with the summed reward
+        and the ORed flags.
+        """
+        base, transforms = path
+        parent = self.parent
+        reward_key = parent.reward_key
+        previous = {k: v.numpy() for k, v in next_tensordict.items(True, True) if v.is_cpu}
+        watched = [np.asarray(v.cpu()) for v in before]
+        reward = float(previous[reward_key].sum())
+        flags = {key: bool(previous[key].any()) for key in self.any_keys}
+        repeats = 1
+        while repeats < self.max_repeats:
+            arrays = base.step_arrays(tensordict)
+            for t in transforms:
+                t.step_arrays(previous, arrays)
+            reward += float(arrays[reward_key].sum())
+            for key in flags:
+                flags[key] = flags[key] or bool(arrays[key].any())
+            repeats += 1
+            previous = arrays
+            if any(arrays[k].any() for k in ends if k in arrays) or any(
+                (arrays[k] != v).any() for k, v in zip(self.in_keys, watched)
+            ):
+                break
+        out = base.pack_arrays(previous)
+        out.set(reward_key, torch.full_like(out.get(reward_key), reward))
+        for key, value in flags.items():
+            out.set(key, torch.full_like(out.get(key), value))
+        count = torch.full((*parent.batch_size, 1), repeats, dtype=torch.int64)
+        return out.set(self.out_keys[0], count)
 
     def _stops(self, before: list[torch.Tensor], next_tensordict: TensorDictBase, ends):
         """Whether the action ends here: an episode end or a change of a watched state."""
@@ -197,6 +263,19 @@ class MergeStates(Transform):
 
     def _apply_transform(self, state: torch.Tensor) -> torch.Tensor:
         return self.mapping[state.long()]
+
+    def step_arrays(self, previous: Mapping[str, np.ndarray], arrays: dict[str, np.ndarray]):
+        """What a step does, on numpy arrays (the numpy path of :class:`RepeatUntilStateChange`).
+
+        Args:
+            previous: the last step's arrays (unused: the mapping has no memory).
+            arrays: the step's arrays; the merged states go in under ``out_keys``.
+        """
+        mapping = self.__dict__.get("_mapping_np")
+        if mapping is None or len(mapping) != len(self.mapping):
+            mapping = self.__dict__["_mapping_np"] = self.mapping.cpu().numpy()
+        for key_in, key_out in zip(self.in_keys, self.out_keys):
+            arrays[key_out] = np.asarray(mapping[arrays[key_in]])
 
     def _reset(
         self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase

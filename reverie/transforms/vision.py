@@ -508,6 +508,22 @@ class DiscretizeState(Transform):
         next_tensordict.set(self.out_keys[0], index.to(blobs.device))
         return next_tensordict
 
+    def step_arrays(self, previous: Mapping[str, np.ndarray], arrays: dict[str, np.ndarray]):
+        """What :meth:`_step` does, on numpy arrays: write the state (and memory) into ``arrays``.
+
+        The numpy path of :class:`~reverie.transforms.primitives.RepeatUntilStateChange`.
+
+        Args:
+            previous: the last step's arrays, holding the memory that carries on.
+            arrays: the env's step outputs; the state index goes in under ``out_keys[0]``.
+        """
+        tables, memory = self._tables(), None
+        blobs = arrays[self.in_keys[0]]
+        if self.needs_memory:
+            memory = self._memory_np(tables, blobs, previous[self.memory_key])
+            arrays[self.memory_key] = memory
+        arrays[self.out_keys[0]] = self._index_np(tables, blobs, memory)
+
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         """Write the state index of ``tensordict`` (replay-buffer use), reading its memory."""
         return self._call(tensordict)

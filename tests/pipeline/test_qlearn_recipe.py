@@ -42,9 +42,12 @@ def test_qlearn_shoot_trains_evaluates_and_resumes(tmp_path):
     first = _ckpt(run)
     assert first["frames"] == 40 and first["tables"]["main"].shape == (319, 9)
     assert first["tables"]["main_visits"].sum() == 40
+    assert first["stage_state"]["replay"]["_storage"]["_len"] == 40
     _train(*common, "total_frames=80", f"resume={run}")
     ckpt = _ckpt(run)
     assert ckpt["frames"] == 80
+    # the replay buffer came back with the checkpoint and kept filling
+    assert ckpt["stage_state"]["replay"]["_storage"]["_len"] == 80
     assert ckpt["stage_state"]["boltzmann"]["steps"] == 80  # the schedule carried on
     assert ckpt["tables"]["main_visits"].sum() == 80
     rows = MetricsCSV(run / "metrics.csv").rows
@@ -97,6 +100,8 @@ def test_qlearn_checks_its_config_before_running(tmp_path):
     assert out.returncode != 0 and "env.keeper" in out.stderr
     out = _train("recipe=qlearn_shoot", "algo.alpha=0", f"run_dir={tmp_path}", ok=False)
     assert out.returncode != 0 and "algo.alpha" in out.stderr
+    out = _train("recipe=qlearn_shoot", "algo.replay_batch=0", f"run_dir={tmp_path}", ok=False)
+    assert out.returncode != 0 and "algo.replay_batch" in out.stderr
 
 
 def test_dqn_shoot_learns_from_48x64_pixels(tmp_path):

@@ -150,40 +150,59 @@ def test_a_ball_chaser_on_the_discrete_states_scores_and_is_paid_once():
     assert goals >= 3
 
 
-def test_the_repeats_match_primitives_stepped_one_by_one():
-    # the fast inner loop must be the same as stepping the env primitive by primitive through
-    # DiscretizeState: the same repeat counts, summed rewards, ORed flags and final states
+@pytest.mark.parametrize("keeper", [False, True])
+def test_the_repeats_match_primitives_stepped_one_by_one(keeper):
+    # the numpy inner loop must be the same as stepping the env primitive by primitive through
+    # the state transforms: the same repeat counts, summed rewards, ORed flags and final states
     from torchrl.envs.utils import step_mdp
 
     from reverie.envs.soccer import SoccerShootEnv
     from reverie.transforms.vision import DiscretizeState
 
     def soccer():
-        return SoccerShootEnv(render=False, mission=0.3, time_limit=120, seed=3)
+        return SoccerShootEnv(
+            render=False, mission=0.3, time_limit=120, seed=3, keeper=keeper, keeper_speed=0.5
+        )
 
-    cap = 6
+    def states():
+        out = [DiscretizeState()]
+        if keeper:  # a merged ball-goal state and a keeper state, both watched
+            out += [
+                MergeStates(torch.arange(319) // 2),
+                DiscretizeState(objects=("keeper",), out_keys=["keeper_state"]),
+            ]
+        return out
+
+    cap, watched = 6, ["discrete_state", "keeper_state"] if keeper else ["discrete_state"]
+    flags = ["scored", "collision"]
     env = TransformedEnv(
         soccer(),
-        Compose(DiscretizeState(), RepeatUntilStateChange(max_repeats=cap, any_keys=["scored"])),
+        Compose(
+            *states(), RepeatUntilStateChange(in_keys=watched, max_repeats=cap, any_keys=flags)
+        ),
     )
-    ref = TransformedEnv(soccer(), DiscretizeState())
+    assert env.transform[-1]._array_path(env.transform[-1].parent) is not None
+    ref = TransformedEnv(soccer(), Compose(*states()))
     actions = torch.randint(0, 9, (60,), generator=torch.Generator().manual_seed(0))
     td, td_ref, counts = env.reset(), ref.reset(), []
     for a in actions.tolist():
         action = env.action_spec.encode(torch.tensor(a))
         out = env.step(td.set("action", action))["next"]
-        start, n, reward, scored = td_ref["discrete_state"], 0, 0.0, False
+        start, n, reward = [td_ref[k].clone() for k in watched], 0, 0.0
+        seen = dict.fromkeys(flags, False)
         while True:
             stepped = ref.step(td_ref.set("action", action))
             nxt, td_ref = stepped["next"], step_mdp(stepped)
             n, reward = n + 1, reward + float(nxt["reward"])
-            scored = scored or bool(nxt["scored"])
-            if n == cap or bool(nxt["done"]) or nxt["discrete_state"] != start:
+            seen = {k: v or bool(nxt[k]) for k, v in seen.items()}
+            changed = any(bool(nxt[k] != v) for k, v in zip(watched, start))
+            if n == cap or bool(nxt["done"]) or changed:
                 break
         counts.append(n)
         assert int(out["repeats"]) == n and float(out["reward"]) == reward
-        assert bool(out["scored"]) == scored
-        for key in ("discrete_state", "discrete_state_last_x", "blobs", "state", "done"):
+        assert {k: bool(out[k]) for k in flags} == seen
+        keys = [*watched, "discrete_state_last_x", "blobs", "state", "done", "truncated"]
+        for key in keys:
             assert torch.equal(out[key], nxt[key]), key
         if bool(out["done"]):
             td, td_ref = env.reset(), ref.reset()

@@ -5,7 +5,7 @@ defaults:
 
 name: qlearn  # learner family
 gamma: 0.8  # discount of the shooting task (the paper's gamma_g)
-alpha: 0.25  # learning rate of the tabular update
+alpha: 0.02  # learning rate of the tabular update (small: the targets are noisy, replay speeds it)
 temperature_init: 0.2  # Boltzmann temperature at the start; values lie in [0, 3], gaps ~0.1
 temperature_end: 0.02  # Boltzmann temperature after annealing (near greedy)
 temperature_frames: null  # actions over which the temperature falls geometrically; null: the stage's
@@ -17,7 +17,7 @@ lem_start: 0.0  # the first mission level (0 easiest)
 lem_step: 0.1  # mission increase per stage (0.25 is a jump the learner stalls at)
 lem_keeper_speeds: [1.0]  # keeper speeds scheduled after the missions (e.g. [0.0, 0.5, 1.0])
 lem_window: 20  # episodes over which the success rate is measured
-lem_threshold: 0.5  # success rate that opens the next stage
+lem_threshold: 0.3  # success rate that opens the next stage
 coordination: none  # none, or how Q_g and Q_k combine against a keeper: sum, switch, learn
 goal_run: null  # a run folder with a learned shooting table; null: learn it first
 keeper_run: null  # a run folder with a learned avoiding table; null: learn it first
@@ -27,3 +27,6 @@ keeper_gamma: 0.1  # discount of the avoiding task (the paper's gamma_r)
 new_state_temperature: 10.0  # coordination=learn: temperature multiplier on new sub-states
 collision_penalty: 1.0  # coordination=learn: reward subtracted per collision
 switch_rule: keeper_large  # coordination=switch: keeper_large, or keeper_large_alone
+replay_size: 100000  # transitions kept for replay per stage; 0: online updates only (the paper)
+replay_batch: 64  # transitions per replayed batch
+replay_updates: 8  # replayed batches per collected batch (about 50 replays per transition)

@@ -18,4 +18,4 @@ algo:
   lem: true  # start easy, harder as the success rate rises
   lem_step: 0.1  # mission levels 0, 0.1, ..., 1: a jump of 0.25 stalls the learner
   lem_window: 20  # trials per success-rate window
-  lem_threshold: 0.5  # training success rate (with exploration) that opens the next level
+  lem_threshold: 0.3  # training success rate (with exploration) that opens the next level
