@@ -59,6 +59,7 @@ RESULTS = Path(__file__).parent / "results"
 TABLES = {
     "grid_lem": "qlearn_shoot_lem",
     "grid_nolem": "qlearn_shoot",
+    "grid_lem_1step": "qlearn_shoot_lem",  # the paper's one-step update (algo.n_steps=1)
     "actions": "qlearn_shoot_actionstates",
     "avoid": "qlearn_avoid",
 }
@@ -134,9 +135,9 @@ class _Chaser(torch.nn.Module):
         )
 
 
-def by_mission(cfg: DictConfig, policy, partition, *, seed: int, episodes: int) -> dict:
-    """Greedy success rate of ``policy`` from the start positions of each mission level."""
-    out = {}
+def by_mission(cfg: DictConfig, policy, partition, *, seed: int, episodes: int) -> tuple:
+    """Greedy success and time-out rates of ``policy`` from each mission level's starts."""
+    out, timeouts = {}, {}
     for level in MISSIONS:
         env_cfg = cfg.env.copy()
         env_cfg.mission = level
@@ -150,8 +151,9 @@ def by_mission(cfg: DictConfig, policy, partition, *, seed: int, episodes: int) 
         torch.manual_seed(seed)
         result = evaluate_soccer(env, policy, episodes=episodes, max_steps=cfg.eval_max_steps)
         out[str(level)] = result["eval/success_rate"]
+        timeouts[str(level)] = result["eval/timeout_rate"]
         env.close()
-    return out
+    return out, timeouts
 
 
 def run_job(job: tuple[int, str, str, int, float, str]) -> dict:
@@ -165,6 +167,8 @@ def run_job(job: tuple[int, str, str, int, float, str]) -> dict:
     tables = [f"algo.goal_run={base / 'grid_lem'}", f"algo.keeper_run={base / 'avoid'}"]
     if name in ("sum", "switch"):
         overrides += [*tables, "total_frames=0"]
+    if name == "grid_lem_1step":
+        overrides.append("algo.n_steps=1")
     if name == "learn_nolem":
         overrides += ["algo.lem_keeper_speeds=[1.0]"]
     if name in ("learn", "learn_nolem"):
@@ -204,16 +208,18 @@ def run_job(job: tuple[int, str, str, int, float, str]) -> dict:
             out["final_mission"] = _last(run, "train/mission")
         if name == "actions":
             out["num_states"] = int(load_checkpoint(run)["partition"].max()) + 1
-        if name in ("grid_lem", "grid_nolem", "actions"):
+        if name in ("grid_lem", "grid_nolem", "grid_lem_1step", "actions"):
             ckpt = load_checkpoint(run)
             partition = ckpt["partition"] if name == "actions" else None
             table = ckpt["tables"]["constructed" if name == "actions" else "main"]
             q = QTable(table.shape[0], table.shape[1])
             q.table.data.copy_(table)
             policy = TensorDictSequential(q, BoltzmannPolicy(table.shape[1]))
-            out["by_mission"] = by_mission(cfg, policy, partition, seed=seed, episodes=episodes)
+            out["by_mission"], out["timeouts_by_mission"] = by_mission(
+                cfg, policy, partition, seed=seed, episodes=episodes
+            )
             if name == "grid_lem":
-                out["chaser_by_mission"] = by_mission(
+                out["chaser_by_mission"], out["chaser_timeouts_by_mission"] = by_mission(
                     cfg, _Chaser(), None, seed=seed, episodes=episodes
                 )
     out["seconds"] = time.perf_counter() - t0
@@ -336,6 +342,12 @@ def main() -> None:
             "primitive_steps": stat("grid_lem", "primitive_steps"),
             "success_rate": stat("grid_lem", "eval/success_rate"),
         },
+        "hand_grid_one_step": {
+            "num_states": 319,
+            "learning_actions": runs[(seeds[0], "grid_lem_1step")]["actions"],
+            "primitive_steps": stat("grid_lem_1step", "primitive_steps"),
+            "success_rate": stat("grid_lem_1step", "eval/success_rate"),
+        },
         "hand_grid_no_lem": {
             "num_states": 319,
             "learning_actions": runs[(seeds[0], "grid_nolem")]["actions"],
@@ -351,17 +363,20 @@ def main() -> None:
     }
     for entry, name in (
         ("hand_grid", "grid_lem"),
+        ("hand_grid_one_step", "grid_lem_1step"),
         ("hand_grid_no_lem", "grid_nolem"),
         ("action_based", "actions"),
     ):
-        table1[entry]["by_mission"] = {
-            str(m): _stat([runs[(s, name)]["by_mission"][str(m)] for s in seeds]) for m in MISSIONS
-        }
+        for key in ("by_mission", "timeouts_by_mission"):
+            table1[entry][key] = {
+                str(m): _stat([runs[(s, name)][key][str(m)] for s in seeds]) for m in MISSIONS
+            }
     table1["scripted_chaser"] = {
-        "by_mission": {
-            str(m): _stat([runs[(s, "grid_lem")]["chaser_by_mission"][str(m)] for s in seeds])
+        key: {
+            str(m): _stat([runs[(s, "grid_lem")][f"chaser_{key}"][str(m)] for s in seeds])
             for m in MISSIONS
         }
+        for key in ("by_mission", "timeouts_by_mission")
     }
     curves = {
         name: [runs[(s, name)]["curve"] for s in seeds]

@@ -11,7 +11,7 @@ from torchrl.objectives import LossModule
 
 from reverie.modules.qtable import QTable
 
-__all__ = ["TabularQLoss"]
+__all__ = ["TabularQLoss", "multi_step"]
 
 
 class TabularQLoss(LossModule):
@@ -28,7 +28,8 @@ class TabularQLoss(LossModule):
     where a pair repeats, so a batch never moves an entry further than one update would.
 
     The state is read through the table's own ``in_keys``, at the root for ``s`` and under
-    ``"next"`` for ``s'``.
+    ``"next"`` for ``s'``. Where the batch has ``steps_to_next_obs`` (:func:`multi_step`), the
+    bootstrap is discounted by ``gamma ** steps_to_next_obs``, as torchrl's ``DQNLoss`` does.
 
     Args:
         table: the table to learn.
@@ -57,11 +58,13 @@ class TabularQLoss(LossModule):
             action: the one-hot action taken.
             reward: the reward, read under ``"next"``.
             terminated: the true-end flag, read under ``"next"``; no bootstrap where set.
+            steps_to_next_obs: the steps between ``s`` and ``s'`` (optional; 1 without it).
         """
 
         action: NestedKey = "action"
         reward: NestedKey = "reward"
         terminated: NestedKey = "terminated"
+        steps_to_next_obs: NestedKey = "steps_to_next_obs"
 
     default_keys = _AcceptedKeys
     tensor_keys: _AcceptedKeys
@@ -100,7 +103,11 @@ class TabularQLoss(LossModule):
             reward = nxt.get(keys.reward).reshape(-1).to(q.dtype)
             terminated = nxt.get(keys.terminated).reshape(-1)
             bootstrap = table.table[next_state].max(-1).values
-            target = reward + self.gamma * bootstrap * (~terminated).to(q.dtype)
+            discount = self.gamma
+            steps = td.get(keys.steps_to_next_obs, None)
+            if steps is not None:
+                discount = self.gamma ** steps.reshape(-1).to(q.dtype)
+            target = reward + discount * bootstrap * (~terminated).to(q.dtype)
             pair = state * table.num_actions + action
             count = torch.bincount(pair, minlength=table.num_states * table.num_actions)[pair]
         error = target - q
@@ -113,3 +120,45 @@ class TabularQLoss(LossModule):
             },
             [],
         )
+
+
+def multi_step(data: TensorDictBase, *, gamma: float, n_steps: int) -> TensorDictBase:
+    """n-step transitions from a batch of consecutive ones of one env (time is the last dim).
+
+    Transition ``t`` becomes ``t .. t+k-1``: its ``("next", "reward")`` is the discounted sum
+    ``sum_i gamma^i r_{t+i}``, and every other ``"next"`` entry (the state, ``terminated``,
+    ``done``) is that of transition ``t+k-1``; ``steps_to_next_obs`` is ``k``, which
+    :class:`TabularQLoss` discounts the bootstrap with. ``k`` is ``n_steps``, or less where
+    the episode ends (``("next", "done")``) or the batch does. Unlike torchrl's ``MultiStep``
+    the end flags move with the next state, so nothing bootstraps past a terminal step.
+
+    Args:
+        data: transitions of shape ``[T]`` in time order, as a single-env collector gives them.
+        gamma: the discount.
+        n_steps: the most steps per transition (1 returns ``data`` as it is).
+    """
+    if n_steps < 1:
+        raise ValueError(f"n_steps must be >= 1, got {n_steps}.")
+    if n_steps == 1:
+        return data
+    if data.ndim != 1:
+        raise ValueError(f"multi_step needs a batch of shape [T], got {tuple(data.shape)}.")
+    nxt = data.get("next")
+    length = data.shape[0]
+    done = nxt.get("done").reshape(length).tolist()
+    reward = nxt.get("reward").reshape(length)
+    last, steps, summed = [], [], torch.zeros_like(reward)
+    for t in range(length):
+        k, total = 1, reward[t].clone()
+        while k < n_steps and t + k < length and not done[t + k - 1]:
+            total = total + gamma**k * reward[t + k]
+            k += 1
+        last.append(t + k - 1)
+        steps.append(k)
+        summed[t] = total
+    out = data.clone(False)
+    shifted = nxt[torch.tensor(last)]
+    shifted.set("reward", summed.reshape(nxt.get("reward").shape))
+    out.set("next", shifted)
+    out.set("steps_to_next_obs", torch.tensor(steps).reshape(length, 1))
+    return out

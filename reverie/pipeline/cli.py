@@ -166,7 +166,7 @@ def _validate_qlearn(cfg: DictConfig) -> None:
     for key in ("gamma", "keeper_gamma"):
         if not 0.0 <= algo[key] <= 1.0:
             raise ValueError(f"algo.{key} must be in [0, 1], got {algo[key]}.")
-    for key in ("max_repeats", "lem_window", "replay_batch"):
+    for key in ("max_repeats", "lem_window", "replay_batch", "n_steps"):
         if algo[key] < 1:
             raise ValueError(f"algo.{key} must be >= 1, got {algo[key]}.")
     for key in ("replay_size", "replay_updates"):

@@ -321,6 +321,7 @@ class QLearnConfig:
     replay_size: int = 0
     replay_batch: int = 64
     replay_updates: int = 1
+    n_steps: int = 1
 
 
 # ---------------------------------------------------------------- collector, buffer, logger

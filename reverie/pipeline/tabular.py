@@ -31,7 +31,7 @@ from tensordict.nn import TensorDictSequential
 from torchrl.data import LazyTensorStorage, ReplayBuffer
 from torchrl.envs import EnvBase, ExplorationType, Transform, set_exploration_type
 
-from reverie.losses.tabular_q import TabularQLoss
+from reverie.losses.tabular_q import TabularQLoss, multi_step
 from reverie.modules.qtable import (
     BoltzmannPolicy,
     QTable,
@@ -159,9 +159,11 @@ def evaluate_soccer(env: EnvBase, policy, *, episodes: int, max_steps: int) -> d
     """Greedy episodes: success rate, mean primitive steps to a goal and between collisions.
 
     Steps are primitive steps (the ``repeats`` of each action). With no collision at all the
-    steps between collisions are the total steps played (a lower bound).
+    steps between collisions are the total steps played (a lower bound). The trials that did
+    not score either ran out of time (``eval/timeout_rate``: the env's limit, or
+    ``max_steps`` actions) or ended off the field (``eval/out_rate``).
     """
-    scored, to_goal, steps, collisions, returns = 0, [], 0, 0, []
+    scored, to_goal, steps, collisions, returns, timeouts = 0, [], 0, 0, [], 0
     with set_exploration_type(ExplorationType.DETERMINISTIC):
         for _ in range(episodes):
             ro = env.rollout(max_steps, policy, break_when_any_done=True)
@@ -172,7 +174,11 @@ def evaluate_soccer(env: EnvBase, policy, *, episodes: int, max_steps: int) -> d
             if bool(ro["next", "scored"].any()):
                 scored += 1
                 to_goal.append(n)
+            elif not bool(ro["next", "terminated"][-1].any()):
+                timeouts += 1
     return {
+        "eval/timeout_rate": timeouts / episodes,
+        "eval/out_rate": (episodes - scored - timeouts) / episodes,
         "eval/success_rate": scored / episodes,
         "eval/steps_to_success": sum(to_goal) / len(to_goal) if to_goal else float("nan"),
         "eval/steps_between_collisions": steps / max(collisions, 1),
@@ -258,6 +264,21 @@ def _replay_buffer(algo) -> ReplayBuffer | None:
     return ReplayBuffer(storage=storage, batch_size=int(algo.replay_batch))
 
 
+def _windows(data, held, *, gamma: float, n: int):
+    """The batch's n-step transitions, and the last ``n - 1`` held back for the next batch.
+
+    The held transitions' windows run into the next batch, so they are computed once it comes
+    (prepended to it): every window has its ``n`` steps, or ends with its episode. With
+    ``n = 1`` the batch is used as it is. The held transitions go into the checkpoint; only
+    the stage's last ``n - 1`` are never learned from.
+    """
+    if n == 1:
+        return data, None
+    joined = data.reshape(-1) if held is None else torch.cat([held, data.reshape(-1)])
+    cut = max(joined.shape[0] - (n - 1), 0)
+    return multi_step(joined, gamma=gamma, n_steps=n)[:cut], joined[cut:].clone()
+
+
 def _tabular_step(loss: TabularQLoss, optim: torch.optim.Optimizer, data) -> Any:
     """One tabular update from a batch of transitions: loss, backward, SGD step."""
     out = loss(data)
@@ -287,7 +308,7 @@ def train_qlearn(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
         tables["keeper"] = _loaded_table(algo.keeper_run, ("keeper",))
     partition = ckpt.get("partition") if ckpt else None
     saved = ckpt.get("stage_state", {}) if ckpt else {}
-    max_repeats = int(algo.max_repeats)
+    max_repeats, n_steps = int(algo.max_repeats), int(algo.n_steps)
     final = stages[-1]
 
     def final_env():
@@ -318,7 +339,7 @@ def train_qlearn(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
                 "tables": {k: v.detach().clone() for k, v in tables.items()},
                 "partition": partition,
                 "primitive_steps": train_logs["train/primitive_steps"],
-                "stage_state": {"stage": current["stage"], **state},
+                "stage_state": {"stage": current["stage"], "held": current.get("held"), **state},
                 "config": config,
             },
             run_dir,
@@ -393,7 +414,12 @@ def train_qlearn(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
                 modules = [m for m in (temps, value, boltzmann) if m is not None]
                 policy = TensorDictSequential(*modules)
                 current.update(
-                    stage=stage.name, policy=policy, boltzmann=boltzmann, lem=lem, replay=replay
+                    stage=stage.name,
+                    policy=policy,
+                    boltzmann=boltzmann,
+                    lem=lem,
+                    replay=replay,
+                    held=None,
                 )
                 if stage is final:
                     eval_env.close()
@@ -419,6 +445,8 @@ def train_qlearn(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
                     optim = torch.optim.SGD(learned.parameters(), lr=float(algo.alpha))
                     visits = tables.get(f"{stage.name}_visits", torch.zeros(learned.num_states))
                     tables[f"{stage.name}_visits"] = visits
+                # the last n_steps - 1 transitions, until their windows fill (kept on resume)
+                held = saved.get("held") if saved.get("stage") == stage.name else None
                 collector = builders.make_collector(
                     cfg.collector,
                     [env],
@@ -446,10 +474,13 @@ def train_qlearn(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
                                 nxt.set(
                                     "reward", nxt["reward"] - penalty.reshape(nxt["reward"].shape)
                                 )
-                            out = _tabular_step(loss, optim, data)
+                            batch, held = _windows(data, held, gamma=float(gamma), n=n_steps)
+                            current["held"] = held
+                            out = _tabular_step(loss, optim, batch)
                             if replay is not None:
                                 # the stored transitions, replayed: value travels back faster
-                                replay.extend(data.select(*loss.in_keys).reshape(-1))
+                                keep = [*loss.in_keys, "steps_to_next_obs"]
+                                replay.extend(batch.select(*keep, strict=False).reshape(-1))
                                 for _ in range(int(algo.replay_updates)):
                                     _tabular_step(loss, optim, replay.sample())
                             visits.index_add_(0, learned.index(data), torch.ones(data.numel()))

@@ -117,3 +117,82 @@ def test_set_keys_and_gradients():
 def test_gamma_is_checked():
     with pytest.raises(ValueError, match="gamma"):
         TabularQLoss(QTable(2, 2), gamma=1.5)
+
+
+def test_multi_step_sums_rewards_and_moves_the_end_flags_with_the_next_state():
+    from reverie.losses.tabular_q import multi_step
+
+    # two episodes in one batch: states 0 1 2 (terminated after 2), then 5 6 7 (cut by the batch)
+    state = torch.tensor([0, 1, 2, 5, 6, 7])
+    reward = torch.tensor([0.0, 1.0, 3.0, 0.0, 0.0, 2.0])
+    terminated = torch.tensor([False, False, True, False, False, False])
+    td = TensorDict(
+        {
+            "discrete_state": state,
+            "action": torch.nn.functional.one_hot(torch.zeros(6, dtype=torch.long), 2).bool(),
+            "next": {
+                "discrete_state": torch.tensor([1, 2, 3, 6, 7, 8]),
+                "reward": reward[:, None],
+                "terminated": terminated[:, None],
+                "done": terminated[:, None],
+            },
+        },
+        [6],
+    )
+    out = multi_step(td, gamma=0.5, n_steps=3)
+    assert out["steps_to_next_obs"].flatten().tolist() == [3, 2, 1, 3, 2, 1]
+    assert out["next", "discrete_state"].tolist() == [3, 3, 3, 8, 8, 8]
+    # the windows stop at the terminal step, which they carry, and at the batch's end
+    assert out["next", "terminated"].flatten().tolist() == [True, True, True, False, False, False]
+    expected = [0 + 0.5 * 1 + 0.25 * 3, 1 + 0.5 * 3, 3.0, 0 + 0 + 0.25 * 2, 0 + 0.5 * 2, 2.0]
+    assert torch.allclose(out["next", "reward"].flatten(), torch.tensor(expected))
+    assert out["discrete_state"].tolist() == state.tolist()  # the start states stay
+    assert multi_step(td, gamma=0.5, n_steps=1) is td
+    with pytest.raises(ValueError, match="n_steps"):
+        multi_step(td, gamma=0.5, n_steps=0)
+
+
+def test_the_bootstrap_is_discounted_by_the_steps_to_the_next_state():
+    table = QTable(4, 2)
+    table.table.data[3] = torch.tensor([2.0, 1.0])
+    td = TensorDict(
+        {
+            "discrete_state": torch.tensor([0]),
+            "action": torch.tensor([[True, False]]),
+            "steps_to_next_obs": torch.tensor([[3]]),
+            "next": {
+                "discrete_state": torch.tensor([3]),
+                "reward": torch.tensor([[1.0]]),
+                "terminated": torch.tensor([[False]]),
+                "done": torch.tensor([[False]]),
+            },
+        },
+        [1],
+    )
+    optim = torch.optim.SGD(table.parameters(), lr=1.0)
+    TabularQLoss(table, gamma=0.5)(td)["loss_qvalue"].backward()
+    optim.step()
+    assert float(table.table.detach()[0, 0]) == pytest.approx(1.0 + 0.5**3 * 2.0)
+
+
+def test_windows_held_across_batches_match_one_long_batch():
+    # the training loop holds each batch's last n - 1 transitions until the next batch fills
+    # their windows: batch by batch, the n-step transitions are those of the whole sequence
+    from reverie.losses.tabular_q import multi_step
+    from reverie.pipeline.tabular import _windows
+
+    gen = torch.Generator().manual_seed(0)
+    states = torch.randint(0, 4, (23,), generator=gen)
+    actions = torch.randint(0, 2, (23,), generator=gen)
+    whole = _batch(states, actions)
+    whole["next", "done"][[6, 15]] = True  # two more episode ends inside the sequence
+    n, parts, held = 4, [], None
+    for chunk in whole.split(5):
+        batch, held = _windows(chunk, held, gamma=0.8, n=n)
+        parts.append(batch)
+    joined = torch.cat(parts)
+    expected = multi_step(whole, gamma=0.8, n_steps=n)[: whole.shape[0] - (n - 1)]
+    assert joined.shape == expected.shape and held.shape[0] == n - 1
+    for key in (("next", "reward"), ("next", "discrete_state"), "steps_to_next_obs"):
+        assert torch.allclose(joined[key].float(), expected[key].float()), key
+    assert torch.equal(joined["next", "terminated"], expected["next", "terminated"])

@@ -42,12 +42,14 @@ def test_qlearn_shoot_trains_evaluates_and_resumes(tmp_path):
     first = _ckpt(run)
     assert first["frames"] == 40 and first["tables"]["main"].shape == (319, 9)
     assert first["tables"]["main_visits"].sum() == 40
-    assert first["stage_state"]["replay"]["_storage"]["_len"] == 40
+    # n-step windows: the last n - 1 = 7 transitions wait, in the checkpoint, for their window
+    assert first["stage_state"]["replay"]["_storage"]["_len"] == 40 - 7
+    assert first["stage_state"]["held"].shape == (7,)
     _train(*common, "total_frames=80", f"resume={run}")
     ckpt = _ckpt(run)
     assert ckpt["frames"] == 80
     # the replay buffer came back with the checkpoint and kept filling
-    assert ckpt["stage_state"]["replay"]["_storage"]["_len"] == 80
+    assert ckpt["stage_state"]["replay"]["_storage"]["_len"] == 80 - 7
     assert ckpt["stage_state"]["boltzmann"]["steps"] == 80  # the schedule carried on
     assert ckpt["tables"]["main_visits"].sum() == 80
     rows = MetricsCSV(run / "metrics.csv").rows

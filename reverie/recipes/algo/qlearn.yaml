@@ -30,3 +30,4 @@ switch_rule: keeper_large  # coordination=switch: keeper_large, or keeper_large_
 replay_size: 100000  # transitions kept for replay per stage; 0: online updates only (the paper)
 replay_batch: 64  # transitions per replayed batch
 replay_updates: 8  # replayed batches per collected batch (about 50 replays per transition)
+n_steps: 8  # steps per update target (n-step returns); 1: the paper's one-step update
