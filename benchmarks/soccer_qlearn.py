@@ -30,6 +30,7 @@ Usage::
     nice .venv/bin/python benchmarks/soccer_qlearn.py --seeds 0 1 2 --jobs 2
     nice .venv/bin/python benchmarks/soccer_qlearn.py --scale 1.5 --table1-only
     nice .venv/bin/python benchmarks/soccer_qlearn.py --speed 4000  # actions/s of the loop
+    nice .venv/bin/python benchmarks/soccer_qlearn.py --speed 4000 --set algo.n_steps=1
 """
 
 from __future__ import annotations
@@ -226,7 +227,7 @@ def run_job(job: tuple[int, str, str, int, float, str]) -> dict:
     return out
 
 
-def speed(actions: int) -> dict[str, float]:
+def speed(actions: int, extra: list[str] = ()) -> dict[str, float]:
     """Train ``qlearn_shoot_lem`` (seed 100) for ``actions`` without evaluating; time the loop.
 
     The rates are the run's last ``perf/fps`` row (collection and updates, after the env and
@@ -236,6 +237,7 @@ def speed(actions: int) -> dict[str, float]:
     with tempfile.TemporaryDirectory() as root:
         run = Path(root) / "speed"
         overrides = [*_common(100, run, 1), f"total_frames={actions}", "eval_every=1000000000"]
+        overrides += list(extra)
         train_qlearn(_compose("qlearn_shoot_lem", overrides), run)
         fps, steps = _last(run, "perf/fps"), _last(run, "train/primitive_steps")
     return {"actions_per_s": fps, "primitive_steps_per_s": fps * steps / actions}
@@ -249,13 +251,14 @@ def _stat(values: list[float]) -> dict[str, float]:
     return {"mean": statistics.fmean(values), "std": std, "n": len(values)}
 
 
-def _plot(curves_of: dict[str, list], path: Path) -> None:
+def _plot(curves_of: dict[str, list], path: Path, table1: dict | None = None) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, 2, figsize=(9, 3.4))
+    panels_n = 3 if table1 and "by_mission" in table1.get("hand_grid", {}) else 2
+    fig, axes = plt.subplots(1, panels_n, figsize=(4.5 * panels_n, 3.4))
     panels = (
         (("grid_lem", "with LEM (missions)"), ("grid_nolem", "without LEM")),
         (("learn", "with LEM (keeper still, half, full)"), ("learn_nolem", "without LEM")),
@@ -273,6 +276,27 @@ def _plot(curves_of: dict[str, list], path: Path) -> None:
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
     axes[0].set_ylabel("success rate, arbitrary starts (%)")
+    if panels_n == 3:
+        ax = axes[2]
+        rows = (
+            ("hand_grid", "grid, LEM, 8-step"),
+            ("hand_grid_one_step", "grid, LEM, one-step"),
+            ("action_based", "action-based, LEM, 8-step"),
+            ("hand_grid_no_lem", "grid, no LEM, 8-step"),
+            ("scripted_chaser", "scripted ball-chaser"),
+        )
+        for entry, label in rows:
+            stats = table1[entry]["by_mission"]
+            xs = [float(m) for m in stats]
+            ys = [stats[m]["mean"] * 100 for m in stats]
+            err = [stats[m]["std"] * 100 for m in stats]
+            style = "k--" if entry == "scripted_chaser" else "-"
+            ax.errorbar(xs, ys, yerr=err, fmt=style, marker="o", capsize=3, label=label)
+        ax.set_xlabel("mission level of the starts (0 easy, 1 arbitrary)")
+        ax.set_ylabel("greedy success rate (%)")
+        ax.set_title("After learning, by start difficulty")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)
@@ -298,9 +322,19 @@ def main() -> None:
         default=0,
         help="only time one qlearn_shoot_lem run of this many actions",
     )
+    parser.add_argument(
+        "--set", nargs="*", default=[], help="Hydra overrides of the --speed run (key=value)"
+    )
+    parser.add_argument(
+        "--replot", action="store_true", help="only redraw the figure from the JSON"
+    )
     args = parser.parse_args()
+    if args.replot:
+        kept = json.loads((RESULTS / "soccer_qlearn.json").read_text())
+        _plot(kept["curves"], RESULTS / "soccer_qlearn_lem.png", kept["table1"])
+        return
     if args.speed:
-        print(json.dumps(speed(args.speed)))
+        print(json.dumps(speed(args.speed, args.set)))
         return
     t0 = time.perf_counter()
     runs: dict[tuple[int, str], dict] = {}
@@ -399,7 +433,7 @@ def main() -> None:
         }
         per_seed, table2_from = [], None
     RESULTS.mkdir(exist_ok=True)
-    _plot(curves, RESULTS / "soccer_qlearn_lem.png")
+    _plot(curves, RESULTS / "soccer_qlearn_lem.png", table1)
     command = "nice .venv/bin/python benchmarks/soccer_qlearn.py"
     command += f" --seeds {' '.join(map(str, seeds))} --episodes {args.episodes} --jobs {args.jobs}"
     if args.scale != 1.0:
