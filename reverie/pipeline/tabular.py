@@ -15,6 +15,11 @@ Q-table with torchrl's collector, :class:`~reverie.modules.qtable.BoltzmannPolic
   as they are, and ``learn`` learns a new table on the combined state from their sum for the
   rest of ``total_frames``.
 
+Each update target is an n-step return of ``algo.n_steps`` actions (1 is the paper's one-step
+update; see :func:`~reverie.losses.tabular_q.multi_step`). With ``algo.replay_size > 0`` the
+stage's transitions also go into a replay buffer, and ``algo.replay_updates`` batches of it are
+replayed after each collected batch.
+
 Evaluation plays the env's task (``cfg.env``) greedily: success rate, mean primitive steps to
 a goal, and mean primitive steps between collisions.
 """
