@@ -44,6 +44,13 @@ class RepeatUntilStateChange(Transform):
     primitives taken under ``out_keys[0]`` (0 on reset), and ORs the bool ``any_keys`` (such as
     ``collision``) over the repeats so that no event of an inner primitive is lost.
 
+    Where the base env and every transform before this one can step on numpy arrays (a
+    ``step_arrays`` method, as :class:`~reverie.envs.soccer.SoccerShootEnv`,
+    :class:`~reverie.transforms.vision.DiscretizeState` and :class:`MergeStates` have), the
+    repeats run on arrays and only the last primitive's output becomes a tensordict: the same
+    result, at a fraction of the cost per primitive. Otherwise each repeat goes through the
+    tensordict ``_step`` of each.
+
     Only unbatched envs are supported: a batch of envs would need each to stop on its own.
 
     Args:
@@ -148,7 +155,8 @@ class RepeatUntilStateChange(Transform):
         base, transforms = parent.base_env, list(parent.transform)
         keys = [*self.in_keys, *self.any_keys, parent.reward_key, *parent.done_keys]
         ok = (
-            hasattr(base, "step_arrays")
+            (parent.device is None or parent.device.type == "cpu")
+            and hasattr(base, "step_arrays")
             and hasattr(base, "pack_arrays")
             and all(hasattr(t, "step_arrays") for t in transforms)
             and all(isinstance(k, str) for k in keys)
@@ -167,7 +175,7 @@ class RepeatUntilStateChange(Transform):
         base, transforms = path
         parent = self.parent
         reward_key = parent.reward_key
-        previous = {k: v.numpy() for k, v in next_tensordict.items(True, True) if v.is_cpu}
+        previous = {k: v.numpy() for k, v in next_tensordict.items(True, True)}
         watched = [np.asarray(v.cpu()) for v in before]
         reward = float(previous[reward_key].sum())
         flags = {key: bool(previous[key].any()) for key in self.any_keys}
@@ -271,9 +279,7 @@ class MergeStates(Transform):
             previous: the last step's arrays (unused: the mapping has no memory).
             arrays: the step's arrays; the merged states go in under ``out_keys``.
         """
-        mapping = self.__dict__.get("_mapping_np")
-        if mapping is None or len(mapping) != len(self.mapping):
-            mapping = self.__dict__["_mapping_np"] = self.mapping.cpu().numpy()
+        mapping = self.mapping.cpu().numpy()  # a view, for a table on the CPU
         for key_in, key_out in zip(self.in_keys, self.out_keys):
             arrays[key_out] = np.asarray(mapping[arrays[key_in]])
 
