@@ -481,17 +481,19 @@ def train_qlearn(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
                                 )
                             batch, held = _windows(data, held, gamma=float(gamma), n=n_steps)
                             current["held"] = held
-                            out = _tabular_step(loss, optim, batch)
-                            if replay is not None:
+                            if batch.numel():  # empty while the first windows still fill
+                                out = _tabular_step(loss, optim, batch)
+                                train_logs["loss/qvalue"] = out["loss_qvalue"].item()
+                                train_logs["loss/td_error"] = out["td_error"].item()
+                                if replay is not None:
+                                    keep = [*loss.in_keys, "steps_to_next_obs"]
+                                    replay.extend(batch.select(*keep, strict=False).reshape(-1))
+                            if replay is not None and len(replay):
                                 # the stored transitions, replayed: value travels back faster
-                                keep = [*loss.in_keys, "steps_to_next_obs"]
-                                replay.extend(batch.select(*keep, strict=False).reshape(-1))
                                 for _ in range(int(algo.replay_updates)):
                                     _tabular_step(loss, optim, replay.sample())
                             visits.index_add_(0, learned.index(data), torch.ones(data.numel()))
                             tables[stage.name] = learned.table.detach()
-                            train_logs["loss/qvalue"] = out["loss_qvalue"].item()
-                            train_logs["loss/td_error"] = out["td_error"].item()
                         # log
                         train_logs["train/temperature"] = boltzmann.temperature
                         train_logs["train/stage"] = float(stages.index(stage))

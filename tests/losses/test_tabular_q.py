@@ -175,7 +175,8 @@ def test_the_bootstrap_is_discounted_by_the_steps_to_the_next_state():
     assert float(table.table.detach()[0, 0]) == pytest.approx(1.0 + 0.5**3 * 2.0)
 
 
-def test_windows_held_across_batches_match_one_long_batch():
+@pytest.mark.parametrize("n", [4, 8])
+def test_windows_held_across_batches_match_one_long_batch(n):
     # the training loop holds each batch's last n - 1 transitions until the next batch fills
     # their windows: batch by batch, the n-step transitions are those of the whole sequence
     from reverie.losses.tabular_q import multi_step
@@ -186,8 +187,8 @@ def test_windows_held_across_batches_match_one_long_batch():
     actions = torch.randint(0, 2, (23,), generator=gen)
     whole = _batch(states, actions)
     whole["next", "done"][[6, 15]] = True  # two more episode ends inside the sequence
-    n, parts, held = 4, [], None
-    for chunk in whole.split(5):
+    parts, held = [], None
+    for chunk in whole.split(5):  # with n = 8 the first batch gives nothing yet
         batch, held = _windows(chunk, held, gamma=0.8, n=n)
         parts.append(batch)
     joined = torch.cat(parts)
