@@ -481,7 +481,7 @@ def train_qlearn(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
                                 )
                             batch, held = _windows(data, held, gamma=float(gamma), n=n_steps)
                             current["held"] = held
-                            if batch.numel():  # empty while the first windows still fill
+                            if batch.shape[0]:  # empty while the first windows still fill
                                 out = _tabular_step(loss, optim, batch)
                                 train_logs["loss/qvalue"] = out["loss_qvalue"].item()
                                 train_logs["loss/td_error"] = out["td_error"].item()

@@ -125,3 +125,12 @@ def test_dqn_shoot_learns_from_48x64_pixels(tmp_path):
     assert ckpt["frames"] == 200 and ckpt["buffer"]["len"] == 200
     rows = MetricsCSV(run / "metrics.csv").rows
     assert any(r.get("loss/dqn") not in (None, "") for r in rows)
+
+
+def test_qlearn_with_windows_longer_than_a_batch(tmp_path):
+    # 16-step windows over batches of 10 actions: the first batch has no complete window yet
+    run = tmp_path / "run"
+    _train("recipe=qlearn_shoot", "algo.n_steps=16", "total_frames=30", f"run_dir={run}")
+    ckpt = _ckpt(run)
+    assert ckpt["stage_state"]["replay"]["_storage"]["_len"] == 30 - 15
+    assert ckpt["stage_state"]["held"].shape == (15,)
