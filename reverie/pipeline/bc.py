@@ -12,11 +12,11 @@ from torchrl.objectives import BCLoss
 
 from reverie.modules.encoders import make_pixel_policy
 from reverie.pipeline import builders
-from reverie.pipeline.checkpoint import load_checkpoint, save_checkpoint
+from reverie.pipeline.checkpoint import save_checkpoint
 from reverie.pipeline.demos import run_demonstrations
 from reverie.pipeline.evaluate import crafter_task_metrics, write_achievement_table
 from reverie.pipeline.offpolicy import StopFlag
-from reverie.pipeline.runs import crossed, open_run, run_summary
+from reverie.pipeline.runs import crossed, open_run, run_summary, start_run
 
 __all__ = ["train_bc"]
 
@@ -41,11 +41,7 @@ def train_bc(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
     """
     run_dir, algo = Path(run_dir), cfg.algo
     task = str(getattr(algo.task, "value", algo.task))
-    ckpt = load_checkpoint(cfg.resume) if cfg.resume else None
-    step = int(ckpt["frames"]) if ckpt else 0
-    torch.manual_seed(cfg.seed + step)
-    if cfg.threads:
-        torch.set_num_threads(cfg.threads)
+    ckpt, step = start_run(cfg)
     demos = run_demonstrations(cfg, run_dir)
     data = demos.select("pixels", "action").to_tensordict()
     # torchrl's OneHotCategorical scores float one-hots; the env's are bool

@@ -37,12 +37,12 @@ from reverie.modules.world_model import (
     make_dreamer_critic,
 )
 from reverie.pipeline import builders
-from reverie.pipeline.checkpoint import load_checkpoint, save_checkpoint
+from reverie.pipeline.checkpoint import save_checkpoint
 from reverie.pipeline.demos import run_demonstrations
 from reverie.pipeline.evaluate import crafter_task_metrics, write_achievement_table
 from reverie.pipeline.offpolicy import StopFlag
 from reverie.pipeline.recorder import EpisodeStats
-from reverie.pipeline.runs import Schedule, open_run, run_summary
+from reverie.pipeline.runs import Schedule, open_run, run_summary, start_run
 from reverie.pipeline.sequences import SequenceSampler
 from reverie.transforms.rewards import DiscriminatorReward
 
@@ -251,11 +251,7 @@ def train_dreamer(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
     """
     run_dir, algo = Path(run_dir), cfg.algo
     ail, task = _name(algo.reward) == "ail", _name(algo.task)
-    ckpt = load_checkpoint(cfg.resume) if cfg.resume else None
-    frames = int(ckpt["frames"]) if ckpt else 0
-    torch.manual_seed(cfg.seed + frames)
-    if cfg.threads:
-        torch.set_num_threads(cfg.threads)
+    ckpt, frames = start_run(cfg)
 
     eval_env = _env(cfg, cfg.seed + 1_000_003, single=True)
     parts = build_dreamer(algo, eval_env.action_spec, image_size=cfg.env.size)

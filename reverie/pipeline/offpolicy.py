@@ -14,10 +14,10 @@ from omegaconf import DictConfig
 
 from reverie._shim import buffer_state, reopen_buffer
 from reverie.pipeline import builders
-from reverie.pipeline.checkpoint import load_checkpoint, save_checkpoint
+from reverie.pipeline.checkpoint import save_checkpoint
 from reverie.pipeline.evaluate import evaluate, write_achievement_table
 from reverie.pipeline.recorder import EpisodeStats
-from reverie.pipeline.runs import Schedule, open_run, run_summary
+from reverie.pipeline.runs import Schedule, open_run, run_summary, start_run
 
 __all__ = ["train_dqn", "StopFlag"]
 
@@ -56,11 +56,7 @@ def train_dqn(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
     """
     run_dir = Path(run_dir)
     algo = cfg.algo
-    ckpt = load_checkpoint(cfg.resume) if cfg.resume else None
-    frames = int(ckpt["frames"]) if ckpt else 0
-    torch.manual_seed(cfg.seed + frames)
-    if cfg.threads:
-        torch.set_num_threads(cfg.threads)
+    ckpt, frames = start_run(cfg)
 
     # A resumed run seeds its envs afresh, so it does not replay the episodes it already saw.
     workers = int(cfg.collector.workers)

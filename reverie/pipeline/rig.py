@@ -27,7 +27,7 @@ from reverie.pipeline.checkpoint import load_checkpoint, save_checkpoint
 from reverie.pipeline.evaluate import evaluate_goals
 from reverie.pipeline.offpolicy import StopFlag
 from reverie.pipeline.recorder import EpisodeStats
-from reverie.pipeline.runs import Schedule, crossed, open_run, run_summary
+from reverie.pipeline.runs import Schedule, crossed, open_run, run_summary, start_run
 from reverie.transforms.goals import GoalRelabel, StateGoalSpace
 from reverie.transforms.latent import LatentGoalSampler, VAEEncode
 from reverie.transforms.rewards import LatentDistanceReward
@@ -67,11 +67,7 @@ def build_rig_agent(cfg: DictConfig, vae: VAE | None, *, seed: int, eval_mode: b
 def train_rig(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
     """Train a RIG-family recipe into ``run_dir`` (resumable like every run)."""
     run_dir, algo = Path(run_dir), cfg.algo
-    ckpt = load_checkpoint(cfg.resume) if cfg.resume else None
-    frames = int(ckpt["frames"]) if ckpt else 0
-    torch.manual_seed(cfg.seed + frames)
-    if cfg.threads:
-        torch.set_num_threads(cfg.threads)
+    ckpt, frames = start_run(cfg)
     oracle = _value(algo.reward) == "state"
     size = int(cfg.env.size)
     vae = None if oracle else VAE(size=size, latent_dim=algo.latent_dim, depth=algo.vae_depth)

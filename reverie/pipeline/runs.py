@@ -7,12 +7,28 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import torch
 from omegaconf import DictConfig, OmegaConf
 
 from reverie.pipeline import builders
+from reverie.pipeline.checkpoint import load_checkpoint
 from reverie.pipeline.recorder import RunRecorder
 
-__all__ = ["open_run", "run_summary", "Schedule", "crossed"]
+__all__ = ["start_run", "open_run", "run_summary", "Schedule", "crossed"]
+
+
+def start_run(cfg: DictConfig) -> tuple[dict | None, int]:
+    """The checkpoint to resume (``None`` for a new run) and its frame counter.
+
+    Also seeds torch with ``cfg.seed`` plus that counter, so that a resumed run draws anew
+    rather than repeating the first run's draws, and sets ``cfg.threads``.
+    """
+    ckpt = load_checkpoint(cfg.resume) if cfg.resume else None
+    frames = int(ckpt["frames"]) if ckpt else 0
+    torch.manual_seed(cfg.seed + frames)
+    if cfg.threads:
+        torch.set_num_threads(cfg.threads)
+    return ckpt, frames
 
 
 def open_run(

@@ -49,7 +49,7 @@ from reverie.pipeline import builders
 from reverie.pipeline.checkpoint import load_checkpoint, save_checkpoint
 from reverie.pipeline.offpolicy import StopFlag
 from reverie.pipeline.recorder import EpisodeStats
-from reverie.pipeline.runs import Schedule, open_run, run_summary
+from reverie.pipeline.runs import Schedule, open_run, run_summary, start_run
 from reverie.pipeline.statespace import construct_states
 from reverie.transforms.curriculum import EasyMissions, mission_stages
 from reverie.transforms.primitives import MergeStates, RepeatUntilStateChange
@@ -300,11 +300,7 @@ def train_qlearn(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
     temperature schedule, the curriculum and the frame counter.
     """
     run_dir, algo = Path(run_dir), cfg.algo
-    ckpt = load_checkpoint(cfg.resume) if cfg.resume else None
-    frames = int(ckpt["frames"]) if ckpt else 0
-    torch.manual_seed(cfg.seed + frames)
-    if cfg.threads:
-        torch.set_num_threads(cfg.threads)
+    ckpt, frames = start_run(cfg)
     stages = plan_stages(cfg)
     tables: dict[str, torch.Tensor] = dict(ckpt["tables"]) if ckpt else {}
     if algo.goal_run is not None:
