@@ -15,7 +15,10 @@ recipe's. For each seed:
 - ``learn`` (``qlearn_keeper_learn``): a new table on the combined state from Q_g + Q_k, the
   keeper scheduled still -> half -> full speed (the opponent LEM of the paper's Fig. 10), and
   ``learn_nolem``, the same against a full-speed keeper from the start;
-- ``only_q_g``: ``grid_lem``'s table playing against the keeper.
+- ``only_q_g``: ``grid_lem``'s table playing against the keeper;
+- each of these five keeper runs again from the starts of mission 0.25 (``sum_easy``, ...,
+  ``learn_easy`` with the keeper scheduled at that mission): from arbitrary starts Q_g seldom
+  scores, which leaves nothing for the coordinations to differ in.
 
 The runs of all seeds share one pool of worker processes: first the four tables, then the
 coordinations that reuse them. Evaluation is greedy, from arbitrary starts (mission 1), each
@@ -72,6 +75,9 @@ COORDINATIONS = {
     "learn_nolem": "qlearn_keeper_learn",
 }
 CURVES = ("grid_lem", "grid_nolem", "learn", "learn_nolem")
+#: Table 2 is also measured from these easier starts (suffix ``_easy``), where Q_g does shoot
+EASY_MISSION = 0.25
+TABLE2 = ("only_q_g", "sum", "switch", "learn", "learn_nolem")
 
 
 def _compose(recipe: str, overrides: list[str], *, check: bool = True) -> DictConfig:
@@ -159,12 +165,16 @@ def by_mission(cfg: DictConfig, policy, partition, *, seed: int, episodes: int) 
 
 def run_job(job: tuple[int, str, str, int, float, str]) -> dict:
     """One run of one seed; returns its final evaluation, curve and counters."""
-    seed, name, recipe, episodes, scale, root = job
+    seed, full_name, recipe, episodes, scale, root = job
     torch.set_num_threads(1)
     base = Path(root) / f"seed{seed}"
-    run = base / name
+    run = base / full_name
     t0 = time.perf_counter()
+    name = full_name.removesuffix("_easy")
+    mission = EASY_MISSION if name != full_name else 1.0
     overrides = _common(seed, run, episodes)
+    if name != full_name:
+        overrides.append(f"env.mission={mission}")
     tables = [f"algo.goal_run={base / 'grid_lem'}", f"algo.keeper_run={base / 'avoid'}"]
     if name in ("sum", "switch"):
         overrides += [*tables, "total_frames=0"]
@@ -173,8 +183,8 @@ def run_job(job: tuple[int, str, str, int, float, str]) -> dict:
     if name == "learn_nolem":
         overrides += ["algo.lem_keeper_speeds=[1.0]"]
     if name in ("learn", "learn_nolem"):
-        # only the keeper is scheduled here: Q_g already shoots from arbitrary starts
-        overrides += [*tables, "algo.lem_start=1.0"]
+        # only the keeper is scheduled here, at the evaluation's mission: Q_g is learned already
+        overrides += [*tables, f"algo.lem_start={mission}", f"algo.lem_end={mission}"]
     if name not in ("sum", "switch", "only_q_g"):
         total = _compose(recipe, []).total_frames
         if name in ("learn", "learn_nolem"):
@@ -187,7 +197,7 @@ def run_job(job: tuple[int, str, str, int, float, str]) -> dict:
         total = int(total * scale)
         # four points on each learning curve
         overrides += [f"total_frames={total}", f"eval_every={max(total // 4, 1)}"]
-    out: dict = {"seed": seed, "name": name, "recipe": recipe}
+    out: dict = {"seed": seed, "name": full_name, "recipe": recipe, "mission": mission}
     if name == "only_q_g":
         cfg = _compose("qlearn_keeper_sum", overrides)
         env = make_soccer_env(
@@ -354,7 +364,8 @@ def main() -> None:
             phases.append(
                 [
                     (s, n, r, args.episodes, args.scale, root)
-                    for n, r in [*COORDINATIONS.items(), ("only_q_g", "")]
+                    for coordination, r in [*COORDINATIONS.items(), ("only_q_g", "")]
+                    for n in (coordination, f"{coordination}_easy")
                     for s in args.seeds
                 ]
             )
@@ -429,7 +440,7 @@ def main() -> None:
                 key: stat(name, f"eval/{key}")
                 for key in ("success_rate", "steps_between_collisions", "steps_to_success")
             }
-            for name in ("only_q_g", "sum", "switch", "learn", "learn_nolem")
+            for name in (*TABLE2, *(f"{n}_easy" for n in TABLE2))
         }
         per_seed, table2_from = [], None
     RESULTS.mkdir(exist_ok=True)

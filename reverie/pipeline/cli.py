@@ -172,6 +172,11 @@ def _validate_qlearn(cfg: DictConfig) -> None:
     for key in ("replay_size", "replay_updates"):
         if algo[key] < 0:
             raise ValueError(f"algo.{key} must be >= 0, got {algo[key]}.")
+    if not 0.0 <= algo.lem_start <= algo.lem_end <= 1.0 or algo.lem_step <= 0:
+        raise ValueError(
+            f"Need 0 <= algo.lem_start <= algo.lem_end <= 1 and algo.lem_step > 0, got "
+            f"lem_start={algo.lem_start}, lem_end={algo.lem_end}, lem_step={algo.lem_step}."
+        )
     coordination = str(getattr(algo.coordination, "value", algo.coordination))
     states = str(getattr(algo.states, "value", algo.states))
     if coordination != "none" and not cfg.env.keeper:

@@ -306,6 +306,7 @@ class QLearnConfig:
     lem: bool = False
     lem_start: float = 0.0
     lem_step: float = 0.25
+    lem_end: float = 1.0
     lem_keeper_speeds: List[float] = field(default_factory=lambda: [1.0])  # noqa: UP006
     lem_window: int = 50
     lem_threshold: float = 0.5

@@ -400,6 +400,7 @@ def train_qlearn(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
                         mission_stages(
                             start=float(algo.lem_start),
                             step=float(algo.lem_step),
+                            end=float(algo.lem_end),
                             keeper_speeds=list(algo.lem_keeper_speeds),
                         ),
                         window=int(algo.lem_window),

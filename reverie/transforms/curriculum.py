@@ -18,28 +18,36 @@ __all__ = ["EasyMissions", "mission_stages"]
 
 
 def mission_stages(
-    *, start: float = 0.0, step: float = 0.25, keeper_speeds: Sequence[float] = (1.0,)
+    *,
+    start: float = 0.0,
+    step: float = 0.25,
+    end: float = 1.0,
+    keeper_speeds: Sequence[float] = (1.0,),
 ) -> list[tuple[float, float]]:
     """The ``(mission, keeper_speed)`` stages of a curriculum, easiest first.
 
-    Missions go from ``start`` to 1 (arbitrary starts) in steps of ``step`` with the first keeper
-    speed; then, at mission 1, the keeper speeds follow.
+    Missions go from ``start`` to ``end`` (1: arbitrary starts) in steps of ``step`` with the
+    first keeper speed; then, at mission ``end``, the keeper speeds follow.
 
     Example:
         >>> mission_stages(start=0.5, step=0.5, keeper_speeds=(0.0, 0.5, 1.0))
         [(0.5, 0.0), (1.0, 0.0), (1.0, 0.5), (1.0, 1.0)]
+        >>> mission_stages(start=0.25, end=0.25, keeper_speeds=(0.0, 1.0))
+        [(0.25, 0.0), (0.25, 1.0)]
     """
-    if not 0.0 <= start <= 1.0 or step <= 0:
-        raise ValueError(f"Need 0 <= start <= 1 and step > 0, got start={start}, step={step}.")
+    if not 0.0 <= start <= end <= 1.0 or step <= 0:
+        raise ValueError(
+            f"Need 0 <= start <= end <= 1 and step > 0, got start={start}, end={end}, step={step}."
+        )
     if not keeper_speeds:
         raise ValueError("keeper_speeds needs at least one speed.")
     missions, level = [], float(start)
-    while level < 1.0 - 1e-9:
+    while level < end - 1e-9:
         missions.append(round(level, 6))
         level += step
-    missions.append(1.0)
+    missions.append(float(end))
     stages = [(m, float(keeper_speeds[0])) for m in missions]
-    return stages + [(1.0, float(s)) for s in keeper_speeds[1:]]
+    return stages + [(float(end), float(s)) for s in keeper_speeds[1:]]
 
 
 class EasyMissions(Transform):

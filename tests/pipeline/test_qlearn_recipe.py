@@ -104,6 +104,9 @@ def test_qlearn_checks_its_config_before_running(tmp_path):
     assert out.returncode != 0 and "algo.alpha" in out.stderr
     out = _train("recipe=qlearn_shoot", "algo.replay_batch=0", f"run_dir={tmp_path}", ok=False)
     assert out.returncode != 0 and "algo.replay_batch" in out.stderr
+    bad = ("algo.lem_start=0.5", "algo.lem_end=0.2")
+    out = _train("recipe=qlearn_shoot_lem", *bad, f"run_dir={tmp_path}", ok=False)
+    assert out.returncode != 0 and "lem_end=0.2" in out.stderr
 
 
 def test_dqn_shoot_learns_from_48x64_pixels(tmp_path):

@@ -27,8 +27,21 @@ def test_mission_stages():
         (1.0, 0.5),
         (1.0, 1.0),
     ]
+    # a curriculum that stops short of arbitrary starts, then schedules the keeper there
+    assert mission_stages(start=0.2, step=0.1, end=0.4, keeper_speeds=(0.0, 1.0)) == [
+        (0.2, 0.0),
+        (0.3, 0.0),
+        (0.4, 0.0),
+        (0.4, 1.0),
+    ]
+    assert mission_stages(start=0.25, end=0.25, keeper_speeds=(0.0, 1.0)) == [
+        (0.25, 0.0),
+        (0.25, 1.0),
+    ]
     with pytest.raises(ValueError, match="step"):
         mission_stages(step=0.0)
+    with pytest.raises(ValueError, match="end=0.2"):
+        mission_stages(start=0.5, end=0.2)
 
 
 def test_success_advances_the_mission_and_then_the_keeper():

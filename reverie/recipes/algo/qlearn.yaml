@@ -15,6 +15,7 @@ construct_frames: 7500  # states=actions: actions learned on the grid before mer
 lem: false  # Learning from Easy Missions: start near the goal, move away as success comes
 lem_start: 0.0  # the first mission level (0 easiest)
 lem_step: 0.1  # mission increase per stage (0.25 is a jump the learner stalls at)
+lem_end: 1.0  # the last mission level (1: arbitrary starts); the keeper speeds follow at it
 lem_keeper_speeds: [1.0]  # keeper speeds scheduled after the missions (e.g. [0.0, 0.5, 1.0])
 lem_window: 20  # episodes over which the success rate is measured
 lem_threshold: 0.3  # success rate that opens the next stage

@@ -1,0 +1,257 @@
+"""Probes of why tabular Q-learning does not shoot from arbitrary starts (issue 5).
+
+``benchmarks/soccer_qlearn.py`` finds the greedy robot at 0-2.5 % from arbitrary starts, with
+66-93 % of its trials out of time from mission 0.5 on. Each probe here changes one thing against
+``qlearn_shoot_lem`` at its recipe defaults, on a probe seed (100 unless ``--seed``), never the
+seeds of Table 1, and reports the success and time-out rates per mission level of the starts,
+as ``soccer_qlearn.by_mission`` measures them:
+
+- ``base``: the recipe as shipped;
+- ``converged``: ``base``'s table refit to convergence on its own replay (fitted Q iteration:
+  every stored n-step target recomputed from the current table and averaged per state-action
+  pair, 200 sweeps). Is the learner short of updates?
+- ``sampled_long_T``: ``base``'s table played by sampling its Boltzmann policy at temperature
+  ``T`` (0.02 and 0.05) with trials of up to 5000 primitive steps instead of 500. Do the loops
+  alone hide goals that a stochastic policy, given time, would score?
+- ``action_memory``: the state also holds the last primitive taken (319 x 10 states, 10 for "none
+  yet"). Does a one-step memory break the loops of the memoryless policy?
+- ``wide_camera``: a 75 degree vertical field of view (about 90 degrees across) instead of 45.
+  Does seeing ball and goal together more often help?
+- ``gamma_095``: gamma 0.95 instead of the paper's 0.8, so that far states differ more in value.
+
+``action_memory`` and ``wide_camera`` change the library from inside their worker process (a
+transform appended by a wrapped ``make_soccer_env``; the camera constant of the env module);
+they are probes, not options of the recipes.
+
+Writes ``benchmarks/results/soccer_probes.json``.
+
+Usage::
+
+    nice .venv/bin/python benchmarks/soccer_probes.py --jobs 2
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import multiprocessing
+import tempfile
+import time
+from pathlib import Path
+
+import torch
+from soccer_qlearn import MISSIONS, _common, _compose, _last, by_mission
+from tensordict.nn import TensorDictSequential
+from torchrl.data import Categorical
+from torchrl.envs import ExplorationType, Transform, set_exploration_type
+
+import reverie.envs.soccer as soccer
+import reverie.pipeline.tabular as tabular
+from reverie.modules.qtable import BoltzmannPolicy, QTable
+from reverie.pipeline.checkpoint import load_checkpoint
+
+RESULTS = Path(__file__).parent / "results"
+RECIPE = "qlearn_shoot_lem"
+TRAINED = {"base": [], "action_memory": [], "wide_camera": [], "gamma_095": ["algo.gamma=0.95"]}
+TEMPERATURES = (0.02, 0.05)
+LONG_LIMIT = 5000
+
+
+class _LastPrimitive(Transform):
+    """Fold the last primitive into ``discrete_state``: ``state * (A + 1) + last`` (A: none yet).
+
+    It goes after :class:`~reverie.transforms.primitives.RepeatUntilStateChange`, which must
+    still see the plain state: the inverse pass hands the env the plain state back.
+    """
+
+    def __init__(self, num_actions: int = 9):
+        super().__init__(in_keys=["discrete_state"], out_keys=["discrete_state"])
+        self.num_actions = num_actions
+
+    def _inv_call(self, tensordict):
+        if "discrete_state" in tensordict.keys():
+            state = tensordict.get("discrete_state") // (self.num_actions + 1)
+            tensordict.set("discrete_state", state)
+        return tensordict
+
+    def _step(self, tensordict, next_tensordict):
+        last = tensordict.get("action").to(torch.uint8).argmax(-1)
+        state = next_tensordict.get("discrete_state")
+        return next_tensordict.set("discrete_state", state * (self.num_actions + 1) + last)
+
+    def _reset(self, tensordict, tensordict_reset):
+        state = tensordict_reset.get("discrete_state")
+        none = self.num_actions
+        return tensordict_reset.set("discrete_state", state * (self.num_actions + 1) + none)
+
+    def transform_observation_spec(self, observation_spec):
+        old = observation_spec["discrete_state"]
+        observation_spec["discrete_state"] = Categorical(
+            old.space.n * (self.num_actions + 1), shape=old.shape, dtype=old.dtype,
+            device=old.device,
+        )  # fmt: skip
+        return observation_spec
+
+
+def _with_action_memory() -> None:
+    """Make every soccer env of this process fold the last primitive into its state."""
+    make, sizes = tabular.make_soccer_env, tabular._sizes
+
+    def make_with_memory(env_cfg, keys, **kwargs):
+        lem = kwargs.pop("lem", None)  # the curriculum stays last
+        env = make(env_cfg, keys, **kwargs)
+        env.append_transform(_LastPrimitive())
+        if lem is not None:
+            env.append_transform(lem)
+        return env
+
+    def sizes_with_memory(keys, occluded=False):
+        out = sizes(keys, occluded)
+        return [n * 10 if k == tabular.BALL_GOAL else n for k, n in zip(keys, out)]
+
+    tabular.make_soccer_env = make_with_memory
+    tabular._sizes = sizes_with_memory
+
+
+def _greedy(table: torch.Tensor):
+    q = QTable(table.shape[0], table.shape[1])
+    q.table.data.copy_(table)
+    return TensorDictSequential(q, BoltzmannPolicy(table.shape[1]))
+
+
+def _by_mission(cfg, policy, seed: int, episodes: int) -> dict:
+    success, timeouts = by_mission(cfg, policy, None, seed=seed, episodes=episodes)
+    return {"by_mission": success, "timeouts_by_mission": timeouts}
+
+
+def train_job(job: tuple[str, int, int, int, str]) -> dict:
+    """Train one probe of ``TRAINED`` and evaluate its table per mission level."""
+    name, seed, actions, episodes, root = job
+    torch.set_num_threads(1)
+    if name == "action_memory":
+        _with_action_memory()
+    if name == "wide_camera":
+        soccer.FOVY = 75.0  # read by the scene and by the rendering-free camera geometry
+    run = Path(root) / name
+    t0 = time.perf_counter()
+    overrides = _common(seed, run, episodes) + [
+        f"total_frames={actions}",
+        f"eval_every={actions}",
+        *TRAINED[name],
+    ]
+    cfg = _compose(RECIPE, overrides)
+    # the tabular loop builds its envs through the module's own make_soccer_env
+    tabular.train_qlearn(cfg, run)
+    table = load_checkpoint(run)["tables"]["main"]
+    out = {"name": name, "seed": seed, "actions": actions, "states": table.shape[0]}
+    out["final_mission"] = _last(run, "train/mission")
+    out["primitive_steps"] = _last(run, "train/primitive_steps")
+    out.update(_by_mission(cfg, _greedy(table), seed, episodes))
+    out["seconds"] = time.perf_counter() - t0
+    return out
+
+
+def converged(run: Path, *, gamma: float, sweeps: int = 200) -> torch.Tensor:
+    """Fitted Q iteration on the run's replay: the fixed point that endless replay approaches.
+
+    Pairs never stored keep the run's own values.
+    """
+    ckpt = load_checkpoint(run)
+    table = ckpt["tables"]["main"]
+    stored = ckpt["stage_state"]["replay"]["_storage"]
+    n, data = int(stored["_len"]), stored["_storage"]
+    state, next_state = data["discrete_state"][:n], data["next.discrete_state"][:n]
+    action = data["action"][:n].to(torch.uint8).argmax(-1)
+    reward = data["next.reward"][:n, 0]
+    discount = gamma ** data["steps_to_next_obs"][:n, 0].float()
+    discount = discount * (~data["next.terminated"][:n, 0]).float()
+    pair = state * table.shape[1] + action
+    count = torch.zeros(table.numel()).index_add_(0, pair, torch.ones(n))
+    seen = (count > 0).view_as(table)
+    q = table.clone()
+    for _ in range(sweeps):
+        target = reward + discount * q.max(-1).values[next_state]
+        mean = torch.zeros(table.numel()).index_add_(0, pair, target) / count.clamp(min=1)
+        q = torch.where(seen, mean.view_as(table), table)
+    return q
+
+
+def sampled_long(cfg, table: torch.Tensor, temperature: float, *, seed: int, episodes: int):
+    """Success, time-out and off-field rates per mission of Boltzmann sampling, long trials."""
+    q = QTable(table.shape[0], table.shape[1])
+    q.table.data.copy_(table)
+    pi = BoltzmannPolicy(9, temperature_init=temperature, temperature_end=temperature)
+    policy = TensorDictSequential(q, pi)
+    out = {"by_mission": {}, "timeouts_by_mission": {}, "steps_to_success": {}}
+    for level in MISSIONS:
+        env_cfg = cfg.env.copy()
+        env_cfg.mission, env_cfg.time_limit = level, LONG_LIMIT
+        env = tabular.make_soccer_env(
+            env_cfg, (tabular.BALL_GOAL,), seed=seed + 2_000_003, max_repeats=30
+        )
+        torch.manual_seed(seed)
+        goals, timeouts, steps = 0, 0, []
+        with set_exploration_type(ExplorationType.RANDOM):
+            for _ in range(episodes):
+                ro = env.rollout(LONG_LIMIT, policy, break_when_any_done=True)
+                if bool(ro["next", "scored"].any()):
+                    goals += 1
+                    steps.append(int(ro["next", "repeats"].sum()))
+                elif not bool(ro["next", "terminated"][-1].any()):
+                    timeouts += 1
+        out["by_mission"][str(level)] = goals / episodes
+        out["timeouts_by_mission"][str(level)] = timeouts / episodes
+        out["steps_to_success"][str(level)] = sum(steps) / len(steps) if steps else None
+        env.close()
+    return out
+
+
+def main() -> None:
+    """Run the probes and write their JSON."""
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seed", type=int, default=100, help="the probe seed")
+    parser.add_argument("--actions", type=int, default=30000, help="actions per training run")
+    parser.add_argument("--episodes", type=int, default=40, help="trials per mission level")
+    parser.add_argument("--jobs", type=int, default=2)
+    parser.add_argument("--out", type=Path, default=RESULTS / "soccer_probes.json")
+    args = parser.parse_args()
+    t0 = time.perf_counter()
+    with tempfile.TemporaryDirectory() as root:
+        jobs = [(name, args.seed, args.actions, args.episodes, root) for name in TRAINED]
+        # one process per probe: the patches of one must not leak into the next
+        pool = multiprocessing.get_context("spawn").Pool(args.jobs, maxtasksperchild=1)
+        with pool:
+            results = {r["name"]: r for r in pool.map(train_job, jobs, chunksize=1)}
+        torch.set_num_threads(1)
+        base = Path(root) / "base"
+        cfg = _compose(RECIPE, _common(args.seed, base, args.episodes))
+        table = converged(base, gamma=float(cfg.algo.gamma))
+        results["converged"] = _by_mission(cfg, _greedy(table), args.seed, args.episodes)
+        results["converged"]["changed_actions"] = int(
+            (table.argmax(-1) != load_checkpoint(base)["tables"]["main"].argmax(-1)).sum()
+        )
+        for t in TEMPERATURES:
+            results[f"sampled_long_{t}"] = sampled_long(
+                cfg, load_checkpoint(base)["tables"]["main"], t, seed=args.seed,
+                episodes=args.episodes,
+            )  # fmt: skip
+    out = {
+        "seed": args.seed,
+        "actions": args.actions,
+        "episodes": args.episodes,
+        "recipe": RECIPE,
+        "date": time.strftime("%Y-%m-%d"),
+        "seconds": time.perf_counter() - t0,
+        "results": results,
+    }
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(out, indent=2))
+    for name, r in results.items():
+        rates = " / ".join(f"{100 * v:.0f}" for v in r["by_mission"].values())
+        outs = " / ".join(f"{100 * v:.0f}" for v in r["timeouts_by_mission"].values())
+        print(f"{name:>18}: success {rates} %  (time-outs {outs} %)")
+    print(f"{out['seconds']:.0f} s")
+
+
+if __name__ == "__main__":
+    main()
