@@ -10,9 +10,10 @@ as ``soccer_qlearn.by_mission`` measures them:
 - ``converged``: ``base``'s table refit to convergence on its own replay (fitted Q iteration:
   every stored n-step target recomputed from the current table and averaged per state-action
   pair, 200 sweeps). Is the learner short of updates?
-- ``sampled_long_T``: ``base``'s table played by sampling its Boltzmann policy at temperature
-  ``T`` (0.02 and 0.05) with trials of up to 5000 primitive steps instead of 500. Do the loops
-  alone hide goals that a stochastic policy, given time, would score?
+- ``sampled_T`` and ``sampled_long_T``: ``base``'s table played by sampling its Boltzmann
+  policy at temperature ``T`` (0.02 and 0.05), with the usual trials of up to 500 primitive
+  steps and with trials of up to 5000. Do the loops alone hide goals that a stochastic policy,
+  given time, would score?
 - ``action_memory``: the state also holds the last primitive taken (319 x 10 states, 10 for "none
   yet"). Does a one-step memory break the loops of the memoryless policy?
 - ``wide_camera``: a 75 degree vertical field of view (about 90 degrees across) instead of 45.
@@ -20,8 +21,8 @@ as ``soccer_qlearn.by_mission`` measures them:
 - ``gamma_095``: gamma 0.95 instead of the paper's 0.8, so that far states differ more in value.
 
 ``action_memory`` and ``wide_camera`` change the library from inside their worker process (a
-transform appended by a wrapped ``make_soccer_env``; the camera constant of the env module);
-they are probes, not options of the recipes.
+transform appended by a wrapped ``make_soccer_env``, in training and in evaluation; the camera
+constant of the env module); they are probes, not options of the recipes.
 
 Writes ``benchmarks/results/soccer_probes.json``.
 
@@ -39,11 +40,12 @@ import tempfile
 import time
 from pathlib import Path
 
+import soccer_qlearn
 import torch
-from soccer_qlearn import MISSIONS, _common, _compose, _last, by_mission
+from soccer_qlearn import LONG_LIMIT, _common, _compose, _last, by_mission, sampled
 from tensordict.nn import TensorDictSequential
 from torchrl.data import Categorical
-from torchrl.envs import ExplorationType, Transform, set_exploration_type
+from torchrl.envs import Transform
 
 import reverie.envs.soccer as soccer
 import reverie.pipeline.tabular as tabular
@@ -54,7 +56,6 @@ RESULTS = Path(__file__).parent / "results"
 RECIPE = "qlearn_shoot_lem"
 TRAINED = {"base": [], "action_memory": [], "wide_camera": [], "gamma_095": ["algo.gamma=0.95"]}
 TEMPERATURES = (0.02, 0.05)
-LONG_LIMIT = 5000
 
 
 class _LastPrimitive(Transform):
@@ -109,7 +110,7 @@ def _with_action_memory() -> None:
         out = sizes(keys, occluded)
         return [n * 10 if k == tabular.BALL_GOAL else n for k, n in zip(keys, out)]
 
-    tabular.make_soccer_env = make_with_memory
+    tabular.make_soccer_env = soccer_qlearn.make_soccer_env = make_with_memory
     tabular._sizes = sizes_with_memory
 
 
@@ -176,36 +177,6 @@ def converged(run: Path, *, gamma: float, sweeps: int = 200) -> torch.Tensor:
     return q
 
 
-def sampled_long(cfg, table: torch.Tensor, temperature: float, *, seed: int, episodes: int):
-    """Success, time-out and off-field rates per mission of Boltzmann sampling, long trials."""
-    q = QTable(table.shape[0], table.shape[1])
-    q.table.data.copy_(table)
-    pi = BoltzmannPolicy(9, temperature_init=temperature, temperature_end=temperature)
-    policy = TensorDictSequential(q, pi)
-    out = {"by_mission": {}, "timeouts_by_mission": {}, "steps_to_success": {}}
-    for level in MISSIONS:
-        env_cfg = cfg.env.copy()
-        env_cfg.mission, env_cfg.time_limit = level, LONG_LIMIT
-        env = tabular.make_soccer_env(
-            env_cfg, (tabular.BALL_GOAL,), seed=seed + 2_000_003, max_repeats=30
-        )
-        torch.manual_seed(seed)
-        goals, timeouts, steps = 0, 0, []
-        with set_exploration_type(ExplorationType.RANDOM):
-            for _ in range(episodes):
-                ro = env.rollout(LONG_LIMIT, policy, break_when_any_done=True)
-                if bool(ro["next", "scored"].any()):
-                    goals += 1
-                    steps.append(int(ro["next", "repeats"].sum()))
-                elif not bool(ro["next", "terminated"][-1].any()):
-                    timeouts += 1
-        out["by_mission"][str(level)] = goals / episodes
-        out["timeouts_by_mission"][str(level)] = timeouts / episodes
-        out["steps_to_success"][str(level)] = sum(steps) / len(steps) if steps else None
-        env.close()
-    return out
-
-
 def main() -> None:
     """Run the probes and write their JSON."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -231,10 +202,11 @@ def main() -> None:
             (table.argmax(-1) != load_checkpoint(base)["tables"]["main"].argmax(-1)).sum()
         )
         for t in TEMPERATURES:
-            results[f"sampled_long_{t}"] = sampled_long(
-                cfg, load_checkpoint(base)["tables"]["main"], t, seed=args.seed,
-                episodes=args.episodes,
-            )  # fmt: skip
+            for limit, label in ((500, "sampled"), (LONG_LIMIT, "sampled_long")):
+                results[f"{label}_{t}"] = sampled(
+                    cfg, load_checkpoint(base)["tables"]["main"], t, seed=args.seed,
+                    episodes=args.episodes, limit=limit,
+                )  # fmt: skip
     out = {
         "seed": args.seed,
         "actions": args.actions,

@@ -22,7 +22,10 @@ recipe's. For each seed:
 
 The runs of all seeds share one pool of worker processes: first the four tables, then the
 coordinations that reuse them. Evaluation is greedy, from arbitrary starts (mission 1), each
-trial ending at a goal, off the field or at the env's limit of 500 primitive steps.
+trial ending at a goal, off the field or at the env's limit of 500 primitive steps. The four
+shooting tables are also evaluated per mission level of the starts, with a scripted ball-chaser
+beside them, and from arbitrary starts as the paper's trials run: sampling the Boltzmann policy
+at the schedule's final temperature (0.02) until a goal or the field line, cut at 5000 steps.
 
 Writes ``benchmarks/results/soccer_qlearn.json`` and ``soccer_qlearn_lem.png``. With
 ``--table1-only`` it runs only the three shooting learners and keeps Table 2, its curves and its
@@ -51,6 +54,7 @@ import torch
 from hydra import compose, initialize_config_module
 from omegaconf import DictConfig
 from tensordict.nn import TensorDictSequential
+from torchrl.envs import ExplorationType, set_exploration_type
 
 from reverie.modules.qtable import BoltzmannPolicy, QTable
 from reverie.pipeline.checkpoint import load_checkpoint
@@ -163,6 +167,59 @@ def by_mission(cfg: DictConfig, policy, partition, *, seed: int, episodes: int) 
     return out, timeouts
 
 
+#: trials of the paper's kind: they end at a goal or off the field, in practice never in time
+LONG_LIMIT = 5000
+#: the temperature of the sampled evaluation, the end of the training schedule
+SAMPLED_T = 0.02
+
+
+def sampled(
+    cfg: DictConfig,
+    table: torch.Tensor,
+    temperature: float,
+    *,
+    seed: int,
+    episodes: int,
+    limit: int,
+    missions: tuple[float, ...] = MISSIONS,
+    partition: torch.Tensor | None = None,
+) -> dict:
+    """Success and time-out rates per mission of sampling ``softmax(Q / temperature)``.
+
+    The trials last up to ``limit`` primitive steps, from the same starts as :func:`by_mission`.
+    """
+    q = QTable(table.shape[0], table.shape[1])
+    q.table.data.copy_(table)
+    pi = BoltzmannPolicy(table.shape[1], temperature_init=temperature, temperature_end=temperature)
+    policy = TensorDictSequential(q, pi)
+    out = {"by_mission": {}, "timeouts_by_mission": {}, "steps_to_success": {}}
+    for level in missions:
+        env_cfg = cfg.env.copy()
+        env_cfg.mission, env_cfg.time_limit = level, limit
+        env = make_soccer_env(
+            env_cfg,
+            (BALL_GOAL,),
+            seed=seed + 2_000_003,
+            max_repeats=int(cfg.algo.max_repeats),
+            partition=partition,
+        )
+        torch.manual_seed(seed)
+        goals, timeouts, steps = 0, 0, []
+        with set_exploration_type(ExplorationType.RANDOM):
+            for _ in range(episodes):
+                ro = env.rollout(limit, policy, break_when_any_done=True)
+                if bool(ro["next", "scored"].any()):
+                    goals += 1
+                    steps.append(int(ro["next", "repeats"].sum()))
+                elif not bool(ro["next", "terminated"][-1].any()):
+                    timeouts += 1
+        out["by_mission"][str(level)] = goals / episodes
+        out["timeouts_by_mission"][str(level)] = timeouts / episodes
+        out["steps_to_success"][str(level)] = sum(steps) / len(steps) if steps else None
+        env.close()
+    return out
+
+
 def run_job(job: tuple[int, str, str, int, float, str]) -> dict:
     """One run of one seed; returns its final evaluation, curve and counters."""
     seed, full_name, recipe, episodes, scale, root = job
@@ -229,6 +286,11 @@ def run_job(job: tuple[int, str, str, int, float, str]) -> dict:
             out["by_mission"], out["timeouts_by_mission"] = by_mission(
                 cfg, policy, partition, seed=seed, episodes=episodes
             )
+            # the paper's trials: its Boltzmann policy, ended only by a goal or the field line
+            out["sampled_long"] = sampled(
+                cfg, table, SAMPLED_T, seed=seed, episodes=episodes, limit=LONG_LIMIT,
+                missions=(1.0,), partition=partition,
+            )  # fmt: skip
             if name == "grid_lem":
                 out["chaser_by_mission"], out["chaser_timeouts_by_mission"] = by_mission(
                     cfg, _Chaser(), None, seed=seed, episodes=episodes
@@ -416,6 +478,9 @@ def main() -> None:
             table1[entry][key] = {
                 str(m): _stat([runs[(s, name)][key][str(m)] for s in seeds]) for m in MISSIONS
             }
+        table1[entry]["success_rate_sampled_long"] = _stat(
+            [runs[(s, name)]["sampled_long"]["by_mission"]["1.0"] for s in seeds]
+        )
     table1["scripted_chaser"] = {
         key: {
             str(m): _stat([runs[(s, "grid_lem")][f"chaser_{key}"][str(m)] for s in seeds])
