@@ -146,20 +146,27 @@ class _Chaser(torch.nn.Module):
         )
 
 
+def _eval_env(cfg: DictConfig, partition, *, seed: int, **env_overrides):
+    """The evaluation env of the per-mission tables, seeded (with torch) for the same starts."""
+    env_cfg = cfg.env.copy()
+    for key, value in env_overrides.items():
+        env_cfg[key] = value
+    env = make_soccer_env(
+        env_cfg,
+        (BALL_GOAL,),
+        seed=seed + 2_000_003,
+        max_repeats=int(cfg.algo.max_repeats),
+        partition=partition,
+    )
+    torch.manual_seed(seed)
+    return env
+
+
 def by_mission(cfg: DictConfig, policy, partition, *, seed: int, episodes: int) -> tuple:
     """Greedy success and time-out rates of ``policy`` from each mission level's starts."""
     out, timeouts = {}, {}
     for level in MISSIONS:
-        env_cfg = cfg.env.copy()
-        env_cfg.mission = level
-        env = make_soccer_env(
-            env_cfg,
-            (BALL_GOAL,),
-            seed=seed + 2_000_003,
-            max_repeats=int(cfg.algo.max_repeats),
-            partition=partition,
-        )
-        torch.manual_seed(seed)
+        env = _eval_env(cfg, partition, seed=seed, mission=level)
         result = evaluate_soccer(env, policy, episodes=episodes, max_steps=cfg.eval_max_steps)
         out[str(level)] = result["eval/success_rate"]
         timeouts[str(level)] = result["eval/timeout_rate"]
@@ -194,16 +201,7 @@ def sampled(
     policy = TensorDictSequential(q, pi)
     out = {"by_mission": {}, "timeouts_by_mission": {}, "steps_to_success": {}}
     for level in missions:
-        env_cfg = cfg.env.copy()
-        env_cfg.mission, env_cfg.time_limit = level, limit
-        env = make_soccer_env(
-            env_cfg,
-            (BALL_GOAL,),
-            seed=seed + 2_000_003,
-            max_repeats=int(cfg.algo.max_repeats),
-            partition=partition,
-        )
-        torch.manual_seed(seed)
+        env = _eval_env(cfg, partition, seed=seed, mission=level, time_limit=limit)
         goals, timeouts, steps = 0, 0, []
         with set_exploration_type(ExplorationType.RANDOM):
             for _ in range(episodes):
