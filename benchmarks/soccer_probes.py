@@ -184,33 +184,38 @@ def main() -> None:
     parser.add_argument("--actions", type=int, default=30000, help="actions per training run")
     parser.add_argument("--episodes", type=int, default=40, help="trials per mission level")
     parser.add_argument("--jobs", type=int, default=2)
+    parser.add_argument(
+        "--only", nargs="+", choices=list(TRAINED), default=list(TRAINED), help="trained probes"
+    )
     parser.add_argument("--out", type=Path, default=RESULTS / "soccer_probes.json")
     args = parser.parse_args()
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory() as root:
-        jobs = [(name, args.seed, args.actions, args.episodes, root) for name in TRAINED]
+        jobs = [(name, args.seed, args.actions, args.episodes, root) for name in args.only]
         # one process per probe: the patches of one must not leak into the next
         pool = multiprocessing.get_context("spawn").Pool(args.jobs, maxtasksperchild=1)
         with pool:
             results = {r["name"]: r for r in pool.map(train_job, jobs, chunksize=1)}
-        torch.set_num_threads(1)
-        base = Path(root) / "base"
-        cfg = _compose(RECIPE, _common(args.seed, base, args.episodes))
-        table = converged(base, gamma=float(cfg.algo.gamma))
-        results["converged"] = _by_mission(cfg, _greedy(table), args.seed, args.episodes)
-        results["converged"]["changed_actions"] = int(
-            (table.argmax(-1) != load_checkpoint(base)["tables"]["main"].argmax(-1)).sum()
-        )
-        for t in TEMPERATURES:
-            for limit, label in ((500, "sampled"), (LONG_LIMIT, "sampled_long")):
-                results[f"{label}_{t}"] = sampled(
-                    cfg, load_checkpoint(base)["tables"]["main"], t, seed=args.seed,
-                    episodes=args.episodes, limit=limit,
-                )  # fmt: skip
+        if "base" in args.only:  # the probes on the base run's table
+            torch.set_num_threads(1)
+            base = Path(root) / "base"
+            cfg = _compose(RECIPE, _common(args.seed, base, args.episodes))
+            table = converged(base, gamma=float(cfg.algo.gamma))
+            results["converged"] = _by_mission(cfg, _greedy(table), args.seed, args.episodes)
+            results["converged"]["changed_actions"] = int(
+                (table.argmax(-1) != load_checkpoint(base)["tables"]["main"].argmax(-1)).sum()
+            )
+            for t in TEMPERATURES:
+                for limit, label in ((500, "sampled"), (LONG_LIMIT, "sampled_long")):
+                    results[f"{label}_{t}"] = sampled(
+                        cfg, load_checkpoint(base)["tables"]["main"], t, seed=args.seed,
+                        episodes=args.episodes, limit=limit,
+                    )  # fmt: skip
     out = {
         "seed": args.seed,
         "actions": args.actions,
         "episodes": args.episodes,
+        "trained": args.only,
         "recipe": RECIPE,
         "date": time.strftime("%Y-%m-%d"),
         "seconds": time.perf_counter() - t0,
