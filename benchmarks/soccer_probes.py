@@ -65,7 +65,7 @@ class _LastPrimitive(Transform):
     still see the plain state: the inverse pass hands the env the plain state back.
     """
 
-    def __init__(self, num_actions: int = 9):
+    def __init__(self, num_actions: int = len(soccer.PRIMITIVES)):
         super().__init__(in_keys=["discrete_state"], out_keys=["discrete_state"])
         self.num_actions = num_actions
 
@@ -108,7 +108,8 @@ def _with_action_memory() -> None:
 
     def sizes_with_memory(keys, occluded=False):
         out = sizes(keys, occluded)
-        return [n * 10 if k == tabular.BALL_GOAL else n for k, n in zip(keys, out)]
+        memory = len(soccer.PRIMITIVES) + 1  # the last primitive, or none yet
+        return [n * memory if k == tabular.BALL_GOAL else n for k, n in zip(keys, out)]
 
     tabular.make_soccer_env = soccer_qlearn.make_soccer_env = make_with_memory
     tabular._sizes = sizes_with_memory
