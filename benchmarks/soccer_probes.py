@@ -42,14 +42,12 @@ from pathlib import Path
 
 import soccer_qlearn
 import torch
-from soccer_qlearn import LONG_LIMIT, _common, _compose, _last, by_mission, sampled
-from tensordict.nn import TensorDictSequential
+from soccer_qlearn import LONG_LIMIT, _common, _compose, _last, by_mission, table_policy
 from torchrl.data import Categorical
-from torchrl.envs import Transform
+from torchrl.envs import ExplorationType, Transform
 
 import reverie.envs.soccer as soccer
 import reverie.pipeline.tabular as tabular
-from reverie.modules.qtable import BoltzmannPolicy, QTable
 from reverie.pipeline.checkpoint import load_checkpoint
 
 RESULTS = Path(__file__).parent / "results"
@@ -115,17 +113,6 @@ def _with_action_memory() -> None:
     tabular._sizes = sizes_with_memory
 
 
-def _greedy(table: torch.Tensor):
-    q = QTable(table.shape[0], table.shape[1])
-    q.table.data.copy_(table)
-    return TensorDictSequential(q, BoltzmannPolicy(table.shape[1]))
-
-
-def _by_mission(cfg, policy, seed: int, episodes: int) -> dict:
-    success, timeouts = by_mission(cfg, policy, None, seed=seed, episodes=episodes)
-    return {"by_mission": success, "timeouts_by_mission": timeouts}
-
-
 def train_job(job: tuple[str, int, int, int, str]) -> dict:
     """Train one probe of ``TRAINED`` and evaluate its table per mission level."""
     name, seed, actions, episodes, root = job
@@ -148,7 +135,7 @@ def train_job(job: tuple[str, int, int, int, str]) -> dict:
     out = {"name": name, "seed": seed, "actions": actions, "states": table.shape[0]}
     out["final_mission"] = _last(run, "train/mission")
     out["primitive_steps"] = _last(run, "train/primitive_steps")
-    out.update(_by_mission(cfg, _greedy(table), seed, episodes))
+    out.update(by_mission(cfg, table_policy(table), None, seed=seed, episodes=episodes))
     out["seconds"] = time.perf_counter() - t0
     return out
 
@@ -202,15 +189,18 @@ def main() -> None:
             base = Path(root) / "base"
             cfg = _compose(RECIPE, _common(args.seed, base, args.episodes))
             table = converged(base, gamma=float(cfg.algo.gamma))
-            results["converged"] = _by_mission(cfg, _greedy(table), args.seed, args.episodes)
-            results["converged"]["changed_actions"] = int(
-                (table.argmax(-1) != load_checkpoint(base)["tables"]["main"].argmax(-1)).sum()
+            results["converged"] = by_mission(
+                cfg, table_policy(table), None, seed=args.seed, episodes=args.episodes
             )
+            learned = load_checkpoint(base)["tables"]["main"]
+            changed = table.argmax(-1) != learned.argmax(-1)
+            results["converged"]["changed_actions"] = int(changed.sum())
             for t in TEMPERATURES:
                 for limit, label in ((500, "sampled"), (LONG_LIMIT, "sampled_long")):
-                    results[f"{label}_{t}"] = sampled(
-                        cfg, load_checkpoint(base)["tables"]["main"], t, seed=args.seed,
-                        episodes=args.episodes, limit=limit,
+                    results[f"{label}_{t}"] = by_mission(
+                        cfg, table_policy(learned, t), None, seed=args.seed,
+                        episodes=args.episodes, exploration=ExplorationType.RANDOM,
+                        time_limit=limit,
                     )  # fmt: skip
     out = {
         "seed": args.seed,

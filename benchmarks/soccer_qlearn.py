@@ -54,7 +54,7 @@ import torch
 from hydra import compose, initialize_config_module
 from omegaconf import DictConfig
 from tensordict.nn import TensorDictSequential
-from torchrl.envs import ExplorationType, set_exploration_type
+from torchrl.envs import ExplorationType
 
 from reverie.modules.qtable import BoltzmannPolicy, QTable
 from reverie.pipeline.checkpoint import load_checkpoint
@@ -162,60 +162,53 @@ def _eval_env(cfg: DictConfig, partition, *, seed: int, **env_overrides):
     return env
 
 
-def by_mission(cfg: DictConfig, policy, partition, *, seed: int, episodes: int) -> tuple:
-    """Greedy success and time-out rates of ``policy`` from each mission level's starts."""
-    out, timeouts = {}, {}
-    for level in MISSIONS:
-        env = _eval_env(cfg, partition, seed=seed, mission=level)
-        result = evaluate_soccer(env, policy, episodes=episodes, max_steps=cfg.eval_max_steps)
-        out[str(level)] = result["eval/success_rate"]
-        timeouts[str(level)] = result["eval/timeout_rate"]
+def table_policy(table: torch.Tensor, temperature: float = 1.0) -> TensorDictSequential:
+    """A learned table with its Boltzmann policy: greedy when deterministic, else sampled."""
+    q = QTable(table.shape[0], table.shape[1])
+    q.table.data.copy_(table)
+    pi = BoltzmannPolicy(table.shape[1], temperature_init=temperature, temperature_end=temperature)
+    return TensorDictSequential(q, pi)
+
+
+def by_mission(
+    cfg: DictConfig,
+    policy,
+    partition,
+    *,
+    seed: int,
+    episodes: int,
+    missions: tuple[float, ...] = MISSIONS,
+    exploration: ExplorationType = ExplorationType.DETERMINISTIC,
+    time_limit: int | None = None,
+) -> dict[str, dict[str, float]]:
+    """Success and time-out rates (and steps to a goal) of ``policy`` per mission level's starts.
+
+    Greedy by default; ``exploration=ExplorationType.RANDOM`` samples the policy. With
+    ``time_limit`` the trials last up to that many primitive steps instead of the env's own.
+    """
+    out: dict[str, dict[str, float]] = {
+        "by_mission": {},
+        "timeouts_by_mission": {},
+        "steps_to_success": {},
+    }
+    overrides = {} if time_limit is None else {"time_limit": time_limit}
+    max_steps = cfg.eval_max_steps if time_limit is None else time_limit
+    for level in missions:
+        env = _eval_env(cfg, partition, seed=seed, mission=level, **overrides)
+        result = evaluate_soccer(
+            env, policy, episodes=episodes, max_steps=max_steps, exploration=exploration
+        )
+        out["by_mission"][str(level)] = result["eval/success_rate"]
+        out["timeouts_by_mission"][str(level)] = result["eval/timeout_rate"]
+        out["steps_to_success"][str(level)] = result["eval/steps_to_success"]
         env.close()
-    return out, timeouts
+    return out
 
 
 #: trials of the paper's kind: they end at a goal or off the field, in practice never in time
 LONG_LIMIT = 5000
 #: the temperature of the sampled evaluation, the end of the training schedule
 SAMPLED_T = 0.02
-
-
-def sampled(
-    cfg: DictConfig,
-    table: torch.Tensor,
-    temperature: float,
-    *,
-    seed: int,
-    episodes: int,
-    limit: int,
-    missions: tuple[float, ...] = MISSIONS,
-    partition: torch.Tensor | None = None,
-) -> dict:
-    """Success and time-out rates per mission of sampling ``softmax(Q / temperature)``.
-
-    The trials last up to ``limit`` primitive steps, from the same starts as :func:`by_mission`.
-    """
-    q = QTable(table.shape[0], table.shape[1])
-    q.table.data.copy_(table)
-    pi = BoltzmannPolicy(table.shape[1], temperature_init=temperature, temperature_end=temperature)
-    policy = TensorDictSequential(q, pi)
-    out = {"by_mission": {}, "timeouts_by_mission": {}, "steps_to_success": {}}
-    for level in missions:
-        env = _eval_env(cfg, partition, seed=seed, mission=level, time_limit=limit)
-        goals, timeouts, steps = 0, 0, []
-        with set_exploration_type(ExplorationType.RANDOM):
-            for _ in range(episodes):
-                ro = env.rollout(limit, policy, break_when_any_done=True)
-                if bool(ro["next", "scored"].any()):
-                    goals += 1
-                    steps.append(int(ro["next", "repeats"].sum()))
-                elif not bool(ro["next", "terminated"][-1].any()):
-                    timeouts += 1
-        out["by_mission"][str(level)] = goals / episodes
-        out["timeouts_by_mission"][str(level)] = timeouts / episodes
-        out["steps_to_success"][str(level)] = sum(steps) / len(steps) if steps else None
-        env.close()
-    return out
 
 
 def run_job(job: tuple[int, str, str, int, float, str]) -> dict:
@@ -258,9 +251,7 @@ def run_job(job: tuple[int, str, str, int, float, str]) -> dict:
         env = make_soccer_env(
             cfg.env, (BALL_GOAL,), seed=seed + 1_000_003, max_repeats=int(cfg.algo.max_repeats)
         )
-        q = QTable(319, 9)
-        q.table.data.copy_(load_checkpoint(base / "grid_lem")["tables"]["main"])
-        policy = TensorDictSequential(q, BoltzmannPolicy(9))
+        policy = table_policy(load_checkpoint(base / "grid_lem")["tables"]["main"])
         torch.manual_seed(seed)
         out.update(evaluate_soccer(env, policy, episodes=episodes, max_steps=cfg.eval_max_steps))
     else:
@@ -278,21 +269,18 @@ def run_job(job: tuple[int, str, str, int, float, str]) -> dict:
             ckpt = load_checkpoint(run)
             partition = ckpt["partition"] if name == "actions" else None
             table = ckpt["tables"]["constructed" if name == "actions" else "main"]
-            q = QTable(table.shape[0], table.shape[1])
-            q.table.data.copy_(table)
-            policy = TensorDictSequential(q, BoltzmannPolicy(table.shape[1]))
-            out["by_mission"], out["timeouts_by_mission"] = by_mission(
-                cfg, policy, partition, seed=seed, episodes=episodes
-            )
+            greedy = by_mission(cfg, table_policy(table), partition, seed=seed, episodes=episodes)
+            out["by_mission"] = greedy["by_mission"]
+            out["timeouts_by_mission"] = greedy["timeouts_by_mission"]
             # the paper's trials: its Boltzmann policy, ended only by a goal or the field line
-            out["sampled_long"] = sampled(
-                cfg, table, SAMPLED_T, seed=seed, episodes=episodes, limit=LONG_LIMIT,
-                missions=(1.0,), partition=partition,
+            out["sampled_long"] = by_mission(
+                cfg, table_policy(table, SAMPLED_T), partition, seed=seed, episodes=episodes,
+                missions=(1.0,), exploration=ExplorationType.RANDOM, time_limit=LONG_LIMIT,
             )  # fmt: skip
             if name == "grid_lem":
-                out["chaser_by_mission"], out["chaser_timeouts_by_mission"] = by_mission(
-                    cfg, _Chaser(), None, seed=seed, episodes=episodes
-                )
+                chaser = by_mission(cfg, _Chaser(), None, seed=seed, episodes=episodes)
+                out["chaser_by_mission"] = chaser["by_mission"]
+                out["chaser_timeouts_by_mission"] = chaser["timeouts_by_mission"]
     out["seconds"] = time.perf_counter() - t0
     return out
 

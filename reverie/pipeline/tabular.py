@@ -160,8 +160,18 @@ def make_soccer_env(
 
 
 @torch.no_grad()
-def evaluate_soccer(env: EnvBase, policy, *, episodes: int, max_steps: int) -> dict[str, float]:
-    """Greedy episodes: success rate, mean primitive steps to a goal and between collisions.
+def evaluate_soccer(
+    env: EnvBase,
+    policy,
+    *,
+    episodes: int,
+    max_steps: int,
+    exploration: ExplorationType = ExplorationType.DETERMINISTIC,
+) -> dict[str, float]:
+    """Play episodes: success rate, mean primitive steps to a goal and between collisions.
+
+    The policy acts greedily (``ExplorationType.DETERMINISTIC``) unless ``exploration`` says
+    otherwise (``RANDOM`` samples it).
 
     Steps are primitive steps (the ``repeats`` of each action). With no collision at all the
     steps between collisions are the total steps played (a lower bound). The trials that did
@@ -169,7 +179,7 @@ def evaluate_soccer(env: EnvBase, policy, *, episodes: int, max_steps: int) -> d
     ``max_steps`` actions) or ended off the field (``eval/out_rate``).
     """
     scored, to_goal, steps, collisions, returns, timeouts = 0, [], 0, 0, [], 0
-    with set_exploration_type(ExplorationType.DETERMINISTIC):
+    with set_exploration_type(exploration):
         for _ in range(episodes):
             ro = env.rollout(max_steps, policy, break_when_any_done=True)
             n = int(ro["next", "repeats"].sum())
