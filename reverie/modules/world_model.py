@@ -104,6 +104,15 @@ def _zero_last(net: nn.Sequential) -> nn.Sequential:
     return net
 
 
+def _scale_last(net: nn.Sequential, scale: float) -> nn.Sequential:
+    # DreamerV3 scales the actor's output layer by 0.01: the first policy is near uniform, so
+    # no action is favoured before anything is learned
+    with torch.no_grad():
+        net[-1].weight.mul_(scale)
+        nn.init.zeros_(net[-1].bias)
+    return net
+
+
 class ConvEncoder(nn.Module):
     """Four stride-2 convolutions from uint8 ``(..., H, W, 3)`` pixels to a flat embedding.
 
@@ -436,23 +445,29 @@ def make_dreamer_actor(
     size: WorldModelSize | str = "cpu",
     *,
     unimix: float = 0.01,
+    outscale: float = 0.01,
     deter_key: NestedKey = "deter",
     stoch_key: NestedKey = "stoch",
 ) -> ProbabilisticActor:
     """The policy over one-hot actions given model states, as a torchrl ``ProbabilisticActor``.
 
     Its logits carry DreamerV3's 1% uniform mixture; deterministic exploration takes the mode.
+    The output layer starts at ``outscale`` times PyTorch's default init, as DreamerV3's does,
+    so that the untrained policy is near uniform.
 
     Args:
         action_spec: the env's one-hot action spec.
         size: the model size.
         unimix: uniform mixture of the action distribution.
+        outscale: scale of the output layer's initial weights (its bias starts at zero).
         deter_key: where ``h`` is read.
         stoch_key: where ``z`` is read.
     """
     size = world_model_size(size) if isinstance(size, str) else size
     feat = size.deter + size.stoch * size.classes
-    net = _UnimixLogits(Features(feat, action_spec.shape[-1], size.hidden, size.layers), unimix)
+    trunk = Features(feat, action_spec.shape[-1], size.hidden, size.layers)
+    _scale_last(trunk.net, outscale)
+    net = _UnimixLogits(trunk, unimix)
     logits = TensorDictModule(net, in_keys=[deter_key, stoch_key], out_keys=["logits"])
     return one_hot_actor(logits, action_spec)
 

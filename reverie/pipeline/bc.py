@@ -7,14 +7,13 @@ from typing import Any
 
 import torch
 from omegaconf import DictConfig
-from torchrl.envs import ExplorationType, set_exploration_type
 from torchrl.objectives import BCLoss
 
 from reverie.modules.encoders import make_pixel_policy
 from reverie.pipeline import builders
 from reverie.pipeline.checkpoint import save_checkpoint
 from reverie.pipeline.demos import run_demonstrations
-from reverie.pipeline.evaluate import crafter_task_metrics, write_achievement_table
+from reverie.pipeline.evaluate import crafter_evaluation, write_achievement_table
 from reverie.pipeline.offpolicy import StopFlag
 from reverie.pipeline.runs import crossed, open_run, run_summary, start_run
 
@@ -24,13 +23,19 @@ __all__ = ["train_bc"]
 @torch.no_grad()
 def _evaluate(cfg: DictConfig, policy, task: str) -> tuple[dict[str, float], Any]:
     env = builders.make_env(cfg.env, seed=cfg.seed + 1_000_003)
-    episodes = []
-    with set_exploration_type(ExplorationType.DETERMINISTIC):
-        for _ in range(cfg.eval_episodes):
-            episodes.append(env.rollout(cfg.eval_max_steps, policy, break_when_any_done=True))
+    metrics, episodes = crafter_evaluation(
+        env,
+        policy,
+        task,
+        episodes=cfg.eval_episodes,
+        max_steps=cfg.eval_max_steps,
+        exploration=cfg.algo.eval_exploration,
+        greedy=cfg.algo.eval_greedy,
+        seed=cfg.seed + 1_000_003,
+    )
     env.close()
     frames = torch.cat([episodes[0]["pixels"], episodes[0]["next", "pixels"][-1:]])
-    return crafter_task_metrics(task, episodes), frames
+    return metrics, frames
 
 
 def train_bc(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:

@@ -22,6 +22,7 @@ __all__ = [
     "OptimConfig",
     "DQNConfig",
     "RIGConfig",
+    "EvalExploration",
     "BCConfig",
     "QLearnConfig",
     "DreamerConfig",
@@ -195,6 +196,13 @@ class CrafterTask(str, Enum):
     survival = "survival"
 
 
+class EvalExploration(str, Enum):
+    """How a stochastic policy acts in evaluation episodes."""
+
+    random = "random"  # sample the policy, as DreamerV3 evaluates and the random baseline acts
+    deterministic = "deterministic"  # the mode (argmax) of the policy
+
+
 @dataclass
 class BCConfig:
     """Behaviour cloning of a scripted expert's (or human) Crafter demonstrations."""
@@ -209,6 +217,8 @@ class BCConfig:
     lr: float = 3e-4
     depth: int = 32
     hidden: int = 256
+    eval_exploration: EvalExploration = EvalExploration.random
+    eval_greedy: bool = True
 
 
 class DreamerReward(str, Enum):
@@ -265,6 +275,8 @@ class DreamerConfig:
     adam_eps: float = 1e-8
     model_grad_clip: Optional[float] = 1000.0
     behaviour_grad_clip: Optional[float] = 100.0
+    eval_exploration: EvalExploration = EvalExploration.random
+    eval_greedy: bool = True
 
 
 class Coordination(str, Enum):

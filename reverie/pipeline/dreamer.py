@@ -24,7 +24,7 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 from tensordict import TensorDict
 from torchrl.data import LazyTensorStorage, ReplayBuffer
-from torchrl.envs import ExplorationType, InitTracker, set_exploration_type
+from torchrl.envs import InitTracker
 
 from reverie._shim import buffer_state, reopen_buffer
 from reverie.losses.ail import DiscriminatorLoss
@@ -39,7 +39,7 @@ from reverie.modules.world_model import (
 from reverie.pipeline import builders
 from reverie.pipeline.checkpoint import save_checkpoint
 from reverie.pipeline.demos import run_demonstrations
-from reverie.pipeline.evaluate import crafter_task_metrics, write_achievement_table
+from reverie.pipeline.evaluate import crafter_evaluation, write_achievement_table
 from reverie.pipeline.offpolicy import StopFlag
 from reverie.pipeline.recorder import EpisodeStats
 from reverie.pipeline.runs import Schedule, open_run, run_summary, start_run
@@ -313,16 +313,17 @@ def train_dreamer(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
 
     @torch.no_grad()
     def run_eval() -> dict[str, float]:
-        episodes = []
-        with set_exploration_type(ExplorationType.DETERMINISTIC):
-            for _ in range(cfg.eval_episodes):
-                eval_policy.reset_state()
-                episodes.append(
-                    eval_env.rollout(cfg.eval_max_steps, eval_policy, break_when_any_done=True)
-                )
-        metrics = crafter_task_metrics(task, episodes)
-        metrics["eval/return"] = float(
-            sum(ep["next", "reward"].sum() for ep in episodes) / len(episodes)
+        # every evaluation plays the same seeded worlds, as BC's and the random baseline's do
+        metrics, episodes = crafter_evaluation(
+            eval_env,
+            eval_policy,
+            task,
+            episodes=cfg.eval_episodes,
+            max_steps=cfg.eval_max_steps,
+            exploration=algo.eval_exploration,
+            greedy=algo.eval_greedy,
+            seed=cfg.seed + 1_000_003,
+            before_episode=eval_policy.reset_state,
         )
         table = {k.split("/")[-1]: v for k, v in metrics.items() if "/success/" in k}
         write_achievement_table(table, run_dir / "achievements.csv", frames, cfg.eval_episodes)

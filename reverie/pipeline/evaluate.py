@@ -13,7 +13,25 @@ from torchrl.envs import EnvBase, ExplorationType, set_exploration_type
 
 from reverie.envs.metrics import ACHIEVEMENTS, achievement_table, crafter_score
 
-__all__ = ["evaluate", "evaluate_goals", "crafter_task_metrics", "TASKS", "write_achievement_table"]
+__all__ = [
+    "evaluate",
+    "evaluate_goals",
+    "crafter_task_metrics",
+    "crafter_evaluation",
+    "exploration_type",
+    "TASKS",
+    "write_achievement_table",
+]
+
+EXPLORATIONS = {"random": ExplorationType.RANDOM, "deterministic": ExplorationType.DETERMINISTIC}
+
+
+def exploration_type(name) -> ExplorationType:
+    """The ``ExplorationType`` of an ``eval_exploration`` value: random or deterministic."""
+    name = str(getattr(name, "value", name))
+    if name not in EXPLORATIONS:
+        raise ValueError(f"Unknown eval_exploration {name!r}; allowed: {', '.join(EXPLORATIONS)}.")
+    return EXPLORATIONS[name]
 
 
 @torch.no_grad()
@@ -156,3 +174,69 @@ def crafter_task_metrics(task: str, episodes: list) -> dict[str, float]:
         ]
         metrics["eval/loops_per_episode"] = sum(loops) / n
     return metrics
+
+
+@torch.no_grad()
+def crafter_evaluation(
+    env: EnvBase,
+    policy,
+    task: str,
+    *,
+    episodes: int,
+    max_steps: int,
+    exploration="random",
+    greedy: bool = True,
+    seed: int | None = None,
+    before_episode=None,
+) -> tuple[dict[str, float], list]:
+    """Evaluate ``policy`` on a Crafter task, sampled (as DreamerV3 evaluates) and greedy.
+
+    The episodes run under ``exploration``; with ``greedy`` and a sampled primary evaluation,
+    the same worlds are played again with the policy's mode, and those metrics are added under
+    names ending in ``_greedy`` (``eval/collect_wood_rate_greedy``). Reseeding ``env`` with
+    ``seed`` before each pass gives every evaluation, and every method, the same worlds.
+
+    Args:
+        env: a Crafter env (unbatched).
+        policy: the policy to evaluate; any torchrl policy, :class:`RandomPolicy` included.
+        task: ``circle``, ``wood`` or ``survival`` (see :func:`crafter_task_metrics`).
+        episodes: episodes per pass.
+        max_steps: step cap of an episode.
+        exploration: ``random`` or ``deterministic`` (an ``eval_exploration`` value).
+        greedy: also evaluate the mode, when ``exploration`` samples.
+        seed: reseed ``env`` with it before each pass; ``None`` leaves the env's stream as is.
+        before_episode: called before each episode (e.g. to reset a recurrent policy).
+
+    Returns:
+        The metrics (per-achievement success rates of the primary pass included, plus
+        ``eval/return``) and the primary pass's episodes.
+
+    Example:
+        >>> env = CrafterEnv(size=32, length=20, seed=0)
+        >>> metrics, eps = crafter_evaluation(env, RandomPolicy(env.action_spec), "wood",
+        ...                                   episodes=2, max_steps=20, greedy=False, seed=1)
+        >>> len(eps), "eval/collect_wood_rate" in metrics
+        (2, True)
+    """
+    primary = exploration_type(exploration)
+
+    def play(kind: ExplorationType) -> list:
+        if seed is not None:
+            env.set_seed(seed)
+        out = []
+        with set_exploration_type(kind):
+            for _ in range(episodes):
+                if before_episode is not None:
+                    before_episode()
+                out.append(env.rollout(max_steps, policy, break_when_any_done=True))
+        return out
+
+    played = play(primary)
+    metrics = crafter_task_metrics(task, played)
+    metrics["eval/return"] = float(sum(ep["next", "reward"].sum() for ep in played) / episodes)
+    if greedy and primary != ExplorationType.DETERMINISTIC:
+        mode = play(ExplorationType.DETERMINISTIC)
+        extra = crafter_task_metrics(task, mode)
+        extra["eval/return"] = float(sum(ep["next", "reward"].sum() for ep in mode) / episodes)
+        metrics.update({f"{k}_greedy": v for k, v in extra.items() if "/success/" not in k})
+    return metrics, played

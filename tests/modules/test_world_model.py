@@ -101,6 +101,21 @@ def test_policy_acts_in_crafter_and_restarts_on_new_episodes():
     env.close()
 
 
+def test_untrained_actor_is_near_uniform_on_real_model_states():
+    # DreamerV3's 0.01 output scale: no action is favoured before anything is learned; with
+    # PyTorch's default init the probabilities spread over 0.037-0.089 on these states
+    torch.manual_seed(0)
+    wm = WorldModel(num_actions=17, size="cpu", image_size=32)
+    nxt = wm(_crafter_batch())["next"]
+    actor = make_dreamer_actor(CrafterEnv(size=32).action_spec, wm.size)
+    probs = actor.get_dist(nxt.select("deter", "stoch").reshape(-1)).probs
+    assert probs.shape == (16, 17)
+    assert torch.all((probs - 1 / 17).abs() < 0.1 / 17)
+    default = make_dreamer_actor(CrafterEnv(size=32).action_spec, wm.size, outscale=1.0)
+    spread = default.get_dist(nxt.select("deter", "stoch").reshape(-1)).probs
+    assert (spread - 1 / 17).abs().max() > 0.1 / 17
+
+
 def _rows(n):
     return TensorDict({"i": torch.arange(n)}, batch_size=[n])
 

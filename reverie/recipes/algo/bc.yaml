@@ -13,3 +13,5 @@ batch_size: 64  # transitions per step
 lr: 0.0003  # Adam learning rate
 depth: 32  # encoder width
 hidden: 256  # head width
+eval_exploration: random  # evaluation episodes: random samples the policy (as DreamerV3), deterministic takes its mode
+eval_greedy: true  # also evaluate the mode, logged beside under names ending in _greedy

@@ -38,3 +38,5 @@ critic_lr: 0.00003  # critic Adam learning rate
 adam_eps: 1.0e-08  # Adam epsilon
 model_grad_clip: 1000.0  # world model gradient-norm clip; null: none
 behaviour_grad_clip: 100.0  # actor and critic gradient-norm clip; null: none
+eval_exploration: random  # evaluation episodes: random samples the policy (as DreamerV3), deterministic takes its mode
+eval_greedy: true  # also evaluate the mode, logged beside under names ending in _greedy
