@@ -139,6 +139,15 @@ def _validate_dreamer(cfg: DictConfig) -> None:
             raise ValueError(f"algo.{key} must be >= 1, got {algo[key]}.")
     if algo.gradient_penalty < 0:
         raise ValueError(f"algo.gradient_penalty must be >= 0, got {algo.gradient_penalty}.")
+    if not 0 <= algo.expert_share < 1:
+        raise ValueError(f"algo.expert_share must be in [0, 1), got {algo.expert_share}.")
+    from reverie.pipeline.dreamer import expert_chunks
+
+    if algo.batch_size - expert_chunks(algo) < 1:
+        raise ValueError(
+            f"algo.batch_size ({algo.batch_size}) leaves no chunk of the agent's own replay "
+            f"beside the expert's share (algo.expert_share={algo.expert_share})."
+        )
     streams = cfg.env.get("num_envs") or 1
     if cfg.buffer.size < algo.batch_length * streams or cfg.buffer.size % streams:
         raise ValueError(

@@ -23,6 +23,7 @@ __all__ = [
     "DQNConfig",
     "RIGConfig",
     "EvalExploration",
+    "DiscNegatives",
     "BCConfig",
     "QLearnConfig",
     "DreamerConfig",
@@ -228,6 +229,14 @@ class DreamerReward(str, Enum):
     ail = "ail"  # a discriminator on expert vs imagined model states: Dreamer + AIL
 
 
+class DiscNegatives(str, Enum):
+    """What the Dreamer + AIL discriminator sees as the policy's (negative) samples."""
+
+    imagined = "imagined"  # prior states the actor imagined (V-MAIL, the thesis)
+    replay = "replay"  # posterior states of the agent's own replay: the same filter as the expert's
+    both = "both"  # half of each
+
+
 class AILFormula(str, Enum):
     """The reward a discriminator gives (see ``DiscriminatorReward``)."""
 
@@ -257,6 +266,8 @@ class DreamerConfig:
     spectral_norm: bool = False
     disc_lr: float = 1e-4
     disc_grad_clip: Optional[float] = 100.0
+    disc_negatives: DiscNegatives = DiscNegatives.both
+    expert_share: float = 0.25
     batch_size: int = 16
     batch_length: int = 64
     updates_per_batch: int = 1

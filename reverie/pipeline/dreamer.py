@@ -46,7 +46,14 @@ from reverie.pipeline.runs import Schedule, open_run, run_summary, start_run
 from reverie.pipeline.sequences import SequenceSampler
 from reverie.transforms.rewards import DiscriminatorReward
 
-__all__ = ["train_dreamer", "build_dreamer", "dreamer_update", "expert_sequences"]
+__all__ = [
+    "train_dreamer",
+    "build_dreamer",
+    "dreamer_update",
+    "expert_sequences",
+    "expert_chunks",
+    "discriminator_negatives",
+]
 
 # what the replay buffer keeps of a transition: each frame once, as the next frame
 STORED = ["action", "is_init", ("next", "pixels"), ("next", "reward"), ("next", "terminated")]
@@ -145,7 +152,10 @@ def build_dreamer(algo: DictConfig, action_spec, image_size: int = 64) -> dict[s
 
 
 def expert_sequences(demos: TensorDict, *, first_step: bool) -> TensorDict:
-    """The world model's view of demonstrations: action, ``is_init`` and the next frame.
+    """The world model's view of demonstrations, laid out as the agent's own replay rows.
+
+    Each row holds the action, ``is_init`` and, under ``"next"``, the frame, a zero reward (an
+    imitation learner never sees one) and the expert episode's own termination flags.
 
     Args:
         demos: transitions with ``is_first`` (see :mod:`reverie.pipeline.demos`).
@@ -154,36 +164,83 @@ def expert_sequences(demos: TensorDict, *, first_step: bool) -> TensorDict:
             so the model state runs on across expert episodes.
     """
     is_first = demos.get("is_first").reshape(*demos.shape, 1).bool()
+    nxt = demos.get("next")
+    terminated = nxt.get("terminated", torch.zeros_like(is_first)).reshape(is_first.shape)
     return TensorDict(
         {
-            "action": demos.get("action").float(),
+            "action": demos.get("action").bool(),
             "is_init": is_first if first_step else torch.zeros_like(is_first),
-            "next": {"pixels": demos.get(("next", "pixels"))},
+            "next": {
+                "pixels": nxt.get("pixels"),
+                "reward": torch.zeros(*demos.shape, 1),
+                "terminated": terminated.bool(),
+                "done": nxt.get("done", terminated).reshape(is_first.shape).bool(),
+            },
         },
         batch_size=demos.shape,
     )
 
 
-def _expert_states(wm: WorldModel, chunk: TensorDict, with_action: bool) -> TensorDict:
-    """Expert model states: the posterior of the expert chunk, flattened."""
-    chunk = chunk.clone(False)
-    chunk.set(("next", "reward"), torch.zeros(*chunk.shape, 1))
-    with torch.no_grad():
-        nxt = wm(chunk).get("next")
+def expert_chunks(algo: DictConfig) -> int:
+    """How many of a world-model batch's ``batch_size`` chunks come from the expert (AIL only)."""
+    if _name(algo.reward) != "ail":
+        return 0
+    return int(round(algo.expert_share * algo.batch_size))
+
+
+def _model_rows(chunks: TensorDict) -> TensorDict:
+    out = chunks.select(*STORED)
+    out.set("action", out.get("action").float())
+    return out
+
+
+def _posterior_states(states: TensorDict, actions: torch.Tensor, with_action: bool) -> TensorDict:
+    """Flat model states of ``(B, T)`` chunks, each followed by its next action if asked."""
     if with_action:
         # the state after action t is followed by action t + 1
-        out = nxt[:, :-1].select("deter", "stoch")
-        out.set("action", chunk.get("action")[:, 1:])
-    else:
-        out = nxt.select("deter", "stoch")
-    return out.reshape(-1)
+        out = states[:, :-1].clone(False)
+        out.set("action", actions[:, 1:].float())
+        return out.reshape(-1)
+    return states.reshape(-1)
 
 
-def _policy_states(imagined: TensorDict, count: int, with_action: bool) -> TensorDict:
-    """``count`` imagined states (never the real start states), drawn at random."""
+def _expert_states(wm: WorldModel, chunk: TensorDict, with_action: bool) -> TensorDict:
+    """Expert model states: the posterior of the expert chunk, flattened."""
+    chunk = _model_rows(chunk)
+    with torch.no_grad():
+        nxt = wm(chunk).get("next")
+    return _posterior_states(nxt.select("deter", "stoch"), chunk.get("action"), with_action)
+
+
+def _draw(states: TensorDict, count: int) -> TensorDict:
+    return states[torch.randint(states.shape[0], (count,))]
+
+
+def discriminator_negatives(
+    kind, imagined: TensorDict, replay: TensorDict, count: int, with_action: bool
+) -> TensorDict:
+    """``count`` policy samples for the discriminator, drawn at random.
+
+    Args:
+        kind: ``imagined`` (the actor's imagined prior states, never the real start states),
+            ``replay`` (posterior states of the agent's own replay, filtered as the expert's
+            are) or ``both`` (half each).
+        imagined: the ``(N, H + 1)`` imagined rollout.
+        replay: flat posterior states of the agent's chunks (see :func:`_posterior_states`).
+        count: how many samples.
+        with_action: the samples carry the action taken next.
+    """
+    kind = _name(kind)
     keys = ["deter", "stoch"] + (["action"] if with_action else [])
-    flat = imagined[:, 1:].select(*keys).reshape(-1)
-    return flat[torch.randint(flat.shape[0], (count,))]
+    dreamt = imagined[:, 1:].select(*keys).reshape(-1)
+    if kind == "imagined":
+        return _draw(dreamt, count)
+    if kind == "replay":
+        return _draw(replay.select(*keys), count)
+    if kind == "both":
+        half = count // 2
+        return torch.cat([_draw(dreamt, count - half), _draw(replay.select(*keys), half)])
+    raise ValueError(f"Unknown disc_negatives {kind!r}; allowed: imagined, replay, both.")
 
 
 def _step(optim: torch.optim.Optimizer, loss: torch.Tensor, clip: float | None) -> None:
@@ -203,26 +260,45 @@ def dreamer_update(
 ) -> dict[str, float]:
     """One update of every part, in the order of the module docstring; returns the logs.
 
+    With adversarial imitation and ``algo.expert_share > 0``, the expert chunks join the
+    agent's in the world-model batch (as V-MAIL trains its model on both), and their posterior
+    states are the discriminator's expert samples; otherwise the expert chunks are filtered
+    separately for the discriminator only.
+
     Args:
         parts: what :func:`build_dreamer` built.
         algo: ``cfg.algo``.
         batch: ``(B, T)`` chunks of the agent's replay.
-        expert_batch: ``(B, T)`` chunks of :func:`expert_sequences` (Dreamer + AIL only).
+        expert_batch: ``(E, T)`` chunks of :func:`expert_sequences` (Dreamer + AIL only).
     """
     wm, behaviour, optims = parts["world_model"], parts["behaviour"], parts["optims"]
-    losses, out = parts["model_loss"](batch)
+    ail = "discriminator" in parts
+    if ail and expert_batch is None:
+        raise ValueError("Dreamer + AIL needs an expert_batch for its discriminator.")
+    agent = _model_rows(batch)
+    joint = ail and algo.expert_share > 0
+    model_batch = torch.cat([agent, _model_rows(expert_batch)], 0) if joint else agent
+    losses, out = parts["model_loss"](model_batch)
     model_total = sum(v for k, v in losses.items() if k.startswith("loss_")).squeeze()
     _step(optims["model"], model_total, algo.model_grad_clip)
-    imagined = behaviour.imagine(out.get("next").select("deter", "stoch").reshape(-1))
+    states = out.get("next").select("deter", "stoch")
+    imagined = behaviour.imagine(states.reshape(-1))
     logs = {f"loss/{k[5:]}": v.item() for k, v in losses.items() if k.startswith("loss_")}
-    if "discriminator" in parts:
-        if expert_batch is None:
-            raise ValueError("Dreamer + AIL needs an expert_batch for its discriminator.")
+    if ail:
         with_action = bool(algo.disc_action)
-        expert_states = _expert_states(wm, expert_batch, with_action)
+        n = agent.shape[0]
+        if joint:
+            expert_states = _posterior_states(
+                states[n:], model_batch.get("action")[n:], with_action
+            )
+        else:
+            expert_states = _expert_states(wm, expert_batch, with_action)
+        replay = _posterior_states(states[:n], agent.get("action"), with_action)
         sample = TensorDict(
             expert=expert_states,
-            policy=_policy_states(imagined, expert_states.shape[0], with_action),
+            policy=discriminator_negatives(
+                algo.disc_negatives, imagined, replay, expert_states.shape[0], with_action
+            ),
             batch_size=[],
         )
         d = parts["disc_loss"](sample)
@@ -333,9 +409,14 @@ def train_dreamer(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
             recorder.video("eval/video", video, step=frames)
         return {k: v for k, v in metrics.items() if "/success/" not in k}
 
+    n_expert = expert_chunks(algo)
+
     def update() -> dict[str, float]:
-        batch = rb.sample().reshape(algo.batch_size, seq)
-        expert_batch = expert.sample().reshape(algo.batch_size, seq) if ail else None
+        batch = rb.sample(batch_size=(algo.batch_size - n_expert) * seq).reshape(-1, seq)
+        expert_batch = None
+        if ail:  # without a share in the model batch, a whole batch for the discriminator
+            expert_batch = expert.sample(batch_size=(n_expert or algo.batch_size) * seq)
+            expert_batch = expert_batch.reshape(-1, seq)
         return dreamer_update(parts, algo, batch, expert_batch)
 
     schedule = Schedule(cfg, recorder, run_eval, checkpoint, frames)

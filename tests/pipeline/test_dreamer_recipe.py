@@ -26,6 +26,7 @@ TINY = [
     "algo.demo_length=60",
     "algo.horizon=4",
     "algo.disc_hidden=32",
+    "algo.expert_share=0.5",
     "collector.frames_per_batch=64",
     "env.num_envs=2",
     "buffer.size=1000",
@@ -125,6 +126,7 @@ def test_dreamer_ail_never_uses_the_env_reward(tmp_path, monkeypatch):
         ("algo.size=huge", "algo.size='huge' is unknown"),
         ("env.size=40", "multiple of 16"),
         ("algo.horizon=0", "algo.horizon must be >= 1"),
+        ("algo.expert_share=1.0", "algo.expert_share must be in \\[0, 1\\), got 1.0"),
     ],
 )
 def test_bad_dreamer_settings_stop_before_work(tmp_path, override, message):
@@ -149,12 +151,13 @@ def test_expert_first_step_flag_marks_or_hides_episode_starts():
     hidden = expert_sequences(demos, first_step=False)
     assert marked["is_init"].reshape(-1).tolist() == [1, 0, 0, 1, 0, 0]
     assert not hidden["is_init"].any()
-    assert marked["action"].dtype == torch.float32
+    assert marked["action"].dtype == torch.bool  # stored as the agent's replay stores it
+    assert not marked["next", "reward"].any() and not marked["next", "terminated"].any()
 
 
 def test_discriminator_with_actions_pairs_each_state_with_the_next_action():
     from reverie.modules.world_model import WorldModel
-    from reverie.pipeline.dreamer import _expert_states, _policy_states
+    from reverie.pipeline.dreamer import _expert_states, discriminator_negatives
 
     wm = WorldModel(num_actions=17, size="tiny", image_size=32)
     actions = torch.nn.functional.one_hot(torch.arange(8) % 17, 17).float().reshape(2, 4, 17)
@@ -162,7 +165,12 @@ def test_discriminator_with_actions_pairs_each_state_with_the_next_action():
         {
             "action": actions,
             "is_init": torch.zeros(2, 4, 1, dtype=torch.bool),
-            "next": {"pixels": torch.zeros(2, 4, 32, 32, 3, dtype=torch.uint8)},
+            "next": {
+                "pixels": torch.zeros(2, 4, 32, 32, 3, dtype=torch.uint8),
+                "reward": torch.zeros(2, 4, 1),
+                "terminated": torch.zeros(2, 4, 1, dtype=torch.bool),
+                "done": torch.zeros(2, 4, 1, dtype=torch.bool),
+            },
         },
         batch_size=[2, 4],
     )
@@ -177,7 +185,78 @@ def test_discriminator_with_actions_pairs_each_state_with_the_next_action():
         },
         batch_size=[3, 5],
     )
-    drawn = _policy_states(imagined, 10, with_action=True)
+    drawn = discriminator_negatives("imagined", imagined, imagined[:, 0], 10, with_action=True)
     assert drawn.shape == (10,) and set(drawn.keys()) == {"deter", "stoch", "action"}
     starts = imagined["deter"][:, 0]
     assert not any(torch.equal(d, s) for d in drawn["deter"] for s in starts)
+
+
+def _crafter_chunks(seed, batch=2, steps=8):
+    from torchrl.envs import InitTracker, TransformedEnv
+
+    from reverie.envs.crafter import CrafterEnv
+
+    env = TransformedEnv(CrafterEnv(size=32, length=200, seed=seed), InitTracker())
+    ro = env.rollout(batch * steps, break_when_any_done=False)
+    env.close()
+    return ro.select(*dreamer.STORED).reshape(batch, steps)
+
+
+def _tagged(shape, value, with_action=True):
+    td = TensorDict(
+        {"deter": torch.full((*shape, 64), value), "stoch": torch.full((*shape, 64), value)},
+        batch_size=shape,
+    )
+    if with_action:
+        td.set("action", torch.full((*shape, 17), value))
+    return td
+
+
+@pytest.mark.parametrize(
+    "kind, imagined_share", [("imagined", 1.0), ("replay", 0.0), ("both", 0.5)]
+)
+def test_each_negatives_option_feeds_the_discriminator_what_it_names(kind, imagined_share):
+    from reverie.pipeline.dreamer import discriminator_negatives
+
+    imagined = _tagged((4, 6), 1.0)
+    imagined["deter"][:, 0] = 3.0  # real start states: never a negative
+    replay = _tagged((30,), 2.0)
+    drawn = discriminator_negatives(kind, imagined, replay, 40, with_action=True)
+    assert drawn.shape == (40,) and set(drawn.keys()) == {"deter", "stoch", "action"}
+    tags = drawn["deter"][:, 0]
+    assert set(tags.tolist()) <= {1.0, 2.0}
+    assert (tags == 1.0).float().mean().item() == imagined_share
+    with pytest.raises(ValueError, match="disc_negatives 'prior'.*imagined, replay, both"):
+        discriminator_negatives("prior", imagined, replay, 4, with_action=True)
+
+
+def _ail_parts(share, negatives="imagined"):
+    from omegaconf import OmegaConf
+
+    from reverie.envs.crafter import CrafterEnv
+    from reverie.pipeline.config import DreamerConfig
+    from reverie.pipeline.dreamer import build_dreamer
+
+    algo = OmegaConf.structured(DreamerConfig)
+    algo.size, algo.expert_share, algo.disc_negatives = "tiny", share, negatives
+    algo.reward, algo.horizon = "ail", 3
+    env = CrafterEnv(size=32, length=50, seed=0)
+    return build_dreamer(algo, env.action_spec, image_size=32), algo
+
+
+def test_expert_frames_reach_the_world_model_loss():
+    """The model's reconstruction loss moves with the expert's frames only when they share it."""
+    from reverie.pipeline.dreamer import dreamer_update
+
+    agent = _crafter_chunks(seed=0)
+    expert = _crafter_chunks(seed=1)
+    blank = expert.clone()
+    blank["next", "pixels"].zero_()
+    for share, moves in [(0.5, True), (0.0, False)]:
+        reco = []
+        for chunks in (expert, blank):
+            torch.manual_seed(0)
+            parts, algo = _ail_parts(share)
+            logs = dreamer_update(parts, algo, agent, chunks)
+            reco.append(logs["loss/model_reco"])
+        assert (reco[0] != reco[1]) == moves, (share, reco)
