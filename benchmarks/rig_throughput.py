@@ -1,20 +1,30 @@
-"""Throughput of the rig_reacher recipe's parts: env steps/s and gradient updates/s.
+"""Throughput of the rig_reacher training phase: the pre-cache path against the latent cache.
 
 Builds the recipe's env (dmc reacher 48 px with goal images, VAEEncode, LatentGoalSampler,
-LatentDistanceReward), its TD3 agent and its relabeling buffer exactly as ``train_rig`` does,
-then times separately:
-- collection: env steps/s through torchrl's Collector with the exploration policy;
-- TD3 updates/s: sample (relabel: re-encoding through the live VAE) + loss + backward + step;
-- VAE updates/s at the recipe's batch size.
+LatentDistanceReward), its TD3 agent and its relabeling buffer as ``train_rig`` does, fills the
+buffer with exploration frames, then runs the training phase (collect a batch, extend the
+buffer, TD3 updates, a VAE fine-tuning round every ``vae_every`` frames) twice in one process:
 
-    python benchmarks/rig_throughput.py --threads 1
+- ``before``: no latent cache (every sampled image re-encoded) at 0.2 updates per env step, the
+  recipe as it was (10 updates per 50-step batch);
+- ``after``: the latent cache (bulk refresh after each VAE round) at ``algo.utd`` (default 1).
+
+It prints env steps/s of each phase, their ratio, and the parts (collection, sampling with
+relabeling, TD3 loss and step, VAE rounds with the cache refresh), and can write them as JSON.
+
+    python benchmarks/rig_throughput.py --threads 1 --frames 4000
 """
 
 from __future__ import annotations
 
 import argparse
+import json
+import platform
+import sys
 import tempfile
 import time
+from datetime import date
+from pathlib import Path
 
 import torch
 from hydra import compose, initialize_config_module
@@ -22,30 +32,21 @@ from hydra import compose, initialize_config_module
 from reverie.pipeline.cli import _register
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--threads", type=int, default=1)
-    parser.add_argument("--frames", type=int, default=2000)
-    parser.add_argument("--updates", type=int, default=200)
-    args = parser.parse_args()
-    torch.set_num_threads(args.threads)
-    _register()
-    with initialize_config_module("reverie.recipes", version_base="1.3"):
-        cfg = compose("config", overrides=["recipe=rig_reacher"])
-
+def build(cfg, cache: bool, scratch: str):
+    """The recipe's env, collector policy, TD3 loss, optimisers, VAE and relabeling buffer."""
     from tensordict.nn import TensorDictSequential
     from torchrl.data import LazyMemmapStorage, TensorDictReplayBuffer
     from torchrl.modules import AdditiveGaussianModule
-    from torchrl.objectives import TD3Loss
+    from torchrl.objectives import SoftUpdate, TD3Loss
 
     from reverie.losses.vae import VAELoss
     from reverie.modules.actor_critic import make_goal_actor, make_goal_critic
     from reverie.modules.vae import VAE
-    from reverie.pipeline import builders
-    from reverie.pipeline.rig import build_rig_agent
+    from reverie.pipeline.rig import LATENT_VERSION, build_rig_agent
     from reverie.transforms.goals import GoalRelabel
 
     algo = cfg.algo
+    torch.manual_seed(0)
     vae = VAE(size=cfg.env.size, latent_dim=algo.latent_dim, depth=algo.vae_depth)
     env, keys, _ = build_rig_agent(cfg, vae, seed=0, eval_mode=False)
     spec = env.full_action_spec["action"]
@@ -53,58 +54,171 @@ def main() -> None:
     actor = make_goal_actor(spec, keys, dims, hidden=algo.hidden)
     critic = make_goal_critic([*keys, "action"], dims + spec.shape[-1], hidden=algo.hidden)
     actor(env.fake_tensordict())
-    policy = TensorDictSequential(
-        actor, AdditiveGaussianModule(spec, sigma_init=0.2, sigma_end=0.2)
-    )
+    noise = AdditiveGaussianModule(spec, sigma_init=0.2, sigma_end=0.2, annealing_num_steps=1)
+    policy = TensorDictSequential(actor, noise)
     loss = TD3Loss(actor, critic, action_spec=spec)
     loss.make_value_estimator(gamma=algo.gamma)
-    optim = torch.optim.Adam(loss.parameters(), lr=1e-3)
-    with tempfile.TemporaryDirectory() as tmp:
-        rb = TensorDictReplayBuffer(
-            storage=LazyMemmapStorage(100_000, scratch_dir=tmp), batch_size=algo.batch_size
-        )
-        relabel = GoalRelabel(vae, fractions=list(algo.relabel))
-        rb.append_transform(relabel)
-        relabel.attach(rb)
-        collector = builders.make_collector(
-            cfg.collector, [lambda: env], policy, total_frames=args.frames, seed=0
-        )
-        t = time.perf_counter()
-        for data in collector:
-            rb.extend(data.reshape(-1))
-        collect = args.frames / (time.perf_counter() - t)
-        collector.shutdown()
-
-        t = time.perf_counter()
-        for _ in range(args.updates):
-            out = loss(rb.sample())
-            optim.zero_grad()
-            (out["loss_qvalue"] + out["loss_actor"]).backward()
-            optim.step()
-        td3 = args.updates / (time.perf_counter() - t)
-
-        vae_loss = VAELoss(vae, beta=algo.beta)
-        vae_optim = torch.optim.Adam(vae.parameters(), lr=algo.vae_lr)
-        t = time.perf_counter()
-        for _ in range(args.updates):
-            batch = rb.storage[torch.randint(len(rb), (algo.vae_batch_size,))].select("pixels")
-            out = vae_loss(batch)
-            vae_optim.zero_grad()
-            out["loss_vae"].backward()
-            vae_optim.step()
-        vae_rate = args.updates / (time.perf_counter() - t)
-    per_frame = algo.updates_per_batch / cfg.collector.frames_per_batch
-    overall = 1.0 / (1.0 / collect + per_frame / td3)
-    print(
-        f"threads={args.threads} batch={algo.batch_size} frames_per_batch="
-        f"{cfg.collector.frames_per_batch} updates_per_batch={algo.updates_per_batch}"
+    parts = {
+        "loss": loss,
+        "target": SoftUpdate(loss, tau=algo.tau),
+        "actor_optim": torch.optim.Adam(loss.actor_network_params.values(True, True)),
+        "critic_optim": torch.optim.Adam(loss.qvalue_network_params.values(True, True)),
+        "vae": vae,
+        "vae_loss": VAELoss(vae, beta=algo.beta),
+        "vae_optim": vae.track(torch.optim.Adam(vae.parameters(), lr=algo.vae_lr)),
+    }
+    rb = TensorDictReplayBuffer(
+        storage=LazyMemmapStorage(100_000, scratch_dir=scratch), batch_size=algo.batch_size
     )
-    print("| part | rate |")
-    print("|---|---|")
-    print(f"| collection (env + VAE encode + policy + Collector) | {collect:.0f} env steps/s |")
-    print(f"| TD3 update (sample + relabel + loss + backward + step) | {td3:.1f} updates/s |")
-    print(f"| VAE update (batch {algo.vae_batch_size}) | {vae_rate:.1f} updates/s |")
-    print(f"| the recipe's training phase, both together | {overall:.0f} env steps/s |")
+    relabel = GoalRelabel(
+        vae, fractions=list(algo.relabel), cache=cache, version_key=LATENT_VERSION
+    )
+    rb.append_transform(relabel)
+    relabel.attach(rb)
+    return env, policy, rb, relabel, parts
+
+
+def phase(cfg, *, cache: bool, utd: float, fill: int, frames: int, scratch: str) -> dict:
+    """Fill the buffer, then time ``frames`` env steps of the training phase."""
+    from reverie.pipeline import builders
+    from reverie.pipeline.rig import GOAL_PIXELS, td3_update
+    from reverie.pipeline.runs import crossed
+
+    algo = cfg.algo
+    env, policy, rb, relabel, p = build(cfg, cache, scratch)
+    collector = builders.make_collector(
+        cfg.collector, [lambda: env], policy, total_frames=fill + frames, seed=0
+    )
+    clock = {"collect": 0.0, "sample": 0.0, "td3": 0.0, "vae": 0.0}
+    done, owed, updates, vae_rounds = 0, 0.0, 0, 0
+    timing = False
+    t = time.perf_counter()
+    for data in collector:
+        clock["collect"] += time.perf_counter() - t if timing else 0.0
+        data = data.reshape(-1)
+        # today's buffer kept the env's goal images; the new path drops them as train_rig does
+        rb.extend(data.exclude(*GOAL_PIXELS) if cache else data)
+        before, done = done, done + data.numel()
+        if done <= fill:
+            if done == fill:  # the pretrained VAE the training phase starts from
+                vae_round(rb, p, algo, 200)
+                relabel.refresh()
+                timing, relabel.encoded = True, 0
+            t = time.perf_counter()
+            continue
+        if crossed(before - fill, done - fill, algo.vae_every):
+            s = time.perf_counter()
+            vae_round(rb, p, algo, algo.vae_steps)
+            relabel.refresh()
+            clock["vae"] += time.perf_counter() - s
+            vae_rounds += 1
+        owed += utd * data.numel()
+        for _ in range(int(owed)):
+            s = time.perf_counter()
+            batch = rb.sample()
+            clock["sample"] += time.perf_counter() - s
+            s = time.perf_counter()
+            if cache:  # the new path: train_rig's update
+                update_actor = updates % algo.policy_delay == 0
+                actor_optim = p["actor_optim"] if update_actor else None
+                td3_update(p["loss"], batch, p["critic_optim"], actor_optim)
+                if update_actor:
+                    p["target"].step()
+            else:
+                td3_step(p, batch, updates, algo.policy_delay)
+            clock["td3"] += time.perf_counter() - s
+            updates += 1
+        owed -= int(owed)
+        t = time.perf_counter()
+    collector.shutdown()
+    total = sum(clock.values())
+    return {
+        "cache": cache,
+        "utd": utd,
+        "env_steps": frames,
+        "updates": updates,
+        "vae_rounds": vae_rounds,
+        "env_steps_per_s": frames / total,
+        "updates_per_s": updates / total,
+        "collect_steps_per_s": frames / clock["collect"],
+        "ms_per_sample": 1000 * clock["sample"] / max(updates, 1),
+        "ms_per_td3_step": 1000 * clock["td3"] / max(updates, 1),
+        "s_per_vae_round": clock["vae"] / max(vae_rounds, 1),
+        "images_encoded_per_update": relabel.encoded / max(updates, 1),
+        "seconds": total,
+    }
+
+
+def vae_round(rb, p, algo, steps: int) -> None:
+    """``steps`` VAE updates on stored images, as ``train_rig`` fine-tunes."""
+    for _ in range(steps):
+        idx = torch.randint(len(rb), (algo.vae_batch_size,))
+        out = p["vae_loss"](rb.storage[idx].select("pixels"))
+        p["vae_optim"].zero_grad()
+        out["loss_vae"].backward()
+        p["vae_optim"].step()
+
+
+def td3_step(p, batch, updates: int, policy_delay: int) -> None:
+    """One TD3 update as ``train_rig`` ran it before: TD3Loss.forward, both losses each step."""
+    out = p["loss"](batch)
+    update_actor = updates % policy_delay == 0
+    total = out["loss_qvalue"] + (out["loss_actor"] if update_actor else 0.0)
+    p["critic_optim"].zero_grad()
+    p["actor_optim"].zero_grad()
+    total.backward()
+    p["critic_optim"].step()
+    if update_actor:
+        p["actor_optim"].step()
+        p["target"].step()
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--fill", type=int, default=2000, help="exploration frames first")
+    parser.add_argument("--frames", type=int, default=4000, help="timed training-phase frames")
+    parser.add_argument("--utd", type=float, default=1.0, help="updates per env step, after")
+    parser.add_argument("--json", default=None, help="also write the figures here")
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+    _register()
+    with initialize_config_module("reverie.recipes", version_base="1.3"):
+        cfg = compose("config", overrides=["recipe=rig_reacher"])
+    runs = {}
+    for name, cache, utd in (("before", False, 0.2), ("after", True, args.utd)):
+        with tempfile.TemporaryDirectory() as tmp:
+            kw = {"fill": args.fill, "frames": args.frames, "scratch": tmp}
+            runs[name] = phase(cfg, cache=cache, utd=utd, **kw)
+    ratio = runs["after"]["env_steps_per_s"] / runs["before"]["env_steps_per_s"]
+    updates_ratio = runs["after"]["updates_per_s"] / runs["before"]["updates_per_s"]
+    print(f"threads={args.threads} fill={args.fill} timed frames={args.frames} per phase")
+    print(f"| | before: no cache, 0.2 updates/step | after: cache, utd {args.utd:g} |")
+    print("|---|---|---|")
+    rows = [
+        ("training phase, env steps/s", "env_steps_per_s", "{:.0f}"),
+        ("TD3 updates/s (within the phase)", "updates_per_s", "{:.1f}"),
+        ("collection alone, env steps/s", "collect_steps_per_s", "{:.0f}"),
+        ("sample + relabel, ms per batch", "ms_per_sample", "{:.1f}"),
+        ("TD3 loss + backward + step, ms", "ms_per_td3_step", "{:.1f}"),
+        ("VAE round (+ cache refresh), s", "s_per_vae_round", "{:.2f}"),
+        ("images encoded per update", "images_encoded_per_update", "{:.1f}"),
+    ]
+    for label, key, fmt in rows:
+        before, after = (fmt.format(runs[n][key]) for n in ("before", "after"))
+        print(f"| {label} | {before} | {after} |")
+    print(f"ratio after/before: env steps/s {ratio:.2f}x, updates/s {updates_ratio:.2f}x")
+    if args.json:
+        out = {
+            "command": " ".join([Path(sys.argv[0]).as_posix(), *sys.argv[1:]]),
+            "date": str(date.today()),
+            "machine": f"{platform.machine()}, {torch.get_num_threads()} torch thread(s)",
+            "runs": runs,
+            "ratio_env_steps_per_s": ratio,
+            "ratio_updates_per_s": updates_ratio,
+        }
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(json.dumps(out, indent=2))
 
 
 if __name__ == "__main__":

@@ -1,4 +1,8 @@
-"""The beta-VAE loss: reconstruction plus beta times the KL to the N(0, I) prior."""
+"""The beta-VAE loss: reconstruction plus beta times the KL to the N(0, I) prior.
+
+It also reports what a posterior-collapse guard watches: the KL of each latent dimension and the
+spread (standard deviation over the batch) of each dimension's posterior mean.
+"""
 
 from __future__ import annotations
 
@@ -17,9 +21,15 @@ __all__ = ["VAELoss"]
 class VAELoss(LossModule):
     """Reconstruction (summed squared error per image) + ``beta`` x KL(q(z|x) || N(0, I)).
 
+    With ``free_bits`` > 0 each latent dimension's batch-mean KL is floored at that many nats in
+    the loss (Kingma et al. 2016): below the floor the KL term has no gradient, so it cannot
+    pull a dimension onto the prior, which is how the posterior collapses on small objects.
+    The reported ``kl`` is always the true KL.
+
     Args:
         vae: the :class:`~reverie.modules.vae.VAE` to train.
         beta: weight of the KL term (RIG uses small values, 1 to 5).
+        free_bits: KL floor per latent dimension, in nats (0: off).
 
     Example:
         >>> vae = VAE(size=48, latent_dim=4)
@@ -41,14 +51,17 @@ class VAELoss(LossModule):
 
     default_keys = _AcceptedKeys
     tensor_keys: _AcceptedKeys
-    out_keys = ["loss_vae", "loss_reconstruction", "loss_kl", "kl"]
+    out_keys = ["loss_vae", "loss_reconstruction", "loss_kl", "kl", "kl_per_dim", "latent_spread"]
 
-    def __init__(self, vae: VAE, *, beta: float = 2.5):
+    def __init__(self, vae: VAE, *, beta: float = 2.5, free_bits: float = 0.0):
         super().__init__()
         if beta < 0:
             raise ValueError(f"beta must be >= 0, got {beta}.")
+        if free_bits < 0:
+            raise ValueError(f"free_bits must be >= 0, got {free_bits}.")
         self.vae = vae
         self.register_buffer("beta", torch.tensor(float(beta)))
+        self.register_buffer("free_bits", torch.tensor(float(free_bits)))
 
     def _forward_value_estimator_keys(self, **kwargs) -> None:
         pass
@@ -70,13 +83,18 @@ class VAELoss(LossModule):
         recon = self.vae.decode(z)
         target = pixels.float().div(255.0)
         rec = (recon - target).pow(2).flatten(-3).sum(-1).mean()
-        kl = 0.5 * (var + mean.pow(2) - 1.0 - var.log()).sum(-1).mean()
+        kl_dim = 0.5 * (var + mean.pow(2) - 1.0 - var.log()).flatten(0, -2).mean(0)
+        kl_floored = torch.maximum(kl_dim, self.free_bits).sum()
+        flat = mean.detach().flatten(0, -2)
+        spread = flat.std(0) if flat.shape[0] > 1 else torch.zeros_like(flat[0])
         return TensorDict(
             {
-                "loss_vae": rec + self.beta * kl,
+                "loss_vae": rec + self.beta * kl_floored,
                 "loss_reconstruction": rec.detach(),
-                "loss_kl": (self.beta * kl).detach(),
-                "kl": kl.detach(),
+                "loss_kl": (self.beta * kl_floored).detach(),
+                "kl": kl_dim.sum().detach(),
+                "kl_per_dim": kl_dim.detach(),
+                "latent_spread": spread,
             },
             batch_size=[],
         )

@@ -86,6 +86,10 @@ class ConvDecoder(nn.Module):
 class VAE(nn.Module):
     """A beta-VAE as two TensorDictModules, ``encoder`` and ``decoder``, with a N(0, I) prior.
 
+    ``version`` counts the optimiser steps taken on the VAE (see :meth:`track`): latents cached
+    with an older version are stale. It is a plain int, outside ``state_dict``, so checkpoints
+    stay loadable; a resumed run restores it itself.
+
     Args:
         size: image size, 48 or 64.
         latent_dim: size of ``z`` (RIG uses 4 to 16).
@@ -116,6 +120,7 @@ class VAE(nn.Module):
     ):
         super().__init__()
         self.size, self.latent_dim = size, latent_dim
+        self.version = 0
         self.encoder = TensorDictModule(
             ConvEncoder(size=size, latent_dim=latent_dim, depth=depth),
             in_keys=[pixels_key],
@@ -126,6 +131,20 @@ class VAE(nn.Module):
             in_keys=[sample_key],
             out_keys=[reconstruction_key],
         )
+
+    def track(self, optimizer: torch.optim.Optimizer) -> torch.optim.Optimizer:
+        """Bump :attr:`version` after every step of ``optimizer`` (which must train this VAE).
+
+        Returns:
+            The optimizer, for chaining.
+        """
+        optimizer.register_step_post_hook(lambda *_: self.bump())
+        return optimizer
+
+    def bump(self) -> int:
+        """Mark the weights as changed: every latent made before is stale. Returns the version."""
+        self.version += 1
+        return self.version
 
     def encode(self, pixels: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """The posterior mean and variance of uint8 ``pixels``."""

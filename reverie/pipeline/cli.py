@@ -107,6 +107,8 @@ def validate(cfg: DictConfig) -> None:
             f"collector.workers must be 1 for rig (its transforms hold the live VAE), "
             f"got {cfg.collector.workers}."
         )
+    if cfg.algo.name == "rig":
+        _validate_rig(cfg)
     if cfg.algo.name == "dreamer":
         _validate_dreamer(cfg)
     if cfg.algo.name == "qlearn":
@@ -115,6 +117,26 @@ def validate(cfg: DictConfig) -> None:
         ckpt = Path(cfg.resume) / "checkpoints" / "last.pt"
         if not ckpt.exists():
             raise ValueError(f"resume={cfg.resume!r} has no checkpoint ({ckpt} is missing).")
+
+
+def _validate_rig(cfg: DictConfig) -> None:
+    algo = cfg.algo
+    if not algo.utd > 0:
+        raise ValueError(
+            f"algo.utd (TD3 updates per env step) must be > 0, got {algo.utd}; "
+            f"the random baseline sets algo.random_policy=true instead."
+        )
+    for key in ("free_bits", "collapse_threshold"):
+        if algo[key] < 0:
+            raise ValueError(f"algo.{key} must be >= 0, got {algo[key]}.")
+    if not 0 < algo.collapse_beta_decay <= 1:
+        raise ValueError(
+            f"algo.collapse_beta_decay must be in (0, 1], got {algo.collapse_beta_decay}."
+        )
+    if algo.collapse_check_every < 1:
+        raise ValueError(
+            f"algo.collapse_check_every must be >= 1, got {algo.collapse_check_every}."
+        )
 
 
 def _validate_dreamer(cfg: DictConfig) -> None:
@@ -288,6 +310,8 @@ def _eval(args: list[str]) -> None:
     except ValueError as err:
         sys.exit(f"reverie eval: {err}")
     print(f"final latent distance: {out['final_latent_distance']:.3f}")
+    for i, pos in enumerate(out["final_achieved_goal"]):
+        print(f"episode {i}: final achieved position {[round(x, 4) for x in pos]}")
     print(f"video: {out['video']}")
 
 

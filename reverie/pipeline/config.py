@@ -156,6 +156,21 @@ class LatentMetric(str, Enum):
     mahalanobis = "mahalanobis"
 
 
+class LatentCache(str, Enum):
+    """How RIG keeps the latents stored in replay fresh after the VAE changes."""
+
+    bulk = "bulk"  # re-encode every stale row after each VAE round, plus lazily when sampled
+    lazy = "lazy"  # re-encode stale rows only when sampled
+    off = "off"  # no cache: re-encode every sampled image (the pre-cache path)
+
+
+class CollapseAction(str, Enum):
+    """What RIG's VAE collapse guard does when no latent dimension is active."""
+
+    reinit = "reinit"  # re-initialise the VAE and restart the KL warm-up
+    warmup = "warmup"  # restart the KL warm-up only
+
+
 @dataclass
 class RIGConfig:
     """Goal-conditioned TD3 on VAE latents with imagined goals (RIG) and its ablations."""
@@ -176,7 +191,13 @@ class RIGConfig:
     gamma: float = 0.99
     tau: float = 0.005
     batch_size: int = 128
-    updates_per_batch: int = 10
+    utd: float = 1.0
+    latent_cache: LatentCache = LatentCache.bulk
+    free_bits: float = 0.0
+    collapse_threshold: float = 0.05
+    collapse_check_every: int = 100
+    collapse_action: CollapseAction = CollapseAction.reinit
+    collapse_beta_decay: float = 0.1
     policy_delay: int = 2
     policy_noise: float = 0.2
     noise_clip: float = 0.5

@@ -6,11 +6,13 @@ The same loop runs the paper's comparisons by configuration: ``her`` (future rel
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import torch
 from omegaconf import DictConfig, OmegaConf
+from tensordict import TensorDictBase
 from tensordict.nn import TensorDictSequential
 from torchrl.data import LazyMemmapStorage, TensorDictReplayBuffer
 from torchrl.envs import Compose
@@ -32,9 +34,19 @@ from reverie.transforms.goals import GoalRelabel, StateGoalSpace
 from reverie.transforms.latent import LatentGoalSampler, VAEEncode
 from reverie.transforms.rewards import LatentDistanceReward
 
-__all__ = ["train_rig", "build_rig_agent", "load_goal_image", "reach_goal_image"]
+__all__ = [
+    "train_rig",
+    "build_rig_agent",
+    "fit_vae",
+    "td3_update",
+    "latent_spread",
+    "load_goal_image",
+    "reach_goal_image",
+]
 
 GOAL_STATE = ("goal", "state")
+LATENT_VERSION = "latent_version"
+GOAL_PIXELS = (("goal", "pixels"), ("next", "goal", "pixels"))
 
 
 def _value(x):
@@ -59,7 +71,7 @@ def build_rig_agent(cfg: DictConfig, vae: VAE | None, *, seed: int, eval_mode: b
         metric=_value(algo.metric), var_key="latent_var" if var_keys else None
     )
     # the goal image is encoded once per episode by the sampler, not at every step
-    encode = VAEEncode(vae, in_keys=["pixels"], var_keys=var_keys)
+    encode = VAEEncode(vae, in_keys=["pixels"], var_keys=var_keys, version_key=LATENT_VERSION)
     env = base.append_transform(Compose(encode, sampler, reward))
     return env, ["latent", ("goal", "latent")], sampler
 
@@ -116,11 +128,15 @@ def train_rig(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
             fractions=list(algo.relabel),
             metric=_value(algo.metric),
             reward=_value(algo.reward),
+            cache=_value(algo.latent_cache) != "off",
+            version_key=LATENT_VERSION,
+            var_key="latent_var",
         )
     rb.append_transform(relabel)
     relabel.attach(rb)
-    vae_loss = VAELoss(vae, beta=algo.beta) if vae is not None else None
-    vae_optim = torch.optim.Adam(vae.parameters(), lr=algo.vae_lr) if vae is not None else None
+    vae_loss = VAELoss(vae, beta=algo.beta, free_bits=algo.free_bits) if vae is not None else None
+    # every VAE step bumps vae.version: the cached latents it made stale are re-encoded
+    vae_optim = vae.track(torch.optim.Adam(vae.parameters(), lr=algo.vae_lr)) if vae else None
     if ckpt:
         loss.load_state_dict(ckpt["loss"])
         actor_optim.load_state_dict(ckpt["actor_optim"])
@@ -128,8 +144,10 @@ def train_rig(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
         if vae is not None:
             vae.load_state_dict(ckpt["vae"])
             vae_optim.load_state_dict(ckpt["vae_optim"])
+            vae.version = int(ckpt["vae_version"])
         reopen_buffer(rb, run_dir / "buffer", ckpt["buffer"])
     pretrained = bool(ckpt and ckpt["vae_pretrained"]) or vae is None
+    vae_beta = float(ckpt["vae_beta"]) if ckpt else float(algo.beta)
 
     config, logger, recorder = open_run(cfg, run_dir, ckpt, frames)
     collector = builders.make_collector(
@@ -141,21 +159,36 @@ def train_rig(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
         seed=cfg.seed + frames,
     )
 
-    def train_vae(steps: int, warmup: bool = False) -> float:
-        # KL warm-up: beta rises from 0 over the first half of pretraining; without it the
-        # posterior collapses on small moving objects (measured on reacher, BENCHMARKS.md)
-        value = float("nan")
-        for i in range(steps):
-            beta = algo.beta * min(1.0, 2.0 * i / steps) if warmup else algo.beta
-            vae_loss.beta.fill_(beta)
-            idx = torch.randint(len(rb), (algo.vae_batch_size,))
-            batch = rb.storage[idx].select("pixels")
-            out = vae_loss(batch)
-            vae_optim.zero_grad()
-            out["loss_vae"].backward()
-            vae_optim.step()
-            value = out["loss_vae"].item()
-        return value
+    def train_vae(steps: int, warmup: bool = False) -> dict[str, float]:
+        nonlocal vae_beta
+
+        def images(n: int) -> TensorDictBase:
+            return rb.storage[torch.randint(len(rb), (n,))].select("pixels")
+
+        fit = fit_vae(
+            vae_loss,
+            vae_optim,
+            images,
+            steps,
+            beta=vae_beta,
+            batch_size=algo.vae_batch_size,
+            warmup=warmup,
+            threshold=algo.collapse_threshold,
+            check_every=algo.collapse_check_every,
+            action=_value(algo.collapse_action),
+            decay=algo.collapse_beta_decay,
+        )
+        vae_beta = fit["beta"]  # a beta the guard lowered stays lowered for fine-tuning
+        logs = {"train/vae_restarts": fit["restarts"], "train/vae_active_dims": fit["active"]}
+        logs["train/vae_beta"] = fit["beta"]
+        logs.update({f"train/vae_spread_{d}": float(v) for d, v in enumerate(fit["spread"])})
+        logs.update({f"train/vae_kl_{d}": float(v) for d, v in enumerate(fit["kl_per_dim"])})
+        return {**logs, "loss/vae": fit["loss"]}
+
+    def refresh() -> None:
+        # bulk: one batched pass over the stale rows now, instead of small ones when sampled
+        if _value(algo.latent_cache) == "bulk":
+            relabel.refresh()
 
     def checkpoint() -> None:
         save_checkpoint(
@@ -168,6 +201,8 @@ def train_rig(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
                 "vae": vae.state_dict() if vae is not None else None,
                 "vae_optim": vae_optim.state_dict() if vae is not None else None,
                 "vae_pretrained": pretrained,
+                "vae_version": vae.version if vae is not None else 0,
+                "vae_beta": vae_beta,
                 "buffer": buffer_state(rb),
                 "wandb_id": getattr(getattr(logger, "experiment", None), "id", None),
                 "config": config,
@@ -189,39 +224,38 @@ def train_rig(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
             recorder.video("eval/goal_video", result["frames"], step=frames)
         return result["metrics"]
 
-    stats, logs, updates, finished = EpisodeStats(), {}, 0, False
+    stats, logs, updates, finished, owed = EpisodeStats(), {}, 0, False, 0.0
     schedule = Schedule(cfg, recorder, run_eval, checkpoint, frames)
     try:
         with StopFlag() as stop:
             for data in collector:
                 stats.update(data)
-                rb.extend(data.reshape(-1))
+                # the env's goal images are for evaluation; replay relabels from latents
+                rb.extend(data.reshape(-1).exclude(*GOAL_PIXELS))
                 before, frames = frames, frames + data.numel()
                 recorder.advance(data.numel())
                 if not algo.random_policy and frames >= algo.explore_frames:
                     if not pretrained:
-                        logs["loss/vae_pretrain"] = train_vae(algo.vae_pretrain_steps, True)
+                        logs.update(train_vae(algo.vae_pretrain_steps, True))
+                        logs["loss/vae_pretrain"] = logs.pop("loss/vae")
                         pretrained = True
+                        refresh()
                     elif vae is not None and crossed(before, frames, algo.vae_every):
-                        logs["loss/vae"] = train_vae(algo.vae_steps)
-                    for _ in range(algo.updates_per_batch):
-                        out = loss(rb.sample())
-                        updates += 1
+                        logs.update(train_vae(algo.vae_steps))
+                        refresh()
+                    # utd updates per env step; a fractional utd carries its remainder over
+                    owed += algo.utd * data.numel()
+                    for _ in range(int(owed)):
                         update_actor = updates % algo.policy_delay == 0
-                        # the actor loss reads the critic (detached): both backward passes run
-                        # before either optimiser changes weights in place
-                        total = out["loss_qvalue"]
+                        q, act = td3_update(
+                            loss, rb.sample(), critic_optim, actor_optim if update_actor else None
+                        )
+                        updates += 1
                         if update_actor:
-                            total = total + out["loss_actor"]
-                        critic_optim.zero_grad()
-                        actor_optim.zero_grad()
-                        total.backward()
-                        critic_optim.step()
-                        if update_actor:
-                            actor_optim.step()
                             target.step()
-                    logs["loss/qvalue"] = out["loss_qvalue"].item()
-                    logs["loss/actor"] = out["loss_actor"].item()
+                            logs["loss/actor"] = act
+                        logs["loss/qvalue"] = q
+                    owed -= int(owed)
                 schedule.after_batch(before, frames, lambda: {**logs, **stats.pop()})
                 if stop.requested:
                     break
@@ -237,6 +271,128 @@ def train_rig(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
         last_eval=schedule.last_eval,
         plot=plot,
     )
+
+
+def td3_update(
+    loss: TD3Loss,
+    batch: TensorDictBase,
+    critic_optim: torch.optim.Optimizer,
+    actor_optim: torch.optim.Optimizer | None,
+) -> tuple[float, float | None]:
+    """One TD3 step: the critic always, the actor (delayed) when ``actor_optim`` is given.
+
+    The actor's loss is only computed on the steps that use it (TD3Loss's ``forward`` computes
+    both every time), which makes the update about a fifth cheaper on CPU. The actor loss reads
+    the critic detached: both backward passes run before either optimiser changes weights.
+
+    Returns:
+        The critic loss and the actor loss (None on critic-only steps), as floats.
+    """
+    loss_q, _ = loss.value_loss(batch)
+    total = loss_q
+    loss_a = None
+    if actor_optim is not None:
+        loss_a, _ = loss.actor_loss(batch)
+        total = total + loss_a
+        actor_optim.zero_grad()
+    critic_optim.zero_grad()
+    total.backward()
+    critic_optim.step()
+    if actor_optim is not None:
+        actor_optim.step()
+    return loss_q.item(), None if loss_a is None else loss_a.item()
+
+
+COLLAPSE_ACTIONS = ("reinit", "warmup")
+
+
+@torch.no_grad()
+def latent_spread(vae: VAE, pixels: torch.Tensor) -> torch.Tensor:
+    """Each latent dimension's spread: the std over ``pixels`` of its posterior mean."""
+    return vae.encode(pixels)[0].flatten(0, -2).std(0)
+
+
+def fit_vae(
+    vae_loss: VAELoss,
+    optim: torch.optim.Optimizer,
+    images: Callable[[int], TensorDictBase],
+    steps: int,
+    *,
+    beta: float,
+    batch_size: int = 64,
+    warmup: bool = False,
+    threshold: float = 0.05,
+    check_every: int = 100,
+    max_restarts: int = 3,
+    action: str = "reinit",
+    decay: float = 0.1,
+) -> dict[str, Any]:
+    """Train the VAE of ``vae_loss`` for ``steps`` steps, guarded against posterior collapse.
+
+    KL warm-up (``warmup``): beta rises from 0 over the first half of the steps. Every
+    ``check_every`` steps at full beta the guard encodes 256 images and measures each latent
+    dimension's spread. When no dimension's spread exceeds ``threshold`` (every image encodes
+    alike: the posterior has collapsed onto the prior) it acts, at most ``max_restarts``
+    times, and the round gets its ``steps`` again. Each time it multiplies beta by ``decay``
+    and restarts the KL warm-up; with ``"reinit"`` it first re-initialises the VAE's weights
+    and the optimiser state. On real reacher frames a restarted warm-up at the same beta, or at
+    half of it, collapsed again on every seed (BENCHMARKS.md), hence the lower beta: the KL
+    weight itself is what the arm's few pixels cannot pay for.
+
+    Args:
+        vae_loss: the :class:`~reverie.losses.vae.VAELoss` (its ``beta`` buffer is driven here).
+        optim: the optimiser of the VAE's parameters.
+        images: ``images(n)`` returns a TensorDict of ``n`` uint8 images under ``pixels``.
+        steps: optimiser steps in the round.
+        beta: the KL weight after warm-up.
+        batch_size: images per step.
+        warmup: ramp beta up from 0 (pretraining).
+        threshold: the spread below which a dimension counts as collapsed (0: no guard).
+        check_every: steps between checks.
+        max_restarts: the most times the guard acts in one round.
+        action: ``"reinit"`` or ``"warmup"``.
+        decay: the factor on beta at each restart.
+
+    Returns:
+        ``loss`` (last step), ``kl_per_dim`` and ``spread`` (per dimension, at the end),
+        ``active`` (dimensions with spread above ``threshold``), ``restarts`` and ``beta``
+        (the KL weight the round ended with).
+    """
+    if action not in COLLAPSE_ACTIONS:
+        raise ValueError(f"collapse action must be one of {COLLAPSE_ACTIONS}, got {action!r}.")
+    vae = vae_loss.vae
+    ramp = steps // 2 if warmup else 0
+    start, total, restarts, i, out = 0, steps, 0, 0, None
+    while i < total:
+        target = beta * decay**restarts
+        vae_loss.beta.fill_(target * min(1.0, (i - start) / ramp) if ramp else target)
+        out = vae_loss(images(batch_size))
+        optim.zero_grad()
+        out["loss_vae"].backward()
+        optim.step()
+        i += 1
+        # a fresh or warming-up VAE spreads little too: judge only at full beta
+        settled = i - start >= max(ramp, check_every)
+        check = threshold > 0 and settled and i % check_every == 0 and restarts < max_restarts
+        if check and latent_spread(vae, images(256)["pixels"]).max() <= threshold:
+            restarts += 1
+            if action == "reinit":
+                for module in vae.modules():
+                    if module is not vae and hasattr(module, "reset_parameters"):
+                        module.reset_parameters()
+                optim.state.clear()
+                vae.bump()
+            start, total = i, i + steps
+            ramp = max(steps // 2, check_every)
+    spread = latent_spread(vae, images(256)["pixels"])
+    return {
+        "loss": out["loss_vae"].item(),
+        "kl_per_dim": out["kl_per_dim"],
+        "spread": spread,
+        "active": int((spread > threshold).sum()),
+        "restarts": restarts,
+        "beta": beta * decay**restarts,
+    }
 
 
 def load_goal_image(path: str | Path, size: int) -> torch.Tensor:
@@ -273,8 +429,9 @@ def reach_goal_image(run_dir: str | Path, goal_image: str | Path, *, episodes: i
     """Load a trained RIG run and try to reach the goal shown in an image file.
 
     Returns:
-        The final latent distance to the goal (and the true distance where the env knows the
-        goal's position, which it does not for a user's image), plus the video path.
+        ``final_latent_distance`` to the goal image's encoding (mean over episodes),
+        ``final_achieved_goal`` (the true achieved position, e.g. the fingertip, at the end of
+        each episode: compare it with the pose a goal image was rendered from) and ``video``.
     """
     from reverie.pipeline.recorder import write_video
 
@@ -293,12 +450,18 @@ def reach_goal_image(run_dir: str | Path, goal_image: str | Path, *, episodes: i
     actor(env.fake_tensordict())
     actor.load_state_dict(ckpt["actor"])
     sampler.set_goal_image(image)
-    dists, clips = [], []
+    dists, clips, achieved = [], [], []
     for _ in range(episodes):
         ro = env.rollout(cfg.eval_max_steps, actor, break_when_any_done=True)
         last = ro[-1]["next"]
         dists.append(float((last["latent"] - last["goal", "latent"]).norm()))
+        if "achieved_goal" in last.keys():
+            achieved.append(last["achieved_goal"].tolist())
         goal = image.expand_as(ro["next", "pixels"])
         clips.append(torch.cat([ro["next", "pixels"], goal], dim=-2))
     video = write_video(torch.cat(clips), run_dir / "videos" / "goal_image_eval.mp4")
-    return {"final_latent_distance": sum(dists) / len(dists), "video": str(video)}
+    return {
+        "final_latent_distance": sum(dists) / len(dists),
+        "final_achieved_goal": achieved,
+        "video": str(video),
+    }

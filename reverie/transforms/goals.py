@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Sequence
 
 import torch
@@ -19,6 +20,12 @@ __all__ = ["GoalRelabel", "RELABEL_SOURCES", "StateGoalSpace"]
 RELABEL_SOURCES = ("rollout", "future", "prior", "buffer")
 
 
+def _under(prefix: tuple[str, ...], key: NestedKey) -> NestedKey:
+    if not prefix:
+        return key
+    return (*prefix, *key) if isinstance(key, tuple) else (*prefix, key)
+
+
 class GoalRelabel(Transform):
     """Relabel each sampled transition's goal, then recompute its latents and reward.
 
@@ -30,8 +37,13 @@ class GoalRelabel(Transform):
     - ``prior``: a fresh sample of the VAE prior N(0, I), RIG's imagined goal;
     - ``buffer``: the image of a uniformly random stored transition.
 
-    Latents are always recomputed from the stored uint8 pixels through the live VAE, so none is
-    stale after fine-tuning; the reward becomes ``-||z_next - z_goal||``. Append it to a
+    No stale latent reaches the reward or the loss. Without ``cache`` every latent is recomputed
+    from the stored uint8 pixels through the live VAE at each sample. With ``cache`` the latents
+    stored beside the pixels (``VAEEncode(..., version_key=...)`` writes them at collection) are
+    used as they are when their version is the VAE's current
+    :attr:`~reverie.modules.vae.VAE.version`; stale rows are re-encoded when sampled and written
+    back to the storage, and :meth:`refresh` re-encodes every stale row at once (after a
+    fine-tuning round). The reward becomes ``-||z_next - z_goal||``. Append it to a
     ``TensorDictReplayBuffer`` (it reads the ``index`` that buffer writes) and :meth:`attach` the
     buffer.
 
@@ -47,15 +59,19 @@ class GoalRelabel(Transform):
         latent_key: where observation latents go.
         goal_key: the goal latent key (at the root and under ``next``).
         traj_key: the trajectory id the collector writes.
+        cache: use (and keep fresh) the latents stored in the buffer instead of re-encoding.
+        version_key: the stored VAE version of each row's latents (``cache`` only).
+        var_key: the stored encoder variance (``cache`` with ``"mahalanobis"`` only).
         generator: a torch generator for reproducible draws.
 
     Example:
         >>> rb = TensorDictReplayBuffer(storage=LazyTensorStorage(1000), batch_size=64)
-        >>> relabel = GoalRelabel(vae)
+        >>> relabel = GoalRelabel(vae, cache=True)
         >>> rb.append_transform(relabel)
         >>> relabel.attach(rb)
-        >>> rb.extend(rollout)
-        >>> batch = rb.sample()  # goals relabeled, rewards recomputed
+        >>> rb.extend(rollout)  # collected with VAEEncode(vae, version_key="latent_version")
+        >>> batch = rb.sample()  # goals relabeled, rewards recomputed, no encoder pass
+        >>> vae_optim.step(); relabel.refresh()  # re-encode what the VAE update made stale
     """
 
     def __init__(
@@ -70,6 +86,9 @@ class GoalRelabel(Transform):
         latent_key: NestedKey = "latent",
         goal_key: NestedKey = ("goal", "latent"),
         traj_key: NestedKey = ("collector", "traj_ids"),
+        cache: bool = False,
+        version_key: NestedKey = "latent_version",
+        var_key: NestedKey | None = None,
         generator: torch.Generator | None = None,
     ):
         fractions = [float(f) for f in fractions]
@@ -80,6 +99,8 @@ class GoalRelabel(Transform):
             )
         if reward not in ("latent", "pixel_mse"):
             raise ValueError(f"reward must be 'latent' or 'pixel_mse', got {reward!r}.")
+        if cache and metric == "mahalanobis" and var_key is None:
+            raise ValueError("GoalRelabel(cache=True, metric='mahalanobis') needs var_key.")
         super().__init__(in_keys=[pixels_key, ("next", pixels_key)], out_keys=[goal_key])
         self.reward = reward
         self.vae = vae
@@ -87,7 +108,10 @@ class GoalRelabel(Transform):
         self.metric, self.max_future = metric, int(max_future)
         self.pixels_key, self.latent_key = pixels_key, latent_key
         self.goal_key, self.traj_key = goal_key, traj_key
+        self.cache, self.version_key = bool(cache), version_key
+        self.var_key = var_key if metric == "mahalanobis" else None
         self.generator = generator
+        self.encoded = 0  # images passed through the encoder, for throughput accounting
         self._buffer: ReplayBuffer | None = None
 
     def attach(self, buffer: ReplayBuffer) -> GoalRelabel:
@@ -119,6 +143,85 @@ class GoalRelabel(Transform):
         offset = (self._rand(len(index)) * count).long()
         return (index + offset) % n
 
+    def _encode(self, pixels: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        self.encoded += pixels.shape[0]
+        return self.vae.encode(pixels)
+
+    def _write_back(self, index: torch.Tensor, prefix, mean, var) -> None:
+        storage_column(self._buffer, _under(prefix, self.latent_key))[index] = mean
+        if self.var_key is not None:
+            storage_column(self._buffer, _under(prefix, self.var_key))[index] = var
+        version = torch.full((len(index), 1), self.vae.version, dtype=torch.int64)
+        storage_column(self._buffer, _under(prefix, self.version_key))[index] = version
+
+    def _batch_latents(self, td: TensorDictBase, index, prefix) -> tuple[torch.Tensor, ...]:
+        """The batch's latents (and variances) under ``prefix``, none of them stale."""
+        pixels = td.get(_under(prefix, self.pixels_key))
+        if not self.cache:
+            return self._encode(pixels)
+        z = td.get(_under(prefix, self.latent_key)).clone()
+        var = td.get(_under(prefix, self.var_key)).clone() if self.var_key else None
+        stale = td.get(_under(prefix, self.version_key)).reshape(-1) != self.vae.version
+        if stale.any():
+            mean, new_var = self._encode(pixels[stale])
+            z[stale] = mean
+            if var is not None:
+                var[stale] = new_var
+            self._write_back(index.reshape(-1)[stale], prefix, mean, new_var)
+        return z, var
+
+    def _stored_latents(self, index: torch.Tensor, prefix) -> torch.Tensor:
+        """The latent means of stored rows ``index`` under ``prefix``, none of them stale."""
+        if not self.cache:
+            pixels = storage_column(self._buffer, _under(prefix, self.pixels_key))[index]
+            return self._encode(pixels)[0]
+        z = storage_column(self._buffer, _under(prefix, self.latent_key))[index].clone()
+        version = storage_column(self._buffer, _under(prefix, self.version_key))[index]
+        stale = version.reshape(-1) != self.vae.version
+        if stale.any():
+            rows = index[stale]
+            pixels = storage_column(self._buffer, _under(prefix, self.pixels_key))[rows]
+            mean, var = self._encode(pixels)
+            z[stale] = mean
+            self._write_back(rows, prefix, mean, var)
+        return z
+
+    @torch.no_grad()
+    def refresh(self, chunk: int = 2048) -> int:
+        """Bring every stored row's latents up to the VAE's version; return the rows refreshed.
+
+        Call it after a VAE fine-tuning round: batches sampled afterwards need no encoder pass.
+        Observations are re-encoded in chunks. A next observation is the observation of the
+        following row whenever that row continues the same trajectory, so its fresh latent is
+        copied from there; only the last step of each trajectory is encoded again. Without
+        ``cache`` there is nothing stored to refresh and it returns 0.
+        """
+        if not self.cache:
+            return 0
+        col = functools.partial(storage_column, self._buffer)
+        done = 0
+        for prefix in ((), ("next",)):
+            version = col(_under(prefix, self.version_key))
+            stale = (version.reshape(-1) != self.vae.version).nonzero().squeeze(-1)
+            done += len(stale)
+            if prefix and len(stale):
+                n = len(self._storage())
+                cursor = buffer_state(self._buffer)["cursor"] % n
+                after = (stale + 1) % n
+                traj = col(self.traj_key).reshape(n, -1)[:, 0]
+                fresh = col(self.version_key).reshape(-1)[after] == self.vae.version
+                same = (traj[after] == traj[stale]) & (after != cursor) & fresh
+                if same.any():
+                    rows, src = stale[same], after[same]
+                    var = col(self.var_key)[src] if self.var_key else None
+                    self._write_back(rows, prefix, col(self.latent_key)[src], var)
+                stale = stale[~same]
+            for rows in stale.split(chunk) if len(stale) else ():
+                pixels = col(_under(prefix, self.pixels_key))[rows]
+                mean, var = self._encode(pixels)
+                self._write_back(rows, prefix, mean, var)
+        return done
+
     @torch.no_grad()
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         """Relabel the goals of a sampled batch (1-D) and recompute latents and rewards."""
@@ -128,11 +231,11 @@ class GoalRelabel(Transform):
         n = tensordict.shape[0]
         source = torch.multinomial(self.fractions, n, replacement=True, generator=self.generator)
         needs_storage = bool((source == 1).any() or (source == 3).any())
-        if needs_storage and index is None:
+        if (needs_storage or self.cache) and index is None:
             raise KeyError("GoalRelabel needs 'index' in the batch: use a TensorDictReplayBuffer.")
 
-        z, z_var = self.vae.encode(tensordict.get(self.pixels_key))
-        z_next, z_next_var = self.vae.encode(tensordict.get(("next", self.pixels_key)))
+        z, _ = self._batch_latents(tensordict, index, ())
+        z_next, z_next_var = self._batch_latents(tensordict, index, ("next",))
         goal = tensordict.get(self.goal_key).clone()
         goal_images = None
         prior = source == 2
@@ -147,14 +250,12 @@ class GoalRelabel(Transform):
                 continue
             idx = index.reshape(-1)[mask]
             if src == 1:
-                idx = self._future_index(idx)
-                pix = self._storage()[idx].get(("next", self.pixels_key))
+                idx, prefix = self._future_index(idx), ("next",)
             else:
-                size = len(self._storage())
-                idx = (self._rand(int(mask.sum())) * size).long()
-                pix = self._storage()[idx].get(self.pixels_key)
-            goal[mask] = self.vae.encode(pix)[0]
+                idx, prefix = (self._rand(int(mask.sum())) * len(self._storage())).long(), ()
+            goal[mask] = self._stored_latents(idx, prefix)
             if goal_images is not None:
+                pix = storage_column(self._buffer, _under(prefix, self.pixels_key))[idx]
                 goal_images[mask] = pix.float() / 255.0
 
         tensordict.set(self.latent_key, z)

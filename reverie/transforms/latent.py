@@ -27,12 +27,15 @@ class VAEEncode(Transform):
 
     The transform holds the live VAE: when training updates it, the next encoded frame shows it,
     with nothing rebuilt. Keys that are absent (a goal image in an env without one) are skipped.
+    With ``version_key`` it also writes the VAE's :attr:`~reverie.modules.vae.VAE.version` (int64,
+    shape ``(..., 1)``) beside the latents, so a replay buffer can tell which are stale.
 
     Args:
         vae: the :class:`~reverie.modules.vae.VAE` whose encoder is used.
         in_keys: image keys to encode. Default: ``pixels`` and ``("goal", "pixels")``.
         out_keys: where the means go. Default: ``latent`` and ``("goal", "latent")``.
         var_keys: where the variances go, one per in_key, or None for no variance.
+        version_key: where the VAE version that made the latents goes, or None.
 
     Example:
         >>> vae = VAE(size=48, latent_dim=4)
@@ -48,6 +51,7 @@ class VAEEncode(Transform):
         in_keys: Sequence[NestedKey] | None = None,
         out_keys: Sequence[NestedKey] | None = None,
         var_keys: Sequence[NestedKey | None] | None = None,
+        version_key: NestedKey | None = None,
     ):
         in_keys = list(in_keys) if in_keys is not None else ["pixels", GOAL_PIXELS]
         if out_keys is None:
@@ -66,6 +70,7 @@ class VAEEncode(Transform):
             raise ValueError(f"VAEEncode needs one var_key (or None) per in_key, got {var_keys}.")
         super().__init__(in_keys=in_keys, out_keys=out_keys)
         self.var_keys = var_keys
+        self.version_key = version_key
         self._requested = (in_keys, out_keys, var_keys)
         self.vae = vae
 
@@ -79,6 +84,9 @@ class VAEEncode(Transform):
             td.set(out_key, mean)
             if var_key is not None:
                 td.set(var_key, var)
+        if self.version_key is not None:
+            version = torch.full((*td.batch_size, 1), self.vae.version, dtype=torch.int64)
+            td.set(self.version_key, version)
         return td
 
     def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
@@ -107,6 +115,12 @@ class VAEEncode(Transform):
             observation_spec[out_key] = _latent_spec(shape, dim, observation_spec.device)
             if var_key is not None:
                 observation_spec[var_key] = _latent_spec(shape, dim, observation_spec.device)
+        if self.version_key is not None:
+            observation_spec[self.version_key] = Unbounded(
+                shape=(*observation_spec.shape, 1),
+                dtype=torch.int64,
+                device=observation_spec.device,
+            )
         return observation_spec
 
 

@@ -19,7 +19,13 @@ vae_steps: 50  # VAE steps per fine-tuning round
 gamma: 0.99  # discount
 tau: 0.005  # soft target update rate
 batch_size: 128  # transitions per TD3 step
-updates_per_batch: 10  # TD3 steps per collected batch
+utd: 1.0  # TD3 updates per env step (rlkit uses 4; 0.2 was the pre-cache recipe)
+latent_cache: bulk  # latents kept in replay: bulk (re-encode after each VAE round), lazy or off
+free_bits: 0.0  # KL floor per latent dimension in nats (0: off)
+collapse_threshold: 0.05  # a latent dimension is active if its spread over images exceeds this
+collapse_check_every: 100  # VAE steps between collapse checks
+collapse_action: reinit  # on collapse (no active dim): reinit (weights + warm-up) or warmup
+collapse_beta_decay: 0.1  # factor on beta at each collapse restart (0.5 collapsed again)
 policy_delay: 2  # critic steps per actor step
 policy_noise: 0.2  # target policy smoothing noise
 noise_clip: 0.5  # clip of that noise

@@ -1,0 +1,62 @@
+"""The RIG family's config keys: updates per env step and the VAE collapse guard."""
+
+from __future__ import annotations
+
+import pytest
+from hydra import compose, initialize_config_module
+from hydra.errors import ConfigCompositionException
+
+from reverie.pipeline.cli import _register, validate
+
+RIG_FAMILY = ["rig_reacher", "her_reacher", "rig_pixel_mse", "oracle_reacher", "rig_pusher"]
+
+
+def _compose(*overrides: str):
+    _register()
+    with initialize_config_module("reverie.recipes", version_base="1.3"):
+        return compose("config", overrides=list(overrides))
+
+
+@pytest.mark.parametrize("recipe", RIG_FAMILY)
+def test_the_rig_family_trains_at_least_one_update_per_env_step(recipe):
+    cfg = _compose(f"recipe={recipe}")
+    assert cfg.algo.utd >= 1
+    validate(cfg)
+
+
+def test_utd_takes_fractions_and_rlkit_s_four():
+    assert _compose("recipe=rig_reacher", "algo.utd=0.2").algo.utd == 0.2
+    validate(_compose("recipe=rig_reacher", "algo.utd=4"))
+
+
+@pytest.mark.parametrize("value", ["0", "-1", "0.0"])
+def test_a_non_positive_utd_is_rejected_naming_the_value(value):
+    cfg = _compose("recipe=rig_reacher", f"algo.utd={value}")
+    with pytest.raises(ValueError, match=rf"algo\.utd .* got {float(value):g}"):
+        validate(cfg)
+
+
+def test_a_non_numeric_utd_fails_at_composition():
+    with pytest.raises(ConfigCompositionException) as err:
+        _compose("recipe=rig_reacher", "algo.utd=many")
+    assert "utd" in str(err.value) + str(err.value.__cause__)
+
+
+@pytest.mark.parametrize(
+    "override, key",
+    [
+        ("algo.collapse_beta_decay=0", "collapse_beta_decay"),
+        ("algo.collapse_beta_decay=1.5", "collapse_beta_decay"),
+        ("algo.collapse_check_every=0", "collapse_check_every"),
+        ("algo.collapse_threshold=-0.1", "collapse_threshold"),
+        ("algo.free_bits=-1", "free_bits"),
+    ],
+)
+def test_bad_guard_settings_name_the_key(override, key):
+    with pytest.raises(ValueError, match=key):
+        validate(_compose("recipe=rig_reacher", override))
+
+
+def test_unknown_cache_mode_fails_at_composition():
+    with pytest.raises(ConfigCompositionException):
+        _compose("recipe=rig_reacher", "algo.latent_cache=sometimes")

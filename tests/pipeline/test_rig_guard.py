@@ -1,0 +1,62 @@
+"""The VAE posterior-collapse guard of RIG on real dm_control reacher frames (MUJOCO_GL=egl)."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+from tensordict import TensorDict
+
+from reverie.envs import make_env
+from reverie.losses.vae import VAELoss
+from reverie.modules.vae import VAE
+from reverie.pipeline.rig import fit_vae, latent_spread
+
+# Visual Reacher as the rig_reacher recipe renders it (the lowered top camera, goal images on)
+REACHER = dict(domain="reacher", task="easy", size=48, camera=0, frame_skip=2, time_limit=2.0)
+
+
+@pytest.fixture(scope="module")
+def frames() -> torch.Tensor:
+    env = make_env("dmc", seed=0, goals=True, **REACHER)
+    torch.manual_seed(0)
+    pixels = env.rollout(400, break_when_any_done=False)["next", "pixels"]
+    env.close()
+    return pixels.reshape(-1, 48, 48, 3)
+
+
+def _fit(frames: torch.Tensor, *, threshold: float, seed: int = 0, **kwargs):
+    torch.manual_seed(seed)
+    vae = VAE(size=48, latent_dim=4, depth=8)
+    loss = VAELoss(vae, beta=2.5)
+    optim = vae.track(torch.optim.Adam(vae.parameters(), lr=2e-3))
+
+    def images(n: int) -> TensorDict:
+        return TensorDict(pixels=frames[torch.randint(len(frames), (n,))], batch_size=[n])
+
+    fit = fit_vae(loss, optim, images, 300, beta=2.5, batch_size=32, threshold=threshold, **kwargs)
+    return vae, fit
+
+
+def test_spread_is_per_dimension_and_zero_for_identical_images(frames):
+    vae = VAE(size=48, latent_dim=4, depth=8)
+    spread = latent_spread(vae, frames[:64])
+    assert spread.shape == (4,) and (spread > 0).all()
+    same = latent_spread(vae, frames[:1].expand(16, -1, -1, -1))
+    assert same.abs().max() < 1e-6
+
+
+@pytest.mark.slow
+def test_beta_2_5_without_warmup_collapses_and_the_guard_recovers(frames):
+    # today's setting: KL weight 2.5, no warm-up, no guard -> every image encodes alike
+    _, bare = _fit(frames, threshold=0.0)
+    assert bare["restarts"] == 0 and bare["spread"].max() < 0.05, bare["spread"]
+    vae, guarded = _fit(frames, threshold=0.05, check_every=50)
+    assert guarded["restarts"] >= 1 and guarded["beta"] < 2.5
+    assert guarded["active"] >= 1, guarded["spread"]
+    assert latent_spread(vae, frames[:256]).max() > 0.05
+    assert vae.version > 300  # the restarted rounds stepped (and re-initialised) the VAE
+
+
+def test_bad_collapse_action_is_rejected(frames):
+    with pytest.raises(ValueError, match="collapse action"):
+        _fit(frames[:8], threshold=0.05, action="pray")
