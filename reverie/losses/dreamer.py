@@ -298,6 +298,13 @@ class DreamerBehaviourLoss(LossModule):
 
     @torch.no_grad()
     def update_slow_critic(self) -> None:
-        """Move the slow critic one EMA step towards the critic (call after each update)."""
+        """Move the slow critic one EMA step towards the critic (call after each update).
+
+        Buffers (the input standardisation's running estimates) are copied: the slow critic
+        runs without gradients and never updates them itself, and its weights only make sense
+        on the inputs the live critic is trained on.
+        """
         for slow, live in zip(self.slow_critic.parameters(), self.critic.parameters()):
             slow.lerp_(live, 1 - self.slow_critic_decay)
+        for slow, live in zip(self.slow_critic.buffers(), self.critic.buffers()):
+            slow.copy_(live)

@@ -39,6 +39,7 @@ __all__ = [
     "ConvEncoder",
     "ConvDecoder",
     "RSSM",
+    "RunningStandardize",
     "WorldModel",
     "Features",
     "make_dreamer_actor",
@@ -111,6 +112,62 @@ def _scale_last(net: nn.Sequential, scale: float) -> nn.Sequential:
         net[-1].weight.mul_(scale)
         nn.init.zeros_(net[-1].bias)
     return net
+
+
+class RunningStandardize(nn.Module):
+    """Standardise each feature by running estimates of its mean and variance.
+
+    The heads read the model state ``[h, z]`` through it. Early world-model training gives
+    every row a large common component (the mean frame, the mean reward), and the part that
+    tells rows apart is a few percent of it: a two-hot head fitted on the raw state learns the
+    replay's mean reward through that common direction and then stays flat, predicting the
+    same value on rewarding and on empty rows for hundreds of updates. Centred, unit-variance
+    inputs leave the difference between rows as the signal (benchmarks/dreamer_heads.py).
+
+    The estimates move (an EMA over batches) only in training mode with gradients enabled:
+    world-model and behaviour updates, never acting or imagining under ``no_grad``. The first
+    batch sets them outright. They are buffers, so checkpoints carry them.
+
+    Args:
+        features: size of the last dim.
+        decay: EMA decay of the estimates per batch.
+        eps: added to the variance.
+
+    Example:
+        >>> norm = RunningStandardize(3)
+        >>> out = norm(torch.tensor([[1.0, 10.0, 0.0], [3.0, 30.0, 0.0]]))
+        >>> out.mean(0).abs().max() < 1e-6
+        tensor(True)
+    """
+
+    def __init__(self, features: int, *, decay: float = 0.99, eps: float = 1e-4):
+        super().__init__()
+        if not 0 <= decay < 1:
+            raise ValueError(f"decay must be in [0, 1), got {decay}.")
+        self.decay, self.eps = decay, eps
+        self.register_buffer("mean", torch.zeros(features))
+        self.register_buffer("var", torch.ones(features))
+        self.register_buffer("seen", torch.zeros((), dtype=torch.bool))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """Standardise ``x`` (..., features), first updating the estimates when training."""
+        if self.training and torch.is_grad_enabled():
+            with torch.no_grad():
+                flat = x.detach().reshape(-1, x.shape[-1])
+                mean, var = flat.mean(0), flat.var(0, unbiased=False)
+                weight = 1 - self.decay if bool(self.seen) else 1.0
+                self.mean.lerp_(mean, weight)
+                self.var.lerp_(var, weight)
+                self.seen.fill_(True)
+        return (x - self.mean) * torch.rsqrt(self.var + self.eps)
+
+
+def _head(
+    in_features: int, out_features: int, hidden: int, layers: int, standardize: bool = True
+) -> nn.Sequential:
+    """An MLP head that reads the model state through :class:`RunningStandardize` (or raw)."""
+    norm = RunningStandardize(in_features) if standardize else nn.Identity()
+    return nn.Sequential(norm, *_mlp(in_features, out_features, hidden, layers))
 
 
 class ConvEncoder(nn.Module):
@@ -324,6 +381,8 @@ class WorldModel(TensorDictModuleBase):
         reward_bins: bins of the two-hot reward head.
         unimix: uniform mixture of the latent categoricals.
         kernel: kernel size of the encoder and decoder.
+        standardize_heads: the reward and continue heads read the model state through a
+            :class:`RunningStandardize`; ``False`` feeds it raw, as DreamerV3 does.
 
     Example:
         >>> wm = WorldModel(num_actions=17, size="tiny")
@@ -343,6 +402,7 @@ class WorldModel(TensorDictModuleBase):
         reward_bins: int = 255,
         unimix: float = 0.01,
         kernel: int = 4,
+        standardize_heads: bool = True,
     ):
         super().__init__()
         size = world_model_size(size) if isinstance(size, str) else size
@@ -363,8 +423,9 @@ class WorldModel(TensorDictModuleBase):
         # that layout skip a copy each way and ran faster on this CPU
         self.encoder.net.to(memory_format=torch.channels_last)
         self.decoder.net.to(memory_format=torch.channels_last)
-        self.reward_head = _zero_last(_mlp(feat, reward_bins, size.hidden, size.layers))
-        self.continue_head = _mlp(feat, 1, size.hidden, size.layers)
+        std = standardize_heads
+        self.reward_head = _zero_last(_head(feat, reward_bins, size.hidden, size.layers, std))
+        self.continue_head = _head(feat, 1, size.hidden, size.layers, std)
         self.two_hot = SymExpTwoHot(reward_bins)
         self.in_keys = ["action", "is_init", ("next", "pixels")]
         self.out_keys = [
@@ -419,11 +480,17 @@ class WorldModel(TensorDictModuleBase):
 
 
 class Features(nn.Module):
-    """Concatenate the model state ``[h, z]`` and run an MLP on it (actor and critic trunk)."""
+    """Concatenate the model state ``[h, z]``, standardise it and run an MLP on it.
 
-    def __init__(self, in_features: int, out_features: int, hidden: int, layers: int):
+    The actor's and critic's trunk; see :class:`RunningStandardize` for why the state is
+    standardised first.
+    """
+
+    def __init__(
+        self, in_features: int, out_features: int, hidden: int, layers: int, standardize=True
+    ):
         super().__init__()
-        self.net = _mlp(in_features, out_features, hidden, layers)
+        self.net = _head(in_features, out_features, hidden, layers, standardize)
 
     def forward(self, deter: torch.Tensor, stoch: torch.Tensor) -> torch.Tensor:
         """Apply the MLP to ``[deter, stoch]``."""
@@ -446,6 +513,7 @@ def make_dreamer_actor(
     *,
     unimix: float = 0.01,
     outscale: float = 0.01,
+    standardize: bool = True,
     deter_key: NestedKey = "deter",
     stoch_key: NestedKey = "stoch",
 ) -> ProbabilisticActor:
@@ -460,12 +528,13 @@ def make_dreamer_actor(
         size: the model size.
         unimix: uniform mixture of the action distribution.
         outscale: scale of the output layer's initial weights (its bias starts at zero).
+        standardize: read the model state through a :class:`RunningStandardize`.
         deter_key: where ``h`` is read.
         stoch_key: where ``z`` is read.
     """
     size = world_model_size(size) if isinstance(size, str) else size
     feat = size.deter + size.stoch * size.classes
-    trunk = Features(feat, action_spec.shape[-1], size.hidden, size.layers)
+    trunk = Features(feat, action_spec.shape[-1], size.hidden, size.layers, standardize)
     _scale_last(trunk.net, outscale)
     net = _UnimixLogits(trunk, unimix)
     logits = TensorDictModule(net, in_keys=[deter_key, stoch_key], out_keys=["logits"])
@@ -476,6 +545,7 @@ def make_dreamer_critic(
     size: WorldModelSize | str = "cpu",
     *,
     bins: int = 255,
+    standardize: bool = True,
     deter_key: NestedKey = "deter",
     stoch_key: NestedKey = "stoch",
     out_key: NestedKey = "value_logits",
@@ -485,13 +555,14 @@ def make_dreamer_critic(
     Args:
         size: the model size.
         bins: two-hot bins.
+        standardize: read the model state through a :class:`RunningStandardize`.
         deter_key: where ``h`` is read.
         stoch_key: where ``z`` is read.
         out_key: where the logits go.
     """
     size = world_model_size(size) if isinstance(size, str) else size
     feat = size.deter + size.stoch * size.classes
-    net = Features(feat, bins, size.hidden, size.layers)
+    net = Features(feat, bins, size.hidden, size.layers, standardize)
     _zero_last(net.net)
     return TensorDictModule(net, in_keys=[deter_key, stoch_key], out_keys=[out_key])
 
@@ -502,6 +573,8 @@ class WorldModelPolicy(TensorDictModuleBase):
     The model state lives in the module, one row per env of the batch, and restarts from the
     learned initial state wherever ``is_init`` is set (add torchrl's ``InitTracker`` to the
     env). It writes ``deter`` and ``stoch`` beside ``action``, for whoever wants to look.
+    Frames on another device than the model (CPU envs, a GPU model) are moved there, and the
+    outputs moved back.
 
     Args:
         world_model: the live :class:`WorldModel`; training updates are seen at once.
@@ -523,11 +596,16 @@ class WorldModelPolicy(TensorDictModuleBase):
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         """Write ``action`` (and the model state) for the frames in ``tensordict``."""
         wm = self.world_model
+        home = tensordict.device
+        device = wm.rssm.initial_deter.device
+        if home != device:  # envs step on the CPU; the model may live on a GPU
+            out = self(tensordict.to(device))
+            return tensordict.update(out.select(*self.out_keys).to(home))
         batch = tensordict.shape
         is_init = tensordict.get("is_init").reshape(*batch, 1).bool()
         h0, z0 = wm.rssm.initial(batch)
         if self._state is None or self._state[0].shape[:-1] != batch:
-            self._state = (h0, z0, torch.zeros(*batch, wm.num_actions))
+            self._state = (h0, z0, torch.zeros(*batch, wm.num_actions, device=device))
         h, z, action = self._state
         # the frame in hand is the outcome of the previous action; an episode's first frame
         # is not encoded, exactly as the training filter starts from the initial state

@@ -32,6 +32,8 @@ __all__ = [
     "make_logger",
     "make_optimizer",
     "make_dqn",
+    "learner_device",
+    "to_learner",
 ]
 
 
@@ -217,3 +219,24 @@ def make_dqn(algo_cfg: Any, env: EnvBase):
     loss.make_value_estimator(gamma=algo_cfg.gamma)
     updater = SoftUpdate(loss, tau=algo_cfg.tau)
     return actor, policy, loss, updater
+
+
+def learner_device(name: str) -> torch.device:
+    """The device the learner trains on (``cfg.device``); a clear error for an absent GPU."""
+    try:
+        device = torch.device(name)
+    except RuntimeError as err:
+        raise ValueError(f"device={name!r} is not a torch device (cpu, cuda, cuda:1).") from err
+    if device.type == "cuda" and not torch.cuda.is_available():
+        raise ValueError(f"device={name!r} asks for a GPU, but torch sees none here; use cpu.")
+    return device
+
+
+def to_learner(batch, device: torch.device):
+    """Move a replay sample to the learner: pinned and non-blocking when it goes to a GPU.
+
+    Replay stays in its (CPU, memory-mapped) storage; only the sampled batch travels.
+    """
+    if device.type != "cuda":
+        return batch if batch.device == device else batch.to(device)
+    return batch.pin_memory().to(device, non_blocking=True)

@@ -161,6 +161,8 @@ def _validate_dreamer(cfg: DictConfig) -> None:
             raise ValueError(f"algo.{key} must be >= 1, got {algo[key]}.")
     if algo.gradient_penalty < 0:
         raise ValueError(f"algo.gradient_penalty must be >= 0, got {algo.gradient_penalty}.")
+    if algo.imagine_starts is not None and algo.imagine_starts < 1:
+        raise ValueError(f"algo.imagine_starts must be >= 1 or null, got {algo.imagine_starts}.")
     if not 0 <= algo.expert_share < 1:
         raise ValueError(f"algo.expert_share must be in [0, 1), got {algo.expert_share}.")
     from reverie.pipeline.dreamer import expert_chunks

@@ -294,6 +294,7 @@ class DreamerConfig:
     updates_per_batch: int = 1
     init_random_frames: int = 5000
     horizon: int = 15
+    imagine_starts: Optional[int] = None
     gamma: float = 0.997
     lmbda: float = 0.95
     entropy: float = 3e-4
@@ -302,9 +303,12 @@ class DreamerConfig:
     beta_dyn: float = 0.5
     beta_rep: float = 0.1
     model_lr: float = 1e-4
-    actor_lr: float = 3e-5
-    critic_lr: float = 3e-5
+    head_lr: float = 1e-3
+    standardize_heads: bool = True
+    actor_lr: float = 1e-4
+    critic_lr: float = 1e-3
     adam_eps: float = 1e-8
+    adam_beta2: float = 0.99
     model_grad_clip: Optional[float] = 1000.0
     behaviour_grad_clip: Optional[float] = 100.0
     eval_exploration: EvalExploration = EvalExploration.random

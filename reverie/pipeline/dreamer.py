@@ -71,6 +71,15 @@ def _env(cfg: DictConfig, seed: int, *, single: bool = False):
     return builders.make_env(env_cfg, seed=seed, transforms=[InitTracker()])
 
 
+def _model_groups(wm: WorldModel, algo: DictConfig) -> list[dict]:
+    # the reward and continue heads learn at their own rate: at the trunk's they fit only the
+    # replay's mean within the few thousand updates of a CPU run
+    heads = [*wm.reward_head.parameters(), *wm.continue_head.parameters()]
+    ids = {id(p) for p in heads}
+    trunk = [p for p in wm.parameters() if id(p) not in ids]
+    return [{"params": trunk, "lr": algo.model_lr}, {"params": heads, "lr": algo.head_lr}]
+
+
 def build_dreamer(algo: DictConfig, action_spec, image_size: int = 64) -> dict[str, Any]:
     """Build the world model, actor, critic, their losses and optimisers from ``cfg.algo``.
 
@@ -92,9 +101,10 @@ def build_dreamer(algo: DictConfig, action_spec, image_size: int = 64) -> dict[s
         size=algo.size,
         image_size=image_size,
         kernel=algo.kernel,
+        standardize_heads=algo.standardize_heads,
     )
-    actor = make_dreamer_actor(action_spec, wm.size)
-    critic = make_dreamer_critic(wm.size)
+    actor = make_dreamer_actor(action_spec, wm.size, standardize=algo.standardize_heads)
+    critic = make_dreamer_critic(wm.size, standardize=algo.standardize_heads)
     behaviour = DreamerBehaviourLoss(
         wm,
         actor,
@@ -112,7 +122,7 @@ def build_dreamer(algo: DictConfig, action_spec, image_size: int = 64) -> dict[s
         beta_rep=algo.beta_rep,
         reward=not ail,
     )
-    eps = algo.adam_eps
+    eps, betas = algo.adam_eps, (0.9, algo.adam_beta2)
     parts = {
         "world_model": wm,
         "actor": actor,
@@ -120,13 +130,14 @@ def build_dreamer(algo: DictConfig, action_spec, image_size: int = 64) -> dict[s
         "model_loss": model_loss,
         "policy": WorldModelPolicy(wm, actor),
         "optims": {
-            "model": torch.optim.Adam(wm.parameters(), lr=algo.model_lr, eps=eps),
+            "model": torch.optim.Adam(_model_groups(wm, algo), eps=eps, betas=betas),
             "behaviour": torch.optim.Adam(
                 [
                     {"params": actor.parameters(), "lr": algo.actor_lr},
                     {"params": critic.parameters(), "lr": algo.critic_lr},
                 ],
                 eps=eps,
+                betas=betas,
             ),
         },
     }
@@ -143,7 +154,7 @@ def build_dreamer(algo: DictConfig, action_spec, image_size: int = 64) -> dict[s
         parts["discriminator"] = disc
         parts["disc_loss"] = DiscriminatorLoss(disc, gradient_penalty=algo.gradient_penalty)
         parts["optims"]["discriminator"] = torch.optim.Adam(
-            disc.parameters(), lr=algo.disc_lr, eps=eps
+            disc.parameters(), lr=algo.disc_lr, eps=eps, betas=betas
         )
         parts["reward_fn"] = DiscriminatorReward(disc, formula=_name(algo.ail_reward))
     else:
@@ -282,7 +293,11 @@ def dreamer_update(
     model_total = sum(v for k, v in losses.items() if k.startswith("loss_")).squeeze()
     _step(optims["model"], model_total, algo.model_grad_clip)
     states = out.get("next").select("deter", "stoch")
-    imagined = behaviour.imagine(states.reshape(-1))
+    starts = states.reshape(-1)
+    if algo.imagine_starts and algo.imagine_starts < starts.shape[0]:
+        # imagination and behaviour learning cost grows with the starts, the model's does not
+        starts = starts[torch.randperm(starts.shape[0])[: algo.imagine_starts]]
+    imagined = behaviour.imagine(starts)
     logs = {f"loss/{k[5:]}": v.item() for k, v in losses.items() if k.startswith("loss_")}
     if ail:
         with_action = bool(algo.disc_action)
@@ -329,8 +344,12 @@ def train_dreamer(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
     ail, task = _name(algo.reward) == "ail", _name(algo.task)
     ckpt, frames = start_run(cfg)
 
+    device = builders.learner_device(cfg.device)
     eval_env = _env(cfg, cfg.seed + 1_000_003, single=True)
     parts = build_dreamer(algo, eval_env.action_spec, image_size=cfg.env.size)
+    for name in ("world_model", "behaviour", "discriminator", "reward_fn"):
+        if name in parts:  # in place: the optimisers keep their parameters
+            parts[name].to(device)
     wm, behaviour = parts["world_model"], parts["behaviour"]
     policy, optims = parts["policy"], parts["optims"]
     eval_policy = WorldModelPolicy(wm, parts["actor"])
@@ -416,8 +435,8 @@ def train_dreamer(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
         expert_batch = None
         if ail:  # without a share in the model batch, a whole batch for the discriminator
             expert_batch = expert.sample(batch_size=(n_expert or algo.batch_size) * seq)
-            expert_batch = expert_batch.reshape(-1, seq)
-        return dreamer_update(parts, algo, batch, expert_batch)
+            expert_batch = builders.to_learner(expert_batch.reshape(-1, seq), device)
+        return dreamer_update(parts, algo, builders.to_learner(batch, device), expert_batch)
 
     schedule = Schedule(cfg, recorder, run_eval, checkpoint, frames)
     finished = False

@@ -94,3 +94,17 @@ def test_bad_settings_are_refused():
         DreamerBehaviourLoss(wm, actor, critic, horizon=0)
     with pytest.raises(ValueError, match="gamma"):
         DreamerBehaviourLoss(wm, actor, critic, gamma=1.5)
+
+
+def test_the_slow_critic_reads_its_inputs_as_the_critic_does():
+    # the slow critic runs without gradients, so its input standardisation never learns by
+    # itself; it must follow the live critic's, or its targets are the weights on raw inputs
+    wm, actor, critic, loss, start = _parts()
+    imagined = WorldModelReward(wm)(loss.imagine(start))
+    imagined["deter"] = imagined["deter"] * 5 + 3  # inputs far from zero mean, unit variance
+    loss(imagined)["loss_value"].backward()
+    live = dict(critic.named_buffers())
+    slow = dict(loss.slow_critic.named_buffers())
+    assert any(not torch.equal(live[k], slow[k]) for k in live)
+    loss.update_slow_critic()
+    assert all(torch.equal(live[k], slow[k]) for k in live)

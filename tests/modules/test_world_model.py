@@ -11,6 +11,7 @@ from torchrl.envs import InitTracker, TransformedEnv
 from reverie.envs.crafter import CrafterEnv
 from reverie.losses.dreamer import make_world_model_loss
 from reverie.modules.world_model import (
+    RunningStandardize,
     WorldModel,
     WorldModelPolicy,
     make_dreamer_actor,
@@ -114,6 +115,27 @@ def test_untrained_actor_is_near_uniform_on_real_model_states():
     default = make_dreamer_actor(CrafterEnv(size=32).action_spec, wm.size, outscale=1.0)
     spread = default.get_dist(nxt.select("deter", "stoch").reshape(-1)).probs
     assert (spread - 1 / 17).abs().max() > 0.1 / 17
+
+
+def test_running_standardize_learns_its_estimates_only_while_training():
+    norm = RunningStandardize(2, decay=0.5)
+    x = torch.tensor([[1.0, 100.0], [3.0, 300.0]])
+    out = norm(x)  # the first batch sets the estimates outright
+    assert torch.allclose(out, torch.tensor([[-1.0, -1.0], [1.0, 1.0]]), atol=1e-3)
+    norm(x + 2.0)  # then an EMA: the mean moves half way
+    assert torch.allclose(norm.mean, torch.tensor([3.0, 201.0]))
+    frozen = norm.mean.clone()
+    with torch.no_grad():  # acting and imagining never move them
+        norm(x * 10)
+    norm.eval()
+    norm(x * 10)
+    assert torch.equal(norm.mean, frozen)
+    restored = RunningStandardize(2)
+    restored.load_state_dict(norm.state_dict())
+    restored.eval()
+    assert torch.equal(restored(x), norm(x))
+    with pytest.raises(ValueError, match="decay must be in"):
+        RunningStandardize(2, decay=1.0)
 
 
 def _rows(n):

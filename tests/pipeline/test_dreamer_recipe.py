@@ -260,3 +260,23 @@ def test_expert_frames_reach_the_world_model_loss():
             logs = dreamer_update(parts, algo, agent, chunks)
             reco.append(logs["loss/model_reco"])
         assert (reco[0] != reco[1]) == moves, (share, reco)
+
+
+def test_a_missing_gpu_is_a_clear_error():
+    from reverie.pipeline.builders import learner_device
+
+    if not torch.cuda.is_available():
+        with pytest.raises(ValueError, match="device='cuda' asks for a GPU"):
+            learner_device("cuda")
+    with pytest.raises(ValueError, match="device='gpu0' is not a torch device"):
+        learner_device("gpu0")
+    assert learner_device("cpu") == torch.device("cpu")
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA GPU")
+def test_dreamer_ail_trains_on_the_gpu_with_replay_on_the_cpu(tmp_path):
+    run = tmp_path / "run"
+    _train("recipe=dreamer_ail_wood", "total_frames=192", "device=cuda", f"run_dir={run}")
+    ckpt = torch.load(run / "checkpoints" / "last.pt", weights_only=False)
+    assert ckpt["frames"] == 192
+    assert next(iter(ckpt["world_model"].values())).is_cuda

@@ -27,6 +27,7 @@ batch_length: 64  # steps per sequence
 updates_per_batch: 1  # updates after each collector batch (with collector.frames_per_batch: the replay ratio)
 init_random_frames: 5000  # uniformly random frames before the first update
 horizon: 15  # imagination horizon
+imagine_starts: null  # posterior states imagination starts from, drawn at random; null: all of the batch's, as DreamerV3
 gamma: 0.997  # discount
 lmbda: 0.95  # lambda of the returns
 entropy: 0.0003  # actor entropy bonus
@@ -35,9 +36,12 @@ beta_pred: 1.0  # weight of the pixel, reward and continue losses
 beta_dyn: 0.5  # weight of the dynamics KL
 beta_rep: 0.1  # weight of the representation KL
 model_lr: 0.0001  # world model Adam learning rate
-actor_lr: 0.00003  # actor Adam learning rate
-critic_lr: 0.00003  # critic Adam learning rate
+head_lr: 0.001  # Adam learning rate of the reward and continue heads (fitting more than the mean within a CPU run's updates)
+standardize_heads: true  # heads, actor and critic read the model state standardised by running estimates (false: raw, as DreamerV3)
+actor_lr: 0.0001  # actor Adam learning rate
+critic_lr: 0.001  # critic Adam learning rate (a two-hot head, as the reward head)
 adam_eps: 1.0e-08  # Adam epsilon
+adam_beta2: 0.99  # Adam second-moment decay (DreamerV3: 0.999, a memory longer than the early updates of a CPU run)
 model_grad_clip: 1000.0  # world model gradient-norm clip; null: none
 behaviour_grad_clip: 100.0  # actor and critic gradient-norm clip; null: none
 eval_exploration: random  # evaluation episodes: random samples the policy (as DreamerV3), deterministic takes its mode

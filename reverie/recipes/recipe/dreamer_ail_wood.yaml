@@ -7,14 +7,19 @@ defaults:
 env:
   num_envs: 4  # Crafter worlds stepped as one batch: the policy acts on 4 frames at once
   length: 500  # episode cap (the demonstrations' length)
+  size: 32  # frames of 32x32 pixels: a CPU budget (the thesis: 64)
 algo:
   reward: ail  # adversarial imitation; the env's reward is never used
   task: wood  # the expert and the metrics
+  size: tiny  # a CPU world model (the thesis: medium, on a GPU)
+  batch_size: 8  # chunks per update
+  batch_length: 32  # steps per chunk
+  imagine_starts: 64  # posterior states imagination starts from
 collector:
-  frames_per_batch: 64  # env steps between updates
+  frames_per_batch: 8  # env steps between updates: replay ratio 8 x 32 / 8 = 32
 total_frames: 100000  # env steps
 eval_every: 20000  # frames between evaluations
-eval_episodes: 8  # evaluation episodes
+eval_episodes: 16  # evaluation episodes (sampled, and again greedy)
 eval_max_steps: 500  # steps per evaluation episode
 checkpoint_every: 10000  # frames between checkpoints
 buffer:

@@ -7,11 +7,16 @@ defaults:
 env:
   num_envs: 4  # Crafter worlds stepped as one batch: the policy acts on 4 frames at once
   length: 10000  # Crafter's default episode cap
+  size: 32  # frames of 32x32 pixels: a CPU budget (DreamerV3: 64)
 algo:
   reward: env  # the model's reward head, trained on the env's reward
   task: survival  # metrics: the Crafter score and the success rates
+  size: tiny  # a CPU world model (DreamerV3 on Crafter: XL, on a GPU)
+  batch_size: 8  # chunks per update
+  batch_length: 32  # steps per chunk
+  imagine_starts: 64  # posterior states imagination starts from
 collector:
-  frames_per_batch: 64  # env steps between updates
+  frames_per_batch: 8  # env steps between updates: replay ratio 8 x 32 / 8 = 32
 total_frames: 100000  # env steps
 eval_every: 20000  # frames between evaluations
 eval_episodes: 4  # evaluation episodes
