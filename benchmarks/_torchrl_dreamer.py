@@ -90,7 +90,9 @@ def _count(module: torch.nn.Module) -> int:
     return sum(p.numel() for p in module.parameters())
 
 
-def _random_batch(batch: int, length: int, num_actions: int, generator: torch.Generator):
+def _random_batch(
+    batch: int, length: int, num_actions: int, generator: torch.Generator, image: int = 64
+):
     """A replay-shaped sample: two episodes per row, the second starting mid-row."""
     shape = (batch, length)
     action = torch.zeros(*shape, num_actions)
@@ -107,7 +109,7 @@ def _random_batch(batch: int, length: int, num_actions: int, generator: torch.Ge
             "action": action,
             "is_init": is_init,
             "next": {
-                "pixels": torch.randint(0, 256, (*shape, *IMAGE), dtype=torch.uint8),
+                "pixels": torch.randint(0, 256, (*shape, image, image, 3), dtype=torch.uint8),
                 "reward": reward,
                 "done": terminated.clone(),
                 "terminated": terminated,

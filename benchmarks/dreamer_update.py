@@ -41,27 +41,43 @@ ALLOC = {
 }
 
 
-def _reverie_update(size: str, batch: int, length: int, horizon: int, kernel: int, ail: bool):
+def _reverie_update(args: argparse.Namespace, kernel: int, ail: bool):
     from omegaconf import OmegaConf
     from torchrl.data import OneHot
 
     from reverie.pipeline.config import DreamerConfig
-    from reverie.pipeline.dreamer import build_dreamer, dreamer_update
+    from reverie.pipeline.dreamer import build_dreamer, dreamer_update, expert_chunks
 
     sys.path.insert(0, str(HERE))
     from _torchrl_dreamer import _random_batch
 
     algo = OmegaConf.structured(DreamerConfig)
-    algo.size, algo.kernel, algo.horizon = size, kernel, horizon
+    algo.size, algo.kernel, algo.horizon = args.size, kernel, args.horizon
+    algo.imagine_starts = args.imagine_starts or None
     algo.reward = "ail" if ail else "env"
-    parts = build_dreamer(algo, OneHot(17, dtype=torch.bool))
-    data = _random_batch(batch, length, 17, torch.Generator().manual_seed(0))
-    # the training loop's very update; AIL's expert chunks are another batch of the same shape
-    expert = data.clone() if ail else None
+    device = torch.device(args.device)
+    parts = build_dreamer(algo, OneHot(17, dtype=torch.bool), image_size=args.image)
+    for name in ("world_model", "behaviour", "discriminator", "reward_fn"):
+        if name in parts:
+            parts[name].to(device)
+    data = _random_batch(args.batch, args.length, 17, torch.Generator().manual_seed(0), args.image)
+    # the training loop's very update: AIL's expert chunks are the recipe's share of the batch
+    expert = None
+    if ail:
+        n = expert_chunks(algo) or args.batch
+        expert = data[:n].clone().to(device)
+        data = data[n:] if expert_chunks(algo) else data
+    data = data.to(device)
     modules = [parts["world_model"], parts["actor"], parts["behaviour"].critic]
     modules += [parts["discriminator"]] if ail else []
     params = sum(p.numel() for m in modules for p in m.parameters())
-    return (lambda: dreamer_update(parts, algo, data, expert)), {"params": params}
+
+    def update():
+        dreamer_update(parts, algo, data, expert)
+        if device.type == "cuda":
+            torch.cuda.synchronize()
+
+    return update, {"params": params}
 
 
 def _torchrl_update(size: str, batch: int, length: int, horizon: int, kernel: int):
@@ -84,9 +100,7 @@ def measure(args: argparse.Namespace) -> dict:
         )
     else:
         ail = args.impl == "reverie_ail"
-        update, info = _reverie_update(
-            args.size, args.batch, args.length, args.horizon, args.kernel, ail
-        )
+        update, info = _reverie_update(args, args.kernel, ail)
     update()
     times = []
     for _ in range(args.updates):
@@ -101,7 +115,8 @@ def _child(impl: str, kernel: int, args: argparse.Namespace) -> dict:
     cmd = [sys.executable, __file__, "--child", "--impl", impl, "--kernel", str(kernel)]
     cmd += ["--size", args.size, "--batch", str(args.batch), "--length", str(args.length)]
     cmd += ["--horizon", str(args.horizon), "--updates", str(args.updates)]
-    cmd += ["--threads", str(args.threads)]
+    cmd += ["--threads", str(args.threads), "--image", str(args.image)]
+    cmd += ["--imagine-starts", str(args.imagine_starts), "--device", args.device]
     out = subprocess.run(
         cmd, capture_output=True, text=True, env={**os.environ, **ALLOC}, check=False
     )
@@ -121,6 +136,9 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=0, help="torch threads; 0: default")
     parser.add_argument("--impl", default="reverie")
     parser.add_argument("--kernel", type=int, default=5)
+    parser.add_argument("--image", type=int, default=64, help="image size (torchrl's: 64 only)")
+    parser.add_argument("--imagine-starts", type=int, default=0, help="0: every posterior state")
+    parser.add_argument("--device", default="cpu")
     parser.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.child:
@@ -128,6 +146,8 @@ def main() -> None:
         return
 
     variants = [("torchrl", 5), ("reverie", 5), ("reverie", 4), ("reverie_ail", 4)]
+    if args.image != 64 or args.imagine_starts:  # torchrl's blocks: 64 px, every start
+        variants = [("reverie", 4), ("reverie_ail", 4)]
     runs: dict[str, list[dict]] = {f"{i} k{k}": [] for i, k in variants}
     for r in range(args.rounds):
         for impl, kernel in variants:
@@ -145,18 +165,22 @@ def main() -> None:
             "peak_rss_mb": max(res["peak_rss_mb"] for res in results),
             "params": results[0]["params"],
         }
-    base = summary["torchrl k5"]["median_s"]
+    base = summary["torchrl k5"]["median_s"] if "torchrl k5" in summary else None
     print(f"\n{date.today()} · {platform.node() or 'this machine'} · {os.cpu_count()} CPUs")
-    print(f"size {args.size}, batch {args.batch}x{args.length}, horizon {args.horizon}\n")
+    print(f"size {args.size}, batch {args.batch}x{args.length}, horizon {args.horizon}, ")
+    print(f"{args.image} px, imagine_starts {args.imagine_starts or 'all'}, {args.device}\n")
     print("| update | params | median s | min s | peak RSS (MB) | torchrl / this |")
     print("|---|---|---|---|---|---|")
     for name, s in summary.items():
-        ratio = base / s["median_s"]
+        ratio = base / s["median_s"] if base else float("nan")
         print(
             f"| {name} | {s['params'] / 1e6:.2f}M | {s['median_s']:.2f} | {s['min_s']:.2f} "
             f"| {s['peak_rss_mb']:.0f} | {ratio:.2f}x |"
         )
-    out = HERE / "results" / f"dreamer_update_{args.size}_{args.batch}x{args.length}.json"
+    name = f"dreamer_update_{args.size}_{args.batch}x{args.length}"
+    if args.image != 64 or args.imagine_starts or args.device != "cpu":
+        name += f"_{args.image}px_s{args.imagine_starts}_{args.device.replace(':', '')}"
+    out = HERE / "results" / f"{name}.json"
     out.parent.mkdir(exist_ok=True)
     record = {"date": str(date.today()), "args": vars(args), "summary": summary, "runs": runs}
     out.write_text(json.dumps(record, indent=1))
