@@ -1,53 +1,74 @@
 """RIG and the paper's comparisons on Visual Reacher: final true distance against env steps.
 
 Runs rig_reacher, her_reacher, rig_pixel_mse, oracle_reacher and random_reacher for the same
-seeds through the CLI (two runs at a time, one torch thread each), then reads every run's
-metrics.csv and writes a plot, a JSON file and a markdown table.
+seeds through the CLI, one run at a time with one torch thread, in an order that puts what
+the targets read first (every method on the first seed, then rig, oracle and random on the
+others, then RIG at utd 4, then HER and pixel MSE on the other seeds).
+After each finished run it rewrites ``rig_reacher.json`` (and the plot) from every run done so
+far, so a stop loses at most the run in flight; a run whose folder holds a finished checkpoint
+is not run again. ``--utd4`` adds RIG at 4 updates per env step (rlkit's setting) for the
+first seed.
 
-    python benchmarks/rig_reacher.py --seeds 0 1 2 --frames 15000
+    python benchmarks/rig_reacher.py --seeds 0 1 2 --frames 50000 --utd4
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
+import platform
 import statistics
 import subprocess
 import sys
 import time
-from concurrent.futures import ThreadPoolExecutor
 from datetime import date
 from pathlib import Path
 
 from reverie.pipeline.recorder import MetricsCSV
 
-METHODS = ["rig_reacher", "her_reacher", "rig_pixel_mse", "oracle_reacher", "random_reacher"]
-LABELS = {
-    "rig_reacher": "RIG",
-    "her_reacher": "HER (future only)",
-    "rig_pixel_mse": "pixel MSE",
-    "oracle_reacher": "oracle (state)",
-    "random_reacher": "random",
+# method -> (recipe, extra overrides)
+METHODS = {
+    "rig": ("rig_reacher", []),
+    "her": ("her_reacher", []),
+    "pixel_mse": ("rig_pixel_mse", []),
+    "oracle": ("oracle_reacher", []),
+    "random": ("random_reacher", []),
+    "rig_utd4": ("rig_reacher", ["algo.utd=4"]),
 }
+LABELS = {
+    "rig": "RIG",
+    "her": "HER (future only)",
+    "pixel_mse": "pixel MSE",
+    "oracle": "oracle (state)",
+    "random": "random",
+    "rig_utd4": "RIG, utd 4",
+}
+# rig, oracle and random first on each seed: the targets read those three
+ORDER = ["rig", "oracle", "random", "her", "pixel_mse"]
 
 
 def run(method: str, seed: int, frames: int, out: Path, extra: list[str]) -> dict:
+    """Train one method and seed (unless already done) and read its metrics."""
+    recipe, overrides = METHODS[method]
     run_dir = out / method / f"seed{seed}"
-    if not (run_dir / "checkpoints" / "last.pt").exists():
+    if not (run_dir / "wall_seconds.txt").exists():
         cmd = [
             sys.executable,
             "-m",
             "reverie.pipeline.cli",
             "train",
-            f"recipe={method}",
+            f"recipe={recipe}",
             f"seed={seed}",
             f"total_frames={frames}",
-            f"eval_every={frames // 5}",
-            f"checkpoint_every={frames // 5}",
+            f"eval_every={max(frames // 10, 1)}",
+            f"checkpoint_every={max(frames // 5, 1)}",
+            f"buffer.size={max(frames, 1000)}",
             "logger.progress=false",
             "logger.video=false",
             "threads=1",
             f"run_dir={run_dir}",
+            *overrides,
             *extra,
         ]
         t = time.perf_counter()
@@ -56,102 +77,174 @@ def run(method: str, seed: int, frames: int, out: Path, extra: list[str]) -> dic
             raise RuntimeError(f"{method} seed {seed} failed:\n{done.stderr[-3000:]}")
         (run_dir / "wall_seconds.txt").write_text(f"{time.perf_counter() - t:.1f}\n")
     rows = MetricsCSV(run_dir / "metrics.csv").rows
+
+    def last(key: str) -> float | None:
+        values = [float(r[key]) for r in rows if r.get(key) not in (None, "")]
+        return values[-1] if values else None
+
     curve = [
         (int(r["frames"]), float(r["eval/final_distance"]), float(r["eval/success_rate"]))
         for r in rows
         if r.get("eval/final_distance") not in (None, "")
     ]
-    fps = [float(r["perf/fps"]) for r in rows if r.get("perf/fps") not in (None, "")]
-    wall = float((run_dir / "wall_seconds.txt").read_text())
+    spreads = [last(f"train/vae_spread_{d}") for d in range(64)]
     return {
         "method": method,
         "seed": seed,
         "curve": curve,
-        "fps": fps[-1] if fps else None,
-        "wall_s": wall,
+        "fps": last("perf/fps"),
+        "wall_s": float((run_dir / "wall_seconds.txt").read_text()),
+        "vae_spread": [s for s in spreads if s is not None] or None,
+        "vae_active_dims": last("train/vae_active_dims"),
+        "vae_restarts_last_round": last("train/vae_restarts"),
+        "final_latent_distance": last("eval/final_latent_distance"),
+    }
+
+
+def summarise(results: list[dict]) -> dict:
+    """Method -> per-seed finals (final distance in metres, success share of the goals)."""
+    summary = {}
+    for method in METHODS:
+        runs = sorted((r for r in results if r["method"] == method), key=lambda r: r["seed"])
+        if runs:
+            summary[method] = {
+                "seeds": [r["seed"] for r in runs],
+                "final_distance": [r["curve"][-1][1] for r in runs],
+                "success": [r["curve"][-1][2] for r in runs],
+            }
+    return summary
+
+
+def plot(results: list[dict], path: Path, frames: int) -> None:
+    """Mean ± std of the final distance against env steps, one line per method."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.5, 4.2))
+    for method in METHODS:
+        runs = [r for r in results if r["method"] == method]
+        if not runs:
+            continue
+        length = min(len(r["curve"]) for r in runs)
+        steps = [runs[0]["curve"][i][0] for i in range(length)]
+        values = [[r["curve"][i][1] for r in runs] for i in range(length)]
+        mean = [statistics.mean(v) for v in values]
+        std = [statistics.pstdev(v) for v in values]
+        ax.plot(steps, mean, marker="o", ms=3, label=f"{LABELS[method]} ({len(runs)} seeds)")
+        low = [m - s for m, s in zip(mean, std)]
+        ax.fill_between(steps, low, [m + s for m, s in zip(mean, std)], alpha=0.15)
+    ax.axhline(0.05, color="grey", lw=0.8, ls="--", label="success (0.05 m)")
+    ax.set_xlabel("env steps")
+    ax.set_ylabel("final distance to goal (m)")
+    ax.set_title(f"Visual Reacher, {frames} env steps (mean ± std over seeds)")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def goal_demo(run_dir: Path, results_dir: Path, *, seed: int, episodes: int) -> dict:
+    """``reverie eval RUN_DIR goal_image=PATH`` on a goal image rendered from a known pose.
+
+    The env (the run's own config, goals on) draws a goal pose at reset and renders it; that
+    image is written as a PNG and handed to the CLI's ``eval``, and the fingertip's final
+    distance to the pose's fingertip is measured in metres.
+    """
+    import imageio.v2 as imageio
+    from omegaconf import OmegaConf
+
+    from reverie.pipeline import builders
+    from reverie.pipeline.rig import reach_goal_image
+
+    cfg = OmegaConf.load(run_dir / "config.yaml")
+    env = builders.make_env(cfg.env, seed=seed)
+    td = env.reset()
+    env.close()
+    path = results_dir / "rig_goal_pose.png"
+    imageio.imwrite(path, td["goal", "pixels"].numpy())
+    goal = td["goal", "state"]
+    out = reach_goal_image(run_dir, path, episodes=episodes)
+    import torch
+
+    dists = [float((torch.tensor(a) - goal).norm()) for a in out["final_achieved_goal"]]
+    return {
+        "command": f"reverie eval {run_dir} goal_image={path} episodes={episodes}",
+        "goal_seed": seed,
+        "goal_position": goal.tolist(),
+        "final_distance": dists,
+        "final_latent_distance": out["final_latent_distance"],
     }
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
-    parser.add_argument("--frames", type=int, default=15000)
-    parser.add_argument("--methods", nargs="+", default=METHODS, choices=METHODS)
-    parser.add_argument("--jobs", type=int, default=2)
+    parser.add_argument("--frames", type=int, default=50000)
+    parser.add_argument("--methods", nargs="+", default=ORDER, choices=list(METHODS))
+    parser.add_argument("--utd4", action="store_true", help="also RIG at utd=4, first seed")
     parser.add_argument("--out", default="runs/bench_rig_reacher")
     parser.add_argument("--results", default="benchmarks/results")
+    parser.add_argument("--utd4-frames", type=int, default=None, help="its budget (default all)")
+    parser.add_argument("--goal-demo", default=None, help="RUN_DIR: only the goal-image demo")
     args, extra = parser.parse_known_args()
-    out = Path(args.out)
-    t0 = time.perf_counter()
-    jobs = [(m, s) for m in args.methods for s in args.seeds]
-    with ThreadPoolExecutor(args.jobs) as pool:
-        results = list(pool.map(lambda j: run(j[0], j[1], args.frames, out, extra), jobs))
-    total = time.perf_counter() - t0
-
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(6, 4))
-    table = []
-    for method in args.methods:
-        runs = [r for r in results if r["method"] == method]
-        steps = [f for f, _, _ in runs[0]["curve"]]
-        per_step = [[r["curve"][i][1] for r in runs] for i in range(len(steps))]
-        mean = [statistics.mean(v) for v in per_step]
-        std = [statistics.pstdev(v) for v in per_step]
-        ax.plot(steps, mean, marker="o", label=LABELS[method])
-        ax.fill_between(
-            steps, [m - s for m, s in zip(mean, std)], [m + s for m, s in zip(mean, std)], alpha=0.2
-        )
-        finals = [r["curve"][-1][1] for r in runs]
-        success = [r["curve"][-1][2] for r in runs]
-        table.append(
-            {
-                "method": method,
-                "final_distance_mean": statistics.mean(finals),
-                "final_distance_std": statistics.pstdev(finals),
-                "finals": finals,
-                "success_mean": statistics.mean(success),
-                "fps": statistics.mean(r["fps"] for r in runs if r["fps"]),
-                "wall_s": statistics.mean(r["wall_s"] for r in runs),
-            }
-        )
-    ax.set_xlabel("env steps")
-    ax.set_ylabel("final distance to goal (m)")
-    ax.set_title(f"Visual Reacher, {len(args.seeds)} seeds (mean ± std)")
-    ax.grid(alpha=0.3)
-    ax.legend()
-    fig.tight_layout()
-    results_dir = Path(args.results)
+    out, results_dir = Path(args.out), Path(args.results)
     results_dir.mkdir(parents=True, exist_ok=True)
-    fig.savefig(results_dir / "rig_reacher.png", dpi=110)
-    (results_dir / "rig_reacher.json").write_text(
-        json.dumps(
-            {
-                "date": str(date.today()),
-                "frames": args.frames,
-                "seeds": args.seeds,
-                "total_wall_s": total,
-                "table": table,
-                "runs": results,
-            },
-            indent=2,
-        )
-    )
-    print(
-        f"\n{date.today()} · {args.frames} env steps · seeds {args.seeds} · "
-        f"{total / 60:.1f} min in all\n"
-    )
-    print("| method | final distance (mean ± std) | per seed | success | env steps/s |")
-    print("|---|---|---|---|---|")
-    for row in table:
-        seeds = ", ".join(f"{f:.3f}" for f in row["finals"])
+    if args.goal_demo:
+        demo = goal_demo(Path(args.goal_demo), results_dir, seed=123, episodes=5)
+        (results_dir / "rig_goal_demo.json").write_text(json.dumps(demo, indent=2))
+        print(json.dumps(demo, indent=2))
+        return
+    # every method on the first seed; then the three the targets read on the other seeds;
+    # then RIG at utd 4; then HER and pixel MSE on the other seeds
+    first, rest = args.seeds[0], args.seeds[1:]
+    core = [m for m in args.methods if m in ("rig", "oracle", "random")]
+    jobs = [(m, first) for m in args.methods] + [(m, s) for s in rest for m in core]
+    if args.utd4:
+        jobs.append(("rig_utd4", first))
+    jobs += [(m, s) for s in rest for m in args.methods if m not in core]
+    command = " ".join(["python", Path(sys.argv[0]).as_posix(), *sys.argv[1:]])
+    results, t0 = [], time.perf_counter()
+    for method, seed in jobs:
+        frames = args.utd4_frames if method == "rig_utd4" and args.utd4_frames else args.frames
+        results.append(run(method, seed, frames, out, extra))
+        r = results[-1]
         print(
-            f"| {LABELS[row['method']]} | {row['final_distance_mean']:.3f} ± "
-            f"{row['final_distance_std']:.3f} | {seeds} | {row['success_mean']:.2f} | "
-            f"{row['fps']:.0f} |"
+            f"{method} seed {seed}: final distance {r['curve'][-1][1]:.3f} m, "
+            f"success {r['curve'][-1][2]:.2f}, {r['wall_s'] / 60:.1f} min",
+            flush=True,
+        )
+        payload = {
+            "command": command,
+            "date": str(date.today()),
+            "machine": f"{platform.machine()} CPU, {os.cpu_count()} cores, 1 torch thread, "
+            f"one run at a time",
+            "budget": {
+                "env_steps": args.frames,
+                "seeds": args.seeds,
+                "eval_goals": 8,
+                "success_threshold_m": 0.05,
+                "runs_done": len(results),
+                "runs_planned": len(jobs),
+            },
+            "summary": summarise(results),
+            "total_wall_s": time.perf_counter() - t0,
+            "runs": results,
+        }
+        (results_dir / "rig_reacher.json").write_text(json.dumps(payload, indent=2))
+        plot(results, results_dir / "rig_reacher.png", args.frames)
+    summary = summarise(results)
+    print("\n| method | final distance (mean ± std) | per seed | success (mean) |")
+    print("|---|---|---|---|")
+    for method, row in summary.items():
+        finals = row["final_distance"]
+        std = statistics.pstdev(finals) if len(finals) > 1 else 0.0
+        seeds = ", ".join(f"{f:.3f}" for f in finals)
+        print(
+            f"| {LABELS[method]} | {statistics.mean(finals):.3f} ± {std:.3f} | {seeds} | "
+            f"{statistics.mean(row['success']):.2f} |"
         )
 
 
