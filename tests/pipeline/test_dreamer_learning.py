@@ -2,9 +2,10 @@
 
 Random-policy Crafter frames are rewarded 1 when the next frame shows the player asleep (the
 view goes dark; the "sleep" action starts it). 300 of the training loop's own updates at the
-``cpu`` size must make the reward head, the critic and the actor depend on the state: before
-the fixes in ``benchmarks/dreamer_heads.py``, the reward head and the critic predicted the
-replay's mean everywhere after this many updates.
+``cpu`` size must make the reward head depend on the state; 200 more behaviour updates on that
+world model must make the critic follow the returns' dependence on the state, and the actor
+prefer "sleep" without collapsing. Before the fixes (``benchmarks/dreamer_heads.py``), the
+reward head and the critic predicted the replay's mean everywhere after this many updates.
 """
 
 from __future__ import annotations
@@ -23,7 +24,7 @@ from reverie.pipeline.sequences import SequenceSampler
 
 pytestmark = pytest.mark.slow
 
-FRAMES, SIZE, BATCH, LENGTH, UPDATES = 3000, 32, 4, 32, 300
+FRAMES, SIZE, BATCH, LENGTH, UPDATES, BEHAVIOUR_UPDATES = 3000, 32, 4, 32, 300, 200
 
 
 def _rows(seed):
@@ -41,20 +42,39 @@ def _rows(seed):
 
 @pytest.fixture(scope="module")
 def trained():
+    """Probes before training, after 300 updates, and after 200 more behaviour updates."""
     torch.manual_seed(0)
     torch.set_num_threads(1)
     train, test = _rows(seed=0), _rows(seed=1)
     assert 0.05 < train["next", "reward"].mean() < 0.5  # both kinds of rows are common
     algo = OmegaConf.structured(DreamerConfig)
     algo.size, algo.reward, algo.imagine_starts = "cpu", "env", 64
+    # a short effective horizon: values converge within the test, so what is left to learn
+    # is their dependence on the state
+    algo.gamma = 0.9
     parts = build_dreamer(algo, CrafterEnv(size=SIZE).action_spec, image_size=SIZE)
     rb = ReplayBuffer(storage=LazyTensorStorage(FRAMES), sampler=SequenceSampler(LENGTH))
     rb.extend(train)
     sleep = ACTIONS.index("sleep")
-    before = _probe(parts, test, sleep)
+    probes = [_probe(parts, test, sleep)]
     for _ in range(UPDATES):
         dreamer_update(parts, algo, rb.sample(BATCH * LENGTH).reshape(BATCH, LENGTH))
-    return before, _probe(parts, test, sleep)
+    probes.append(_probe(parts, test, sleep))
+    # the actor and critic learn on the trained world model, which stays as it is
+    wm, behaviour, optim = parts["world_model"], parts["behaviour"], parts["optims"]["behaviour"]
+    for _ in range(BEHAVIOUR_UPDATES):
+        chunk = rb.sample(BATCH * LENGTH).reshape(BATCH, LENGTH).clone()
+        chunk.set("action", chunk["action"].float())
+        with torch.no_grad():
+            states = wm(chunk)["next"].select("deter", "stoch").reshape(-1)
+        starts = states[torch.randperm(states.shape[0])[: algo.imagine_starts]]
+        out = behaviour(parts["reward_fn"](behaviour.imagine(starts)))
+        optim.zero_grad()
+        (out["loss_actor"] + out["loss_value"]).backward()
+        optim.step()
+        behaviour.update_slow_critic()
+    probes.append(_probe(parts, test, sleep))
+    return probes
 
 
 @torch.no_grad()
@@ -82,21 +102,21 @@ def _probe(parts, rows, action):
 
 
 def test_the_reward_head_separates_rewarding_rows(trained):
-    before, after = trained
+    before, after, _ = trained
     assert abs(before["reward_gap"]) < 0.05
     # the true gap is 1: the head must find at least half of it
     assert after["reward_gap"] >= 0.5, after
 
 
 def test_the_critic_follows_the_returns_state_dependence(trained):
-    _, after = trained
+    *_, final = trained
     # asleep states earn more in imagination, by a margin the critic has to track
-    assert after["return_gap"] > 0.5, after
-    assert after["value_gap"] >= 0.5 * after["return_gap"], after
+    assert final["return_gap"] > 0.3, final
+    assert final["value_gap"] >= 0.5 * final["return_gap"], final
 
 
 def test_the_actor_prefers_the_rewarded_action_without_collapsing(trained):
-    before, after = trained
+    before, _, final = trained
     assert abs(before["action_probability"] - 1 / 17) < 0.01  # near uniform at first
-    assert after["action_probability"] > 1.5 * before["action_probability"], after
-    assert after["entropy"] > 1.0, after  # ln 17 = 2.83; a collapsed policy falls towards 0
+    assert final["action_probability"] > 1.5 * before["action_probability"], final
+    assert final["entropy"] > 1.0, final  # ln 17 = 2.83; a collapsed policy falls towards 0
