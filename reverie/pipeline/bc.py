@@ -13,7 +13,7 @@ from reverie.modules.encoders import make_pixel_policy
 from reverie.pipeline import builders
 from reverie.pipeline.checkpoint import save_checkpoint
 from reverie.pipeline.demos import run_demonstrations
-from reverie.pipeline.evaluate import crafter_evaluation, write_achievement_table
+from reverie.pipeline.evaluate import evaluate_crafter_run, write_achievement_table
 from reverie.pipeline.offpolicy import StopFlag
 from reverie.pipeline.runs import crossed, open_run, run_summary, start_run
 
@@ -21,18 +21,9 @@ __all__ = ["train_bc"]
 
 
 @torch.no_grad()
-def _evaluate(cfg: DictConfig, policy, task: str) -> tuple[dict[str, float], Any]:
+def _evaluate(cfg: DictConfig, policy) -> tuple[dict[str, float], Any]:
     env = builders.make_env(cfg.env, seed=cfg.seed + 1_000_003)
-    metrics, episodes = crafter_evaluation(
-        env,
-        policy,
-        task,
-        episodes=cfg.eval_episodes,
-        max_steps=cfg.eval_max_steps,
-        exploration=cfg.algo.eval_exploration,
-        greedy=cfg.algo.eval_greedy,
-        seed=cfg.seed + 1_000_003,
-    )
+    metrics, episodes = evaluate_crafter_run(cfg, env, policy)
     env.close()
     frames = torch.cat([episodes[0]["pixels"], episodes[0]["next", "pixels"][-1:]])
     return metrics, frames
@@ -45,7 +36,6 @@ def train_bc(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
     gradient steps.
     """
     run_dir, algo = Path(run_dir), cfg.algo
-    task = str(getattr(algo.task, "value", algo.task))
     ckpt, step = start_run(cfg)
     demos = run_demonstrations(cfg, run_dir)
     data = demos.select("pixels", "action").to_tensordict()
@@ -84,7 +74,7 @@ def train_bc(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
                     checkpoint()
             finished = step >= algo.steps
             if finished:
-                last_eval, frames = _evaluate(cfg, policy, task)
+                last_eval, frames = _evaluate(cfg, policy)
                 recorder.log(step, last_eval)
                 table = {k.split("/")[-1]: v for k, v in last_eval.items() if "/success/" in k}
                 write_achievement_table(

@@ -39,7 +39,7 @@ from reverie.modules.world_model import (
 from reverie.pipeline import builders
 from reverie.pipeline.checkpoint import save_checkpoint
 from reverie.pipeline.demos import run_demonstrations
-from reverie.pipeline.evaluate import crafter_evaluation, write_achievement_table
+from reverie.pipeline.evaluate import evaluate_crafter_run, write_achievement_table
 from reverie.pipeline.offpolicy import StopFlag
 from reverie.pipeline.recorder import EpisodeStats
 from reverie.pipeline.runs import Schedule, open_run, run_summary, start_run
@@ -341,7 +341,7 @@ def train_dreamer(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
         A summary: final frames, buffer size, last evaluation metrics and the file paths.
     """
     run_dir, algo = Path(run_dir), cfg.algo
-    ail, task = _name(algo.reward) == "ail", _name(algo.task)
+    ail = _name(algo.reward) == "ail"
     ckpt, frames = start_run(cfg)
 
     device = builders.learner_device(cfg.device)
@@ -409,16 +409,8 @@ def train_dreamer(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
     @torch.no_grad()
     def run_eval() -> dict[str, float]:
         # every evaluation plays the same seeded worlds, as BC's and the random baseline's do
-        metrics, episodes = crafter_evaluation(
-            eval_env,
-            eval_policy,
-            task,
-            episodes=cfg.eval_episodes,
-            max_steps=cfg.eval_max_steps,
-            exploration=algo.eval_exploration,
-            greedy=algo.eval_greedy,
-            seed=cfg.seed + 1_000_003,
-            before_episode=eval_policy.reset_state,
+        metrics, episodes = evaluate_crafter_run(
+            cfg, eval_env, eval_policy, before_episode=eval_policy.reset_state
         )
         table = {k.split("/")[-1]: v for k, v in metrics.items() if "/success/" in k}
         write_achievement_table(table, run_dir / "achievements.csv", frames, cfg.eval_episodes)

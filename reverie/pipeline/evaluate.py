@@ -18,6 +18,7 @@ __all__ = [
     "evaluate_goals",
     "crafter_task_metrics",
     "crafter_evaluation",
+    "evaluate_crafter_run",
     "exploration_type",
     "TASKS",
     "write_achievement_table",
@@ -240,3 +241,24 @@ def crafter_evaluation(
         extra["eval/return"] = float(sum(ep["next", "reward"].sum() for ep in mode) / episodes)
         metrics.update({f"{k}_greedy": v for k, v in extra.items() if "/success/" not in k})
     return metrics, played
+
+
+def evaluate_crafter_run(cfg, env: EnvBase, policy, *, before_episode=None):
+    """:func:`crafter_evaluation` under a run's own settings.
+
+    Reads ``cfg.eval_episodes``, ``cfg.eval_max_steps``, ``cfg.algo.task``,
+    ``cfg.algo.eval_exploration`` and ``cfg.algo.eval_greedy``, and plays the run's seeded
+    evaluation worlds (``cfg.seed + 1_000_003``), the same for every learner and baseline.
+    """
+    algo = cfg.algo
+    return crafter_evaluation(
+        env,
+        policy,
+        str(getattr(algo.task, "value", algo.task)),
+        episodes=cfg.eval_episodes,
+        max_steps=cfg.eval_max_steps,
+        exploration=algo.eval_exploration,
+        greedy=algo.eval_greedy,
+        seed=cfg.seed + 1_000_003,
+        before_episode=before_episode,
+    )
