@@ -25,7 +25,9 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
+import sys
 import time
 from concurrent.futures import ProcessPoolExecutor
 from datetime import date
@@ -156,11 +158,10 @@ def main() -> None:
     out = Path(args.out)
     previous = json.loads(out.read_text()) if out.exists() else {}
     previous[args.reward] = {
-        "command": "python benchmarks/dreamer_heads.py "
-        + " ".join(f"--{k.replace('_', '-')} {v}" for k, v in vars(args).items() if k != "variant"),
+        "command": "python benchmarks/dreamer_heads.py " + " ".join(sys.argv[1:]),
         "date": str(date.today()),
-        "machine": f"{platform.machine()} CPU, {torch.get_num_threads()} threads available, "
-        "one per run",
+        "machine": f"{platform.machine()} CPU, {os.cpu_count()} cores; one torch thread per "
+        f"variant, {args.workers} at a time",
         "budget": {"updates": args.updates, "batch": [args.batch, args.length]},
         "variants": results,
     }
