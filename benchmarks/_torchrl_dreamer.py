@@ -58,6 +58,7 @@ from torchrl.trainers.algorithms import DreamerV3OptimizationStepper, DreamerV3O
 __all__ = ["SIZES", "build_torchrl_update"]
 
 SIZES: dict[str, dict[str, int]] = {
+    "tiny": dict(depth=8, deter=64, stoch=8, classes=8, hidden=64, layers=1),
     "cpu": dict(depth=16, deter=256, stoch=16, classes=16, hidden=256, layers=2),
     "small": dict(depth=32, deter=512, stoch=32, classes=32, hidden=512, layers=2),
 }
