@@ -354,10 +354,12 @@ def train_dreamer(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
     policy, optims = parts["policy"], parts["optims"]
     eval_policy = WorldModelPolicy(wm, parts["actor"])
     seq, streams = algo.batch_length, int(cfg.env.get("num_envs") or 1)
+    # the expert's share of a world-model batch; without one, a whole batch for the discriminator
+    n_expert = expert_chunks(algo)
     rb = builders.make_replay_buffer(
         cfg.buffer,
         run_dir,
-        batch_size=algo.batch_size * seq,
+        batch_size=(algo.batch_size - n_expert) * seq,
         sampler=SequenceSampler(seq, streams=streams),
     )
     if ail:
@@ -367,7 +369,7 @@ def train_dreamer(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
         expert = ReplayBuffer(
             storage=LazyTensorStorage(demos.shape[0]),
             sampler=SequenceSampler(seq),
-            batch_size=algo.batch_size * seq,
+            batch_size=(n_expert or algo.batch_size) * seq,
         )
         expert.extend(demos)
     if ckpt:
@@ -420,13 +422,11 @@ def train_dreamer(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
             recorder.video("eval/video", video, step=frames)
         return {k: v for k, v in metrics.items() if "/success/" not in k}
 
-    n_expert = expert_chunks(algo)
-
     def update() -> dict[str, float]:
-        batch = rb.sample(batch_size=(algo.batch_size - n_expert) * seq).reshape(-1, seq)
+        batch = rb.sample().reshape(-1, seq)
         expert_batch = None
         if ail:  # without a share in the model batch, a whole batch for the discriminator
-            expert_batch = expert.sample(batch_size=(n_expert or algo.batch_size) * seq)
+            expert_batch = expert.sample()
             expert_batch = builders.to_learner(expert_batch.reshape(-1, seq), device)
         return dreamer_update(parts, algo, builders.to_learner(batch, device), expert_batch)
 
