@@ -263,6 +263,19 @@ def _step(optim: torch.optim.Optimizer, loss: torch.Tensor, clip: float | None) 
     optim.step()
 
 
+def credit_actions(imagined: TensorDict, key: str = "reward") -> TensorDict:
+    """Move a state-action score to the step its action reaches: ``r[t + 1] = D(s_t, a_t)``.
+
+    A discriminator that sees the action scores the pair ``(s_t, a_t)`` at step ``t``. The
+    behaviour loss reads ``reward[t + 1]`` as the reward of the transition that ``a_t`` makes,
+    so unshifted, ``a_t``'s advantage would hold ``D(s_{t+1}, a_{t+1})`` but never its own
+    score, and an action-dependent reward would not reach the action it judges.
+    """
+    reward = imagined.get(key)
+    imagined.set(key, torch.cat([torch.zeros_like(reward[:, :1]), reward[:, :-1]], 1))
+    return imagined
+
+
 def dreamer_update(
     parts: dict[str, Any],
     algo: DictConfig,
@@ -322,6 +335,8 @@ def dreamer_update(
         logs["train/expert_probability"] = d["expert_probability"].item()
         logs["train/policy_probability"] = d["policy_probability"].item()
     imagined = parts["reward_fn"](imagined)
+    if ail and algo.disc_action:
+        imagined = credit_actions(imagined)
     b = behaviour(imagined)
     _step(optims["behaviour"], b["loss_actor"] + b["loss_value"], algo.behaviour_grad_clip)
     behaviour.update_slow_critic()

@@ -230,7 +230,7 @@ def test_each_negatives_option_feeds_the_discriminator_what_it_names(kind, imagi
         discriminator_negatives("prior", imagined, replay, 4, with_action=True)
 
 
-def _ail_parts(share, negatives="imagined"):
+def _ail_parts(share, negatives="imagined", disc_action=False):
     from omegaconf import OmegaConf
 
     from reverie.envs.crafter import CrafterEnv
@@ -239,7 +239,7 @@ def _ail_parts(share, negatives="imagined"):
 
     algo = OmegaConf.structured(DreamerConfig)
     algo.size, algo.expert_share, algo.disc_negatives = "tiny", share, negatives
-    algo.reward, algo.horizon = "ail", 3
+    algo.reward, algo.horizon, algo.disc_action = "ail", 3, disc_action
     env = CrafterEnv(size=32, length=50, seed=0)
     return build_dreamer(algo, env.action_spec, image_size=32), algo
 
@@ -260,6 +260,30 @@ def test_expert_frames_reach_the_world_model_loss():
             logs = dreamer_update(parts, algo, agent, chunks)
             reco.append(logs["loss/model_reco"])
         assert (reco[0] != reco[1]) == moves, (share, reco)
+
+
+def test_a_state_action_score_rewards_the_action_it_judges(monkeypatch):
+    """With ``disc_action``, the reward of reaching step t + 1 is D(s_t, a_t), a_t's own score."""
+    from reverie.losses.dreamer import DreamerBehaviourLoss
+    from reverie.pipeline.dreamer import dreamer_update
+
+    seen = {}
+    forward = DreamerBehaviourLoss.forward
+
+    def spy(self, td):
+        seen["rollout"] = td.clone()
+        return forward(self, td)
+
+    monkeypatch.setattr(DreamerBehaviourLoss, "forward", spy)
+    torch.manual_seed(0)
+    parts, algo = _ail_parts(0.5, disc_action=True)
+    dreamer_update(parts, algo, _crafter_chunks(seed=0), _crafter_chunks(seed=1))
+    rollout = seen["rollout"]
+    with torch.no_grad():
+        pairs = rollout[:, :-1].select("deter", "stoch", "action").clone(False)
+        own = parts["reward_fn"](pairs).get("reward")
+    assert torch.allclose(rollout["reward"][:, 1:], own)
+    assert not torch.allclose(rollout["reward"][:, 1:], rollout["reward"][:, :-1])
 
 
 def test_a_missing_gpu_is_a_clear_error():
