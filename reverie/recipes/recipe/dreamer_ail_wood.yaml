@@ -10,6 +10,7 @@ env:
   size: 32  # frames of 32x32 pixels: a CPU budget (the thesis: 64)
 algo:
   reward: ail  # adversarial imitation; the env's reward is never used
+  disc_action: true  # D(s, a), as V-MAIL and AIRL score pairs: the expert's actions are rewarded where it takes them
   task: wood  # the expert and the metrics
   size: tiny  # a CPU world model (the thesis: medium, on a GPU)
   batch_size: 8  # chunks per update
