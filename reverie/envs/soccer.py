@@ -39,7 +39,13 @@ from torchrl.data import Bounded, Categorical, Composite, OneHot, Unbounded
 from torchrl.envs import EnvBase
 
 from reverie.envs._mujoco import FastRenderer
-from reverie.transforms.vision import BLOB_FIELDS, COLOR_CLASSES, SOCCER_COLORS, blob_spec
+from reverie.transforms.vision import (
+    BLOB_FIELDS,
+    BLOB_INDEX,
+    COLOR_CLASSES,
+    SOCCER_COLORS,
+    blob_spec,
+)
 
 __all__ = [
     "BLOB_FIELDS",
@@ -48,6 +54,7 @@ __all__ = [
     "STATE_FIELDS",
     "Primitive",
     "SoccerShootEnv",
+    "camera_fov",
     "scene_xml",
 ]
 
@@ -114,7 +121,7 @@ def _rgba(name: str) -> str:
     return " ".join(f"{c / 255:.6f}" for c in SOCCER_COLORS[name]) + " 1"
 
 
-def scene_xml(*, keeper: bool, width: int, height: int) -> str:
+def scene_xml(*, keeper: bool, width: int, height: int, fovy: float = FOVY) -> str:
     """The MJCF of the soccer scene.
 
     Colours are exact in the image: with no lights, MuJoCo draws a surface in
@@ -124,6 +131,7 @@ def scene_xml(*, keeper: bool, width: int, height: int) -> str:
         keeper: include the goalkeeper.
         width: camera image width (sets the offscreen buffer).
         height: camera image height.
+        fovy: the camera's vertical field of view in degrees.
     """
     flat = 'emission="0.7" specular="0" shininess="0" reflectance="0"'
     rx, ry, rz = ROBOT_HALF
@@ -181,7 +189,7 @@ def scene_xml(*, keeper: bool, width: int, height: int) -> str:
       <geom name="robot" type="box" size="{rx} {ry} {rz}" pos="0 0 {rz}" material="robot"
             mass="20" contype="2" conaffinity="2"/>
       <camera name="eye" pos="{CAMERA_AHEAD} 0 {CAMERA_HEIGHT}" xyaxes="0 -1 0 0 0 1"
-              fovy="{FOVY}"/>
+              fovy="{fovy}"/>
     </body>
     <body name="ball" pos="0 0 {BALL_RADIUS}">
       <joint name="ball" type="free" damping="0.005"/>
@@ -191,6 +199,10 @@ def scene_xml(*, keeper: bool, width: int, height: int) -> str:
   </worldbody>{keeper_sensor if keeper else ""}
 </mujoco>
 """
+
+
+# _view writes the blob vector by position; they must be the layout's
+assert (BLOB_INDEX["goal_orientation"], BLOB_INDEX["goal_shape"]) == (10, 16), BLOB_INDEX
 
 
 @numba.njit(cache=True)
@@ -295,6 +307,8 @@ def _view(camera, heading, ball, boxes, slopes, f, label, blobs):  # pragma: no 
     right = row_hi[4] - row_lo[4] + 1 if count[4] > 0 else 0
     if left + right > 0 and blobs[5] > 0:
         blobs[10] = (right - left) / (right + left)
+        if left > 0 and right > 0:  # goal_shape: only with the whole goal's outline in view
+            blobs[16] = blobs[10]
 
 
 class SoccerShootEnv(EnvBase):
@@ -341,6 +355,8 @@ class SoccerShootEnv(EnvBase):
         reward_mode: ``"shoot"`` or ``"avoid"``.
         time_limit: steps before the trial is truncated.
         frame_skip: physics steps (0.01 s) per env step.
+        fovy: the camera's vertical field of view in degrees, in ``(0, 170]`` (45 by default;
+            the horizontal one follows from the image's aspect, see :attr:`fov`).
         size: a square image of this side; overrides ``width`` and ``height`` when given.
         seed: seed of the start positions and of the keeper; ``None`` draws one.
         device: where the output tensors live.
@@ -368,6 +384,7 @@ class SoccerShootEnv(EnvBase):
         reward_mode: str = "shoot",
         time_limit: int = 500,
         frame_skip: int = 5,
+        fovy: float = FOVY,
         size: int | None = None,
         seed: int | None = None,
         device: torch.device | str = "cpu",
@@ -385,17 +402,23 @@ class SoccerShootEnv(EnvBase):
             raise ValueError(f"frame_skip must be an integer >= 1, got {frame_skip!r}.")
         _check_fraction("mission", mission)
         _check_fraction("keeper_speed", keeper_speed)
+        try:
+            wide = 0.0 < float(fovy) <= 170.0  # also refuses NaN
+        except (TypeError, ValueError):
+            wide = False
+        if not wide:
+            raise ValueError(f"fovy must be a number of degrees in (0, 170], got {fovy!r}.")
         super().__init__(device=device, batch_size=torch.Size([]))
         self.width, self.height = int(width), int(height)
         self.renders, self.keeper = bool(render), bool(keeper)
         self.reward_mode, self.time_limit = reward_mode, int(time_limit)
-        self.frame_skip = int(frame_skip)
+        self.frame_skip, self.fovy = int(frame_skip), float(fovy)
         # what reset uses next; set_mission and set_keeper_speed change them
         self._next_mission, self._next_keeper_speed = float(mission), float(keeper_speed)
         self.mission, self.keeper_speed = float(mission), float(keeper_speed)
 
         self._model = mujoco.MjModel.from_xml_string(
-            scene_xml(keeper=self.keeper, width=self.width, height=self.height)
+            scene_xml(keeper=self.keeper, width=self.width, height=self.height, fovy=self.fovy)
         )
         self._data = mujoco.MjData(self._model)
         m = self._model
@@ -409,7 +432,7 @@ class SoccerShootEnv(EnvBase):
             boxes.append(self._box("keeper"))
         # boxes of classes 2, 3, ... of COLOR_CLASSES; the keeper's row follows its slide
         self._boxes = np.array(boxes)
-        f = (self.height / 2) / math.tan(math.radians(FOVY) / 2)
+        f = (self.height / 2) / math.tan(math.radians(self.fovy) / 2)
         self._focal = f
         self._slopes = (self.height / 2 - np.arange(self.height) - 0.5) / f
         self._labels = np.zeros((self.height, self.width), np.int8)
@@ -460,6 +483,11 @@ class SoccerShootEnv(EnvBase):
         d.qvel[:] = 0.0
         mujoco.mj_forward(self._model, d)
         return self._output(False, False, False, False, None)
+
+    @property
+    def fov(self) -> tuple[float, float]:
+        """The camera's ``(horizontal, vertical)`` field of view in degrees."""
+        return camera_fov(self.fovy, self.width, self.height)
 
     @property
     def labels(self) -> np.ndarray:
@@ -672,6 +700,15 @@ class SoccerShootEnv(EnvBase):
             self._renderer.close()
         self._renderer = None
         super().close(raise_if_closed=raise_if_closed)
+
+
+def camera_fov(fovy: float, width: int, height: int) -> tuple[float, float]:
+    """The ``(horizontal, vertical)`` field of view in degrees of a ``width x height`` camera.
+
+    MuJoCo's cameras take the vertical one (``fovy``); square pixels give the horizontal one.
+    """
+    half = math.tan(math.radians(fovy) / 2) * width / height
+    return math.degrees(2 * math.atan(half)), float(fovy)
 
 
 def _judge(robot_x: float, robot_y: float, ball_x: float, ball_y: float) -> tuple[bool, bool]:

@@ -110,10 +110,13 @@ def plan_stages(cfg: DictConfig) -> list[Stage]:
     return [*stages, Stage(coordination, rest, learns=coordination == "learn")]
 
 
-def _discretizer(keys: tuple[str, ...], *, occluded: bool = False) -> list[Transform]:
+def _discretizer(
+    keys: tuple[str, ...], *, occluded: bool = False, design: dict | None = None
+) -> list[Transform]:
     out: list[Transform] = []
     if BALL_GOAL in keys:
-        out.append(DiscretizeState(objects=("ball", "goal"), occluded=occluded))
+        kwargs = {"objects": ("ball", "goal"), **(design or {})}
+        out.append(DiscretizeState(occluded=occluded, **kwargs))
     if KEEPER in keys:
         out.append(DiscretizeState(objects=("keeper",), out_keys=[KEEPER]))
     return out
@@ -128,6 +131,7 @@ def make_soccer_env(
     occluded: bool = False,
     partition: torch.Tensor | None = None,
     lem: EasyMissions | None = None,
+    design: dict | None = None,
     **overrides,
 ) -> EnvBase:
     """The soccer env with the transforms of a tabular behaviour.
@@ -144,11 +148,13 @@ def make_soccer_env(
         occluded: give the ball an "occluded" sub-state.
         partition: a merged state of each ball-goal state.
         lem: an :class:`EasyMissions` curriculum to append.
+        design: keywords of the ball-goal :class:`DiscretizeState` (its state design), beside
+            the defaults (the paper's grid).
         **overrides: env keywords that replace ``env_cfg``'s.
     """
     kwargs = {**builders._as_dict(env_cfg), **overrides}
     transforms: list[Transform] = [ColorBlobs()] if kwargs.get("render", True) else []
-    transforms += _discretizer(keys, occluded=occluded)
+    transforms += _discretizer(keys, occluded=occluded, design=design)
     if partition is not None:
         transforms.insert(len(transforms) - (KEEPER in keys), MergeStates(partition))
     transforms.append(

@@ -24,8 +24,11 @@ Blob layout (:data:`BLOB_FIELDS`), for each object ``o`` in ``ball``, ``goal``, 
 and, after the goal's entries, ``goal_orientation`` in [-1, 1]: ``(h_r - h_l) / (h_r + h_l)``
 from the apparent heights of the right and left posts. The nearer post looks taller, so it is
 negative when the robot stands nearer the left post (to the left of the goal's axis), positive
-nearer the right one, and 0 head-on or when no post is in view. Every entry of an object that is
-not in view is 0.
+nearer the right one, and 0 head-on or when no post is in view. With one post in view (the goal
+cut by the image's edge) it reads -1 or +1, which says which post is in view rather than how the
+goal is turned; the last entry, ``goal_shape``, is the same ratio taken only while both posts
+are in view (the goal's whole trapezoid, the paper's orientation cue), else 0. Every entry of an
+object that is not in view is 0.
 """
 
 from __future__ import annotations
@@ -49,7 +52,11 @@ __all__ = [
     "SOCCER_COLORS",
     "blob_features",
     "blob_spec",
+    "ALIGNMENT",
+    "DEFAULT_FOV",
+    "DEFAULT_POSITION_DEGREES",
     "DEFAULT_SIZE_BOUNDS",
+    "DEFAULT_SIZE_DEGREES",
     "ColorBlobs",
     "DiscretizeState",
 ]
@@ -63,6 +70,7 @@ BLOB_FIELDS: tuple[str, ...] = (
     *(f"goal_{f}" for f in _PER_OBJECT),
     "goal_orientation",
     *(f"keeper_{f}" for f in _PER_OBJECT),
+    "goal_shape",
 )
 #: Position of each entry of :data:`BLOB_FIELDS` in the ``blobs`` vector.
 BLOB_INDEX: dict[str, int] = {name: i for i, name in enumerate(BLOB_FIELDS)}
@@ -144,11 +152,11 @@ def blob_features(
     per_object = torch.where(present.unsqueeze(-1), per_object, 0.0)
     left, right = heights[..., 3].float(), heights[..., 4].float()
     both = left + right
-    orientation = torch.where(
-        (both > 0) & present[..., 1], (right - left) / both.clamp_min(1), 0.0
-    ).unsqueeze(-1)
+    ratio = (right - left) / both.clamp_min(1)
+    orientation = torch.where((both > 0) & present[..., 1], ratio, 0.0).unsqueeze(-1)
+    shape = torch.where((left > 0) & (right > 0) & present[..., 1], ratio, 0.0).unsqueeze(-1)
     ball, goal, keeper = per_object.unbind(-2)
-    return torch.cat([ball, goal, orientation, keeper], -1)
+    return torch.cat([ball, goal, orientation, keeper, shape], -1)
 
 
 class ColorBlobs(ObservationTransform):
@@ -247,15 +255,59 @@ class ColorBlobs(ObservationTransform):
 
 
 _POSITIONS = ("left", "centre", "right")
+_POSITIONS5 = ("far left", "left", "centre", "right", "far right")
 _SIZES = ("small", "medium", "large")
 _ORIENTATIONS = ("left", "front", "right")
 _LOST = {"side": (("lost", "left"), ("lost", "right")), "single": (("lost",),)}
+_ORIENTATION_FIELDS = {"posts": "goal_orientation", "shape": "goal_shape"}
+#: The pseudo-object of :class:`DiscretizeState` for the goal's bearing minus the ball's.
+ALIGNMENT = "alignment"
 #: Default small/medium and medium/large boundaries of each object's ``size`` (height fraction).
 DEFAULT_SIZE_BOUNDS: dict[str, tuple[float, float]] = {
     "ball": (0.15, 0.30),  # about 1.6 m and 0.8 m away in the soccer env
     "goal": (0.22, 0.34),  # about 2.2 m and 1.4 m
     "keeper": (0.20, 0.35),  # about 1.8 m and 1.0 m
 }
+#: The soccer env's default camera, ``(horizontal, vertical)`` field of view in degrees (64x48).
+DEFAULT_FOV: tuple[float, float] = (
+    math.degrees(2 * math.atan(math.tan(math.radians(22.5)) * 4 / 3)),
+    45.0,
+)
+
+
+def _degrees_of_x(x: float, fov: tuple[float, float]) -> float:
+    return math.degrees(math.atan(x * math.tan(math.radians(fov[0]) / 2)))
+
+
+def _degrees_of_size(size: float, fov: tuple[float, float]) -> float:
+    return math.degrees(2 * math.atan(size * math.tan(math.radians(fov[1]) / 2)))
+
+
+#: The default bins in degrees: today's bins on :data:`DEFAULT_FOV`, for ``fov=`` designs.
+DEFAULT_POSITION_DEGREES: tuple[float, float] = (
+    _degrees_of_x(-1 / 3, DEFAULT_FOV),
+    _degrees_of_x(1 / 3, DEFAULT_FOV),
+)
+DEFAULT_SIZE_DEGREES: dict[str, tuple[float, float]] = {
+    name: tuple(_degrees_of_size(b, DEFAULT_FOV) for b in bounds)
+    for name, bounds in DEFAULT_SIZE_BOUNDS.items()
+}
+
+
+def _bin_names(kind: str, n: int) -> tuple[str, ...]:
+    named = {("position", 3): _POSITIONS, ("position", 5): _POSITIONS5, ("size", 3): _SIZES}
+    named[("orientation", 3)] = _ORIENTATIONS
+    return named.get((kind, n), tuple(f"{kind} {i}" for i in range(n)))
+
+
+def _increasing(label: str, bounds) -> tuple[float, ...]:
+    try:
+        values = tuple(float(b) for b in bounds)
+    except (TypeError, ValueError):
+        values = ()
+    if not values or any(not a < b for a, b in zip(values, values[1:])):
+        raise ValueError(f"{label} must be one or more increasing numbers, got {bounds!r}.")
+    return values
 
 
 class DiscretizeState(Transform):
@@ -275,20 +327,48 @@ class DiscretizeState(Transform):
     the states with an object out of view follow. :meth:`decode` names the sub-states of an
     index and :meth:`encode` is its inverse.
 
-    ``lost="side"`` and ``occluded`` need memory, the last ``x`` at which each object was seen.
-    It is kept in the tensordict under ``memory_key`` (an observation entry, carried from step
-    to step like any other) and set afresh at every reset. Applied outside an env (to replay
-    samples), the transform reads the memory stored with the sample, or starts from none.
+    The grid can be refined without changing that structure:
+
+    - any number of increasing boundaries per sub-state (``position_bounds`` and
+      ``size_bounds`` per object, ``orientation_bounds``): ``n`` boundaries make ``n + 1``
+      bins, named as above for 3 (and 5 positions: far left ... far right), else
+      ``"position 0"``, ``"position 1"``, ...;
+    - ``fov``: the camera's ``(horizontal, vertical)`` field of view in degrees. Then the
+      bounds are angles, not image fractions: positions in degrees of bearing (negative on the
+      left), sizes in degrees of apparent height (the image height, divided by the secant of
+      the object's bearing, which a perspective lens stretches it by off its axis), and the
+      alignment below in degrees; the same state design then means the same on any lens;
+    - ``orientation="shape"`` reads the goal's orientation from ``goal_shape`` (both posts in
+      view, see :data:`BLOB_FIELDS`) instead of ``goal_orientation``;
+    - ``"alignment"`` in ``objects`` (with the ball and the goal): the goal's bearing minus the
+      ball's, binned by ``alignment_bounds``, while both are in view. It says on which side of
+      the ball-goal line the robot stands and how far off it (0 on the line, behind the ball),
+      which the two objects' positions in coarse bins cannot. Out of view, it is "lost" on the
+      side (``lost="side"``: negative last seen is "left") where it was last seen, so that the
+      side of the line survives the goal or the ball leaving the image.
+
+    ``lost="side"``, ``occluded`` and the alignment need memory: the last ``x`` at which each
+    object was seen, and the last alignment (as half the difference of the two ``x``, whose
+    sign is that of the bearing difference). It is kept in the tensordict under ``memory_key``
+    (an observation entry, carried from step to step like any other) and set afresh at every
+    reset. Applied outside an env (to replay samples), the transform reads the memory stored
+    with the sample, or starts from none.
 
     Args:
-        objects: which objects make the state, a subset of ``("ball", "goal", "keeper")`` in
-            any order (the order of the mixed-radix index).
+        objects: which objects make the state, a subset of ``("ball", "goal", "keeper",
+            "alignment")`` in any order (the order of the mixed-radix index).
         in_keys: the blob vector (one key).
         out_keys: the state index (one key); an int64 scalar per batch element.
-        position_bounds: left/centre and centre/right boundaries of ``x``.
-        size_bounds: small/medium and medium/large boundaries of each object's ``size``;
-            objects left out use :data:`DEFAULT_SIZE_BOUNDS`.
-        orientation_bounds: left/front and front/right boundaries of ``goal_orientation``.
+        position_bounds: increasing boundaries of ``x`` (or of the bearing in degrees with
+            ``fov``), for every object, or a mapping from object name to them.
+        size_bounds: increasing boundaries of each object's ``size`` (degrees with ``fov``);
+            objects left out use :data:`DEFAULT_SIZE_BOUNDS` (:data:`DEFAULT_SIZE_DEGREES`).
+        orientation_bounds: increasing boundaries of the goal's orientation ratio.
+        orientation: ``"posts"`` (``goal_orientation``) or ``"shape"`` (``goal_shape``).
+        alignment_bounds: increasing boundaries of the goal's bearing minus the ball's (half
+            the difference of their ``x`` without ``fov``).
+        fov: ``(horizontal, vertical)`` field of view in degrees, or ``None`` for bounds in
+            image units.
         lost: ``"side"`` or ``"single"``.
         occluded: add the ball's "occluded" sub-state (needs ``"ball"`` in ``objects``).
         memory_key: where the last-seen positions go; defaults to ``"<out_key>_last_x"``.
@@ -301,6 +381,12 @@ class DiscretizeState(Transform):
         (torch.Size([5]), 319)
         >>> env.transform.decode(0)
         {'ball': ('left', 'small'), 'goal': ('left', 'small', 'left')}
+        >>> wide = DiscretizeState(  # a 120-degree lens, bins in degrees, and the alignment
+        ...     objects=("ball", "goal", "alignment"), fov=(120.0, 100.0),
+        ...     position_bounds=(-10.0, 10.0), alignment_bounds=(-20.0, -4.0, 4.0, 20.0),
+        ... )
+        >>> wide.num_states
+        2233
     """
 
     def __init__(
@@ -309,66 +395,111 @@ class DiscretizeState(Transform):
         objects: Sequence[str] = ("ball", "goal"),
         in_keys: Sequence[NestedKey] | None = None,
         out_keys: Sequence[NestedKey] | None = None,
-        position_bounds: tuple[float, float] = (-1 / 3, 1 / 3),
-        size_bounds: Mapping[str, tuple[float, float]] | None = None,
-        orientation_bounds: tuple[float, float] = (-0.1, 0.1),
+        position_bounds: Sequence[float] | Mapping[str, Sequence[float]] | None = None,
+        size_bounds: Mapping[str, Sequence[float]] | None = None,
+        orientation_bounds: Sequence[float] = (-0.1, 0.1),
+        orientation: str = "posts",
+        alignment_bounds: Sequence[float] = (-0.05, 0.05),
+        fov: Sequence[float] | None = None,
         lost: str = "side",
         occluded: bool = False,
         memory_key: NestedKey | None = None,
     ):
         objects = tuple(objects)
-        if not objects or len(set(objects)) != len(objects) or set(objects) - set(BLOB_OBJECTS):
-            raise ValueError(
-                f"objects must be distinct names from {BLOB_OBJECTS}, got {objects!r}."
-            )
+        allowed = (*BLOB_OBJECTS, ALIGNMENT)
+        if not objects or len(set(objects)) != len(objects) or set(objects) - set(allowed):
+            raise ValueError(f"objects must be distinct names from {allowed}, got {objects!r}.")
+        if ALIGNMENT in objects and not {"ball", "goal"} <= set(objects):
+            raise ValueError(f"'alignment' needs 'ball' and 'goal' in objects, got {objects!r}.")
         if lost not in _LOST:
             raise ValueError(f"lost must be one of {tuple(_LOST)}, got {lost!r}.")
+        if orientation not in _ORIENTATION_FIELDS:
+            raise ValueError(
+                f"orientation must be one of {tuple(_ORIENTATION_FIELDS)}, got {orientation!r}."
+            )
         if occluded and "ball" not in objects:
             raise ValueError("occluded=True is a ball sub-state; add 'ball' to objects.")
-        sizes = dict(DEFAULT_SIZE_BOUNDS)
+        if fov is not None:
+            try:
+                fov = tuple(float(f) for f in fov)
+            except (TypeError, ValueError):
+                fov = ()
+            if len(fov) != 2 or not all(0 < f < 180 for f in fov):
+                raise ValueError(
+                    f"fov must be (horizontal, vertical) degrees, each in (0, 180), got {fov!r}."
+                )
+        default_sizes = DEFAULT_SIZE_BOUNDS if fov is None else DEFAULT_SIZE_DEGREES
+        sizes = dict(default_sizes)
         for name, bounds in dict(size_bounds or {}).items():
             if name not in BLOB_OBJECTS:
                 raise ValueError(
                     f"size_bounds has unknown object {name!r}; allowed {BLOB_OBJECTS}."
                 )
-            sizes[name] = tuple(bounds)
-        for label, bounds in [
-            ("position_bounds", position_bounds),
-            ("orientation_bounds", orientation_bounds),
-            *((f"size_bounds[{k!r}]", v) for k, v in sizes.items()),
-        ]:
-            if len(bounds) != 2 or not bounds[0] < bounds[1]:
-                raise ValueError(f"{label} must be two increasing numbers, got {bounds!r}.")
+            sizes[name] = bounds
+        if position_bounds is None:
+            position_bounds = (-1 / 3, 1 / 3) if fov is None else DEFAULT_POSITION_DEGREES
+        if isinstance(position_bounds, Mapping):
+            unknown = sorted(set(position_bounds) - set(BLOB_OBJECTS))
+            if unknown:
+                raise ValueError(f"position_bounds has unknown object(s) {unknown}.")
+            default = (-1 / 3, 1 / 3) if fov is None else DEFAULT_POSITION_DEGREES
+            positions = {o: position_bounds.get(o, default) for o in BLOB_OBJECTS}
+        else:
+            positions = {o: position_bounds for o in BLOB_OBJECTS}
+        positions = {o: _increasing(f"position_bounds[{o!r}]", b) for o, b in positions.items()}
+        sizes = {o: _increasing(f"size_bounds[{o!r}]", b) for o, b in sizes.items()}
+        orientation_bounds = _increasing("orientation_bounds", orientation_bounds)
+        alignment_bounds = _increasing("alignment_bounds", alignment_bounds)
+        if fov is not None:
+            for o, b in positions.items():
+                if not all(abs(v) < fov[0] / 2 for v in b):
+                    raise ValueError(
+                        f"position_bounds[{o!r}] {b} must lie inside the lens's +-{fov[0] / 2}."
+                    )
+            # the comparisons run in image units: convert the angles once
+            half_w, half_h = (math.tan(math.radians(f) / 2) for f in fov)
+            positions = {
+                o: tuple(math.tan(math.radians(v)) / half_w for v in b)
+                for o, b in positions.items()
+            }
+            sizes = {
+                o: tuple(math.tan(math.radians(v) / 2) / half_h for v in b)
+                for o, b in sizes.items()
+            }
         in_keys = ["blobs"] if in_keys is None else list(in_keys)
         out_keys = ["discrete_state"] if out_keys is None else list(out_keys)
         if len(in_keys) != 1 or len(out_keys) != 1:
             raise ValueError(f"DiscretizeState takes one in_key and one out_key, got {in_keys}.")
         super().__init__(in_keys=in_keys, out_keys=out_keys)
         self.objects, self.lost, self.occluded = objects, lost, bool(occluded)
-        self.needs_memory = lost == "side" or self.occluded
+        self.orientation, self.fov = orientation, None if fov is None else tuple(fov)
+        self.needs_memory = lost == "side" or self.occluded or ALIGNMENT in objects
         if memory_key is None:
             out = out_keys[0]
             memory_key = (*out[:-1], f"{out[-1]}_last_x") if isinstance(out, tuple) else None
             memory_key = memory_key or f"{out}_last_x"
         self.memory_key = memory_key
-        self.register_buffer("position_bounds", torch.tensor(position_bounds, dtype=torch.float32))
-        self.register_buffer(
-            "orientation_bounds", torch.tensor(orientation_bounds, dtype=torch.float32)
-        )
-        self.register_buffer(
-            "size_bounds", torch.tensor([sizes[o] for o in objects], dtype=torch.float32)
-        )
-        self.register_buffer(
-            "_fields",
-            torch.tensor(
-                [[BLOB_INDEX[f"{o}_{f}"] for f in ("present", "x", "size")] for o in objects]
-            ),
-        )
-        # per-object sub-state names, in-view ones first
+        # the bounds, per sub-state digit, in image units
+        for o in BLOB_OBJECTS:
+            self.register_buffer(f"_position_{o}", torch.tensor(positions[o]))
+            self.register_buffer(f"_size_{o}", torch.tensor(sizes[o]))
+        self.register_buffer("orientation_bounds", torch.tensor(orientation_bounds))
+        self.register_buffer("alignment_bounds", torch.tensor(alignment_bounds))
+        # per-object sub-state names, in-view ones first; dims: the names of each in-view digit
+        self.dims: dict[str, tuple[tuple[str, ...], ...]] = {}
         self.substates: dict[str, tuple[tuple[str, ...], ...]] = {}
         self._visible: dict[str, int] = {}
         for name in objects:
-            dims = [_POSITIONS, _SIZES] + ([_ORIENTATIONS] if name == "goal" else [])
+            if name == ALIGNMENT:
+                dims = [_bin_names("alignment", len(alignment_bounds) + 1)]
+            else:
+                dims = [
+                    _bin_names("position", len(positions[name]) + 1),
+                    _bin_names("size", len(sizes[name]) + 1),
+                ]
+                if name == "goal":
+                    dims.append(_bin_names("orientation", len(orientation_bounds) + 1))
+            self.dims[name] = tuple(dims)
             seen = tuple(itertools.product(*dims))
             hidden = _LOST[lost] + ((("occluded",),) if name == "ball" and self.occluded else ())
             self.substates[name] = seen + hidden
@@ -384,15 +515,8 @@ class DiscretizeState(Transform):
         lookup = [0] * len(combos)
         for index, combo in enumerate(self._combos):
             lookup[sum(s * k for s, k in zip(combo, strides))] = index
-        lookup, strides = torch.tensor(lookup), torch.tensor(strides)
-        self.register_buffer("_lookup", lookup)
-        self.register_buffer("_strides", strides)
-        self.register_buffer("_visible_counts", torch.tensor([self._visible[o] for o in objects]))
-        is_goal = torch.tensor([o == "goal" for o in objects])
-        self.register_buffer("_is_goal", is_goal.long())
-        self.register_buffer("_digit", 1 + 2 * is_goal.long())
-        self.register_buffer("_is_ball", torch.tensor([o == "ball" for o in objects]))
-        self.register_buffer("_occluded_index", self._visible_counts + len(_LOST[lost]))
+        self._strides = strides
+        self.register_buffer("_lookup", torch.tensor(lookup))
 
     @property
     def num_states(self) -> int:
@@ -407,13 +531,26 @@ class DiscretizeState(Transform):
     def decode(self, index: int) -> dict[str, tuple[str, ...]]:
         """The named sub-state of each object for a state ``index``.
 
-        In-view sub-states are ``(position, size)``, plus orientation for the goal;
-        out-of-view ones are ``("lost", side)``, ``("lost",)`` or ``("occluded",)``.
+        In-view sub-states are ``(position, size)``, plus orientation for the goal, and one
+        bin name for the alignment; out-of-view ones are ``("lost", side)``, ``("lost",)`` or
+        ``("occluded",)``.
         """
         if not 0 <= int(index) < self.num_states:
             raise ValueError(f"State index must be in [0, {self.num_states}), got {index}.")
         combo = self._combos[int(index)]
         return {o: self.substates[o][s] for o, s in zip(self.objects, combo)}
+
+    def digits(self, index: int) -> dict[str, tuple[int, ...] | None]:
+        """The bin numbers of each in-view sub-state of ``index`` (``None`` for out of view).
+
+        The counterpart of :meth:`decode` for code that compares bins: ``(position, size)``
+        (and orientation for the goal) as 0-based bin numbers, ``(bin,)`` for the alignment.
+        """
+        out = {}
+        for o, sub in self.decode(index).items():
+            in_view = sub[0] not in ("lost", "occluded")
+            out[o] = tuple(d.index(n) for d, n in zip(self.dims[o], sub)) if in_view else None
+        return out
 
     def encode(self, substates: Mapping[str, Sequence[str]]) -> int:
         """The state index of named sub-states, the inverse of :meth:`decode`."""
@@ -422,7 +559,7 @@ class DiscretizeState(Transform):
                 f"Need sub-states for exactly {self.objects}, got {sorted(substates)}."
             )
         flat = 0
-        for o, stride in zip(self.objects, self._strides.tolist()):
+        for o, stride in zip(self.objects, self._strides):
             names = tuple(substates[o])
             if names not in self.substates[o]:
                 raise ValueError(f"{names!r} is not a sub-state of {o!r}: {self.substates[o]}.")
@@ -435,10 +572,7 @@ class DiscretizeState(Transform):
         # copies of the constant buffers are dropped whenever the buffers move or are loaded.
         tables = self.__dict__.get("_numpy_tables")
         if tables is None:
-            names = ("_fields", "position_bounds", "size_bounds", "orientation_bounds")
-            names += ("_lookup", "_strides", "_visible_counts", "_is_goal", "_digit")
-            names += ("_is_ball", "_occluded_index")
-            tables = {n: getattr(self, n).detach().cpu().numpy().copy() for n in names}
+            tables = {n: b.detach().cpu().numpy().copy() for n, b in self.named_buffers()}
             self.__dict__["_numpy_tables"] = tables
         return tables
 
@@ -454,48 +588,79 @@ class DiscretizeState(Transform):
         memory = self._memory_np(self._tables(), _numpy(blobs), _numpy(previous))
         return torch.from_numpy(memory).to(blobs.device)
 
+    @staticmethod
+    def _seen(blobs: np.ndarray, name: str) -> tuple[np.ndarray, np.ndarray]:
+        """Whether an object (or the alignment's pair) is in view, and its remembered value."""
+        if name == ALIGNMENT:
+            both = (blobs[..., BLOB_INDEX["ball_present"]] > 0.5) & (
+                blobs[..., BLOB_INDEX["goal_present"]] > 0.5
+            )
+            half = (blobs[..., BLOB_INDEX["goal_x"]] - blobs[..., BLOB_INDEX["ball_x"]]) / 2
+            return both, half
+        return blobs[..., BLOB_INDEX[f"{name}_present"]] > 0.5, blobs[..., BLOB_INDEX[f"{name}_x"]]
+
     def _memory_np(self, t, blobs: np.ndarray, previous: np.ndarray | None) -> np.ndarray:
-        fields = blobs[..., t["_fields"]]  # (..., objects, [present, x, size])
+        seen = [self._seen(blobs, o) for o in self.objects]
+        present = np.stack([p for p, _ in seen], -1)
+        value = np.stack([v for _, v in seen], -1)
         fallback = np.float32(0.0) if previous is None else previous
-        return np.where(fields[..., 0] > 0.5, fields[..., 1], fallback).astype(
-            np.float32, copy=False
-        )
+        return np.where(present, value, fallback).astype(np.float32, copy=False)
 
     def state_index(self, blobs: torch.Tensor, memory: torch.Tensor | None = None) -> torch.Tensor:
         """The state index (int64, ``blobs.shape[:-1]``) of ``blobs``.
 
         Args:
             blobs: ``(..., len(BLOB_FIELDS))`` blob features.
-            memory: the last-seen ``x`` of each object, ``(..., len(objects))``, already updated
-                with ``blobs``; ``None`` for none seen before.
+            memory: the last-seen ``x`` of each object (the alignment for ``"alignment"``),
+                ``(..., len(objects))``, already updated with ``blobs``; ``None`` for none
+                seen before.
         """
         index = self._index_np(self._tables(), _numpy(blobs), _numpy(memory))
         return torch.from_numpy(index).to(blobs.device)
 
     def _index_np(self, t, blobs: np.ndarray, memory: np.ndarray | None) -> np.ndarray:
-        fields = blobs[..., t["_fields"]]  # (..., objects, [present, x, size])
-        present = fields[..., 0] > 0.5
         if memory is None:
-            memory = np.where(present, fields[..., 1], np.float32(0.0))
-        # a value's bucket is the number of boundaries at or below it
-        position = (fields[..., 1:2] >= t["position_bounds"]).sum(-1)
-        size = (fields[..., 2:3] >= t["size_bounds"]).sum(-1)
-        orientation = blobs[..., BLOB_INDEX["goal_orientation"], None]
-        turn = (orientation >= t["orientation_bounds"]).sum(-1, keepdims=True)
-        # the goal's sub-state has orientation as its last digit
-        sub = (position * 3 + size) * t["_digit"] + turn * t["_is_goal"]
-        hidden = t["_visible_counts"]
-        if self.lost == "side":
-            hidden = hidden + (memory >= 0)
-        if self.occluded:
-            keeper_x = blobs[..., BLOB_INDEX["keeper_x"], None]
-            half = blobs[..., BLOB_INDEX["keeper_width"], None]  # normalised half-extent
-            covered = (blobs[..., BLOB_INDEX["keeper_present"], None] > 0.5) & (
-                np.abs(memory - keeper_x) <= half
-            )
-            hidden = np.where(covered & t["_is_ball"], t["_occluded_index"], hidden)
-        sub = np.where(present, sub, hidden)
-        return np.asarray(t["_lookup"][(sub * t["_strides"]).sum(-1)], dtype=np.int64)
+            memory = self._memory_np(t, blobs, None)
+        flat = np.zeros(blobs.shape[:-1], np.int64)
+        for k, (name, stride) in enumerate(zip(self.objects, self._strides)):
+            present, value = self._seen(blobs, name)
+            # a value's bin is the number of boundaries at or below it
+            if name == ALIGNMENT:
+                difference = value
+                if self.fov is not None:  # degrees of bearing, from the image x of each
+                    half = math.tan(math.radians(self.fov[0]) / 2)
+                    ball = np.arctan(blobs[..., BLOB_INDEX["ball_x"]] * half)
+                    goal = np.arctan(blobs[..., BLOB_INDEX["goal_x"]] * half)
+                    difference = np.degrees(goal - ball)
+                sub = (difference[..., None] >= t["alignment_bounds"]).sum(-1)
+            else:
+                sizes = t[f"_size_{name}"]
+                position = (value[..., None] >= t[f"_position_{name}"]).sum(-1)
+                height = blobs[..., BLOB_INDEX[f"{name}_size"]]
+                if self.fov is not None:
+                    # off the axis, a column's rays are longer: the same object spans more
+                    # rows, by the secant of its bearing
+                    across = value * math.tan(math.radians(self.fov[0]) / 2)
+                    height = height / np.sqrt(1 + across * across)
+                size = (height[..., None] >= sizes).sum(-1)
+                sub = position * (len(sizes) + 1) + size
+                if name == "goal":
+                    bounds = t["orientation_bounds"]
+                    ratio = blobs[..., BLOB_INDEX[_ORIENTATION_FIELDS[self.orientation]], None]
+                    sub = sub * (len(bounds) + 1) + (ratio >= bounds).sum(-1)
+            last = memory[..., k]
+            hidden = np.full_like(sub, self._visible[name])
+            if self.lost == "side":
+                hidden = hidden + (last >= 0)
+            if self.occluded and name == "ball":
+                keeper_x = blobs[..., BLOB_INDEX["keeper_x"]]
+                half = blobs[..., BLOB_INDEX["keeper_width"]]  # normalised half-extent
+                covered = (blobs[..., BLOB_INDEX["keeper_present"]] > 0.5) & (
+                    np.abs(last - keeper_x) <= half
+                )
+                hidden = np.where(covered, self._visible[name] + len(_LOST[self.lost]), hidden)
+            flat = flat + np.where(present, sub, hidden) * stride
+        return np.asarray(t["_lookup"][flat], dtype=np.int64)
 
     def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
         blobs = next_tensordict.get(self.in_keys[0])

@@ -9,6 +9,7 @@ from torchrl.envs.utils import check_env_specs
 
 from reverie.envs import env_kwargs, make_env
 from reverie.envs.soccer import (
+    CAMERA_AHEAD,
     KEEPER_RANGE,
     KEEPER_X,
     PRIMITIVES,
@@ -268,3 +269,59 @@ def test_geometric_labels_are_the_rendered_pixels():
         seen += int(geometric.sum())
     assert seen > 5_000  # objects were in view
     assert mismatched <= 0.002 * seen  # a few edge pixels of the tessellated ball
+
+
+def test_a_wider_lens_sees_what_the_default_one_misses():
+    ball_at_50_degrees = {"robot": (0.0, 0.0, 0.0), "ball": (1.0, math.tan(math.radians(50)))}
+    narrow = SoccerShootEnv(render=False, seed=0)
+    wide = SoccerShootEnv(render=False, seed=0, fovy=120.0, width=96, height=72)
+    assert narrow.fov[1] == 45.0 and narrow.fov[0] == pytest.approx(57.8, abs=0.1)
+    assert wide.fov[0] == pytest.approx(133.2, abs=0.1)
+    seen = []
+    for env in (narrow, wide):
+        env.reset()
+        blobs = env.place(**ball_at_50_degrees)["blobs"]
+        seen.append(blobs[BLOB_INDEX["ball_present"]].item())
+        if seen[-1]:
+            # on the left, where a 133-degree lens puts the ball's bearing from the camera
+            ahead, side = 1.0 - CAMERA_AHEAD, ball_at_50_degrees["ball"][1]
+            expected = -(side / ahead) / math.tan(math.radians(wide.fov[0] / 2))
+            assert blobs[BLOB_INDEX["ball_x"]].item() == pytest.approx(expected, abs=0.05)
+    assert seen == [0.0, 1.0]
+    for bad in (0.0, 171.0, "wide"):
+        with pytest.raises(ValueError, match="fovy"):
+            SoccerShootEnv(render=False, fovy=bad)
+
+
+def test_goal_shape_needs_both_posts_in_view():
+    env = SoccerShootEnv(render=False, seed=0)
+    env.reset()
+    # near the goal, off its axis to the left, facing its centre: both posts seen, the left
+    # one nearer and taller
+    whole = env.place(robot=(1.0, 0.6, math.atan2(-0.6, 1.2)), ball=(-1.5, -1.0))["blobs"]
+    assert whole[BLOB_INDEX["goal_shape"]] < 0
+    assert whole[BLOB_INDEX["goal_shape"]] == whole[BLOB_INDEX["goal_orientation"]]
+    # the goal at the image's left edge: only the right post in view reads +1, the shape 0
+    edge = env.place(robot=(0.0, 0.0, math.radians(-20)), ball=(-1.5, -1.0))["blobs"]
+    assert edge[BLOB_INDEX["goal_present"]] == 1
+    assert edge[BLOB_INDEX["goal_orientation"]] in (-1.0, 1.0)
+    assert edge[BLOB_INDEX["goal_shape"]] == 0
+
+
+@pytest.mark.slow
+def test_wide_lens_pixels_agree_with_the_rendering_free_blobs():
+    actions = random_actions(150, 3)
+    kwargs = {"fovy": 140.0, "width": 128, "height": 96, "mission": 0.5, "seed": 4}
+    envs = [SoccerShootEnv(render=r, **kwargs) for r in (True, False)]
+    colors = ColorBlobs()
+    tds = [env.reset() for env in envs]
+    close = 0
+    for a in actions:
+        outs = []
+        for i, env in enumerate(envs):
+            tds[i]["action"] = EYE[a]
+            out, tds[i] = env.step_and_maybe_reset(tds[i])
+            outs.append(out["next"])
+        found = colors._apply_transform(outs[0]["pixels"])
+        close += int((found - outs[1]["blobs"]).abs().max() < 0.05)
+    assert close >= 0.97 * len(actions), close

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import itertools
+import math
 
 import pytest
 import torch
@@ -308,3 +309,86 @@ def test_rendering_free_state_agrees_with_the_pixel_path(keeper):
     # and the features themselves: ColorBlobs measures what the geometry predicts
     close = ((pixel["pixel_blobs"] - free["blobs"]).abs().amax(-1) < 0.05).float().mean()
     assert close >= 0.99, close
+
+
+# ---------------------------------------------------------------- state designs
+def _scene(env, robot, ball):
+    env.reset()
+    return env.place(robot=robot, ball=ball)
+
+
+def test_bins_in_degrees_mean_the_same_on_any_lens():
+    narrow = SoccerShootEnv(render=False, seed=0)
+    wide = SoccerShootEnv(render=False, seed=0, fovy=120.0, width=96, height=72)
+    # the ball 15 degrees to the right of the camera's axis, 1.2 m away
+    ahead = 1.2
+    ball = (0.16 + ahead, -ahead * math.tan(math.radians(15)))
+    in_degrees, in_pixels = [], []
+    for env in (narrow, wide):
+        blobs = _scene(env, (0.0, 0.0, 0.0), ball)["blobs"]
+        degrees = DiscretizeState(fov=env.fov, position_bounds=(-10.0, 10.0))
+        in_degrees.append(degrees.decode(int(degrees.state_index(blobs)))["ball"])
+        pixels = DiscretizeState()
+        in_pixels.append(pixels.decode(int(pixels.state_index(blobs)))["ball"])
+    assert in_degrees[0] == in_degrees[1] == ("right", "medium")
+    assert in_pixels[0][0] == "right" and in_pixels[1][0] == "centre"  # the confound
+    # today's image-unit bins are the default lens's degrees
+    blobs = _scene(narrow, (0.0, 0.0, 0.0), ball)["blobs"]
+    default, same = DiscretizeState(), DiscretizeState(fov=narrow.fov)
+    assert int(default.state_index(blobs)) == int(same.state_index(blobs))
+
+
+def test_alignment_says_the_side_of_the_ball_goal_line_and_remembers_it():
+    env = TransformedEnv(
+        SoccerShootEnv(render=False, seed=0, fovy=120.0, width=96, height=72),
+        DiscretizeState(
+            objects=("ball", "goal", "alignment"),
+            fov=(133.17355110725893, 120.0),
+            alignment_bounds=(-5.0, 5.0),
+        ),
+    )
+    ds = env.transform
+    assert ds.num_states == 11 * 29 * 5
+    env.reset()
+
+    def alignment(td):
+        return ds.decode(int(td["discrete_state"]))["alignment"]
+
+    # on the line behind the ball: aligned; beside it, the goal shows to one side of the ball
+    behind = env.base_env.place(robot=(0.0, 0.0, 0.0), ball=(0.6, 0.0))
+    assert alignment(env.transform._call(behind)) == ds.dims["alignment"][0][1:2]
+    left_of_line = env.base_env.place(robot=(0.0, 0.7, 0.0), ball=(0.8, 0.7))
+    assert alignment(env.transform._call(left_of_line)) == ("alignment 2",)  # goal to the right
+    right_of_line = env.base_env.place(robot=(0.0, -0.7, 0.0), ball=(0.8, -0.7))
+    assert alignment(env.transform._call(right_of_line)) == ("alignment 0",)
+    # in an episode: seen right of the line (the goal left of the ball), then turned away
+    td = env.reset()
+    td.update(env.transform._call(env.base_env.place(robot=(0.0, -0.7, 0.0), ball=(0.8, -0.7))))
+    for _ in range(8):  # spin right: the goal leaves the image on the left
+        td["action"] = EYE[3 * 0 + 2]
+        td = env.step(td)["next"]
+    assert ds.decode(int(td["discrete_state"]))["goal"][0] == "lost"
+    assert alignment(td) == ("lost", "left")
+    with pytest.raises(ValueError, match="'alignment' needs"):
+        DiscretizeState(objects=("ball", "alignment"))
+    with pytest.raises(ValueError, match="fov"):
+        DiscretizeState(fov=(200.0, 45.0))
+    with pytest.raises(ValueError, match="inside the lens"):
+        DiscretizeState(fov=(60.0, 45.0), position_bounds=(-40.0, 40.0))
+    with pytest.raises(ValueError, match="orientation"):
+        DiscretizeState(orientation="trapezoid")
+
+
+def test_more_bins_and_their_names():
+    ds = DiscretizeState(
+        position_bounds={"ball": (-0.6, -0.2, 0.2, 0.6)}, size_bounds={"ball": (0.1, 0.2, 0.3)}
+    )
+    assert ds.dims["ball"][0] == ("far left", "left", "centre", "right", "far right")
+    assert ds.dims["ball"][1] == ("size 0", "size 1", "size 2", "size 3")
+    assert ds.num_states == (5 * 4 + 2) * 29
+    seen = blobs(ball_present=1, ball_x=0.7, ball_size=0.25, goal_present=1, goal_size=0.5)
+    index = int(ds.state_index(seen))
+    assert ds.decode(index)["ball"] == ("far right", "size 2")
+    assert ds.digits(index)["ball"] == (4, 2) and ds.digits(index)["goal"] == (1, 2, 1)
+    with pytest.raises(ValueError, match="position_bounds"):
+        DiscretizeState(position_bounds={"ball": (0.2, 0.1)})

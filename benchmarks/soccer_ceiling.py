@@ -1,0 +1,433 @@
+"""The ceiling of a soccer state design: the best memoryless policy on its discrete state.
+
+A tabular learner on a discrete state can at best reach the best policy that maps each state
+to one primitive. This benchmark looks for that policy three ways, for a state design given by
+the env's and ``DiscretizeState``'s options (``--design``, ``--env``, ``--state``), before any
+learning:
+
+- ``dagger``: imitation of the true-state scripted controller of ``soccer_oracle.py`` (DAgger):
+  roll out, label every visited discrete state with the controller's action, take the majority
+  per state, repeat for ``--rounds`` rounds (round 0 rolls out the controller itself, the
+  later ones the current majority policy); the round whose own rollouts scored most is kept.
+  ``agreement`` is the share of the controller's labels that equal their state's majority:
+  low agreement means the state aliases situations that need opposite moves;
+- ``handwritten``: a controller written by hand that reads only the discrete state's bins
+  (:func:`handwritten_table`);
+- ``planning``: value iteration on a transition model estimated from the env at the action
+  level (a primitive repeated until the state changes), from LEM-style starts (the mission
+  drawn from 0 to 1 per trial, so that goals are seen), played by the hand-written policy with
+  ``--epsilon`` random actions;
+- ``ceiling``: the best of the three, per seed.
+
+Each policy is then played from arbitrary starts (mission 1), ``--trials`` trials per seed on
+the same starts, each ending at a goal, off the field or at the env's 500-step limit; the
+report counts how they end. The true-state controller plays the same starts (``oracle``).
+The default design, ``grid``, is the recipes' 319 states; other designs are recorded under
+method names of their own (``<design>_dagger``, ...), so that one results file holds several.
+
+Usage::
+
+    nice .venv/bin/python benchmarks/soccer_ceiling.py --design grid --seeds 0 1 2
+    nice .venv/bin/python benchmarks/soccer_ceiling.py --design wide --state lost=single
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import platform
+import shlex
+import sys
+import time
+from collections import Counter
+from pathlib import Path
+
+import numpy as np
+import soccer_oracle
+import torch
+from tensordict import TensorDict
+
+from reverie.envs.soccer import (
+    BALL_RADIUS,
+    CAMERA_AHEAD,
+    FIELD_HALF_LENGTH,
+    FIELD_HALF_WIDTH,
+    PRIMITIVES,
+    camera_fov,
+)
+from reverie.pipeline.config import SoccerEnvConfig
+from reverie.pipeline.tabular import BALL_GOAL, make_soccer_env
+from reverie.transforms.vision import ALIGNMENT, DEFAULT_FOV, DiscretizeState
+
+RESULTS = Path(__file__).parent / "results" / "soccer_ceiling.json"
+MACHINE = "2-core x86_64 CPU, no GPU"
+EYE = torch.eye(len(PRIMITIVES), dtype=torch.bool)
+FORWARD, ARC_RIGHT, SPIN_RIGHT, ARC_LEFT, SPIN_LEFT = 0, 1, 2, 3, 6  # PRIMITIVES indices
+GAMMA = 0.9  # per primitive, for planning
+#: State designs: the env's keywords and the ball-goal DiscretizeState's. With ``degrees``,
+#: the state's bins are angles and its ``fov`` is the env's camera.
+DESIGNS: dict[str, dict] = {
+    # the paper's grid as the recipes use it: 3 x 3 bins in image fractions, 319 states
+    "grid": {"env": {}, "state": {}, "degrees": False},
+    # the same bins in degrees on a wide lens (150 degrees across), and the alignment
+    "wide": {
+        "env": {"fovy": 140.0, "width": 128, "height": 96},
+        "state": {
+            "objects": ("ball", "goal", ALIGNMENT),
+            "position_bounds": {"ball": (-40.0, -20.0, -6.0, 6.0, 20.0, 40.0)},
+            "orientation": "shape",
+            "alignment_bounds": (-40.0, -15.0, -5.0, 5.0, 15.0, 40.0),
+        },
+        "degrees": True,
+    },
+}
+
+
+def design_of(name: str, env_sets: list[str], state_sets: list[str]) -> dict:
+    """The named design with ``key=value`` overrides (values are JSON, else strings)."""
+    if name not in DESIGNS:
+        raise SystemExit(f"--design must be one of {sorted(DESIGNS)}, got {name!r}.")
+    design = {k: dict(v) if isinstance(v, dict) else v for k, v in DESIGNS[name].items()}
+    for group, sets in (("env", env_sets), ("state", state_sets)):
+        for item in sets:
+            key, sep, value = item.partition("=")
+            if not sep:
+                raise SystemExit(f"--{group} takes key=value, got {item!r}.")
+            try:
+                design[group][key] = json.loads(value)
+            except json.JSONDecodeError:
+                design[group][key] = value
+    env = {**vars(SoccerEnvConfig()), "render": False, **design["env"]}
+    env["reward_mode"] = getattr(env["reward_mode"], "value", env["reward_mode"])
+    state = dict(design["state"])
+    if design["degrees"]:
+        state["fov"] = camera_fov(env.get("fovy", 45.0), env["width"], env["height"])
+    return {"env": env, "state": state}
+
+
+class Player:
+    """Plays trials on the rendering-free soccer env, one primitive per decision.
+
+    It steps the env's and ``DiscretizeState``'s numpy paths (as ``RepeatUntilStateChange``
+    does), so that a trial of 500 primitives costs milliseconds. A memoryless deterministic
+    policy chooses the same primitive until the state changes, so this is the same play as the
+    learners' actions.
+    """
+
+    def __init__(self, design: dict, seed: int, mission: float = 1.0):
+        env_cfg = {**design["env"], "mission": mission}
+        self.env = make_soccer_env(
+            env_cfg, (BALL_GOAL,), seed=seed, max_repeats=1, design=design["state"]
+        )
+        self.base = self.env.base_env
+        self.steps = [t for t in self.env.transform if hasattr(t, "step_arrays")]
+        self.states: DiscretizeState = self.steps[0]
+        self.action = TensorDict({"action": EYE[0]}, [])
+
+    def trial(self, choose, record=None) -> str:
+        """Play one trial; ``choose(state_index, true_state)`` gives the primitive.
+
+        ``record(state_index, true_state)``, when given, sees every decision's inputs.
+        Returns how the trial ended: ``goal``, ``robot_out``, ``ball_out`` or ``timeout``.
+        """
+        td = self.env.reset()
+        last = {k: v.numpy() for k, v in td.items()}
+        while True:
+            s, true = int(last[BALL_GOAL]), last["state"]
+            if record is not None:
+                record(s, true)
+            self.action["action"] = EYE[choose(s, true)]
+            arrays = self.base.step_arrays(self.action)
+            for t in self.steps:
+                t.step_arrays(last, arrays)
+            last = arrays
+            if arrays["done"].any():
+                break
+        if arrays["scored"].any():
+            return "goal"
+        if arrays["truncated"].any():
+            return "timeout"
+        x, y = arrays["state"][:2]
+        off = abs(x) > FIELD_HALF_LENGTH or abs(y) > FIELD_HALF_WIDTH
+        return "robot_out" if off else "ball_out"
+
+
+def oracle(_, true) -> int:
+    """The true-state controller's primitive."""
+    return soccer_oracle.act(true)
+
+
+def table_chooser(table: np.ndarray):
+    """A memoryless policy: the primitive ``table[state]``."""
+    return lambda s, _: int(table[s])
+
+
+def play(design: dict, choose, *, seed: int, trials: int) -> dict:
+    """``trials`` trials from arbitrary starts: success (%) and how they ended."""
+    player = Player(design, seed)
+    ends = Counter(player.trial(choose) for _ in range(trials))
+    player.env.close()
+    return {"success": 100.0 * ends["goal"] / trials, "ends": dict(ends)}
+
+
+# ------------------------------------------------------------------ DAgger
+def dagger(design: dict, *, seed: int, rounds: int, trials: int, default: np.ndarray) -> dict:
+    """Imitate the true-state controller on the discrete state (see the module docstring)."""
+    player = Player(design, seed=1000 * seed + 1)
+    n = player.states.num_states
+    counts = np.zeros((n, len(PRIMITIVES)))
+
+    def label(s, true):
+        counts[s, soccer_oracle.act(true)] += 1
+
+    history, best, policy = [], (-1.0, None), None
+    for _ in range(rounds + 1):
+        choose = oracle if policy is None else table_chooser(policy)
+        ends = Counter(player.trial(choose, label) for _ in range(trials))
+        if policy is not None:
+            success = 100.0 * ends["goal"] / trials
+            history.append(success)
+            if success > best[0]:
+                best = (success, policy)
+        seen = counts.sum(1) > 0
+        policy = np.where(seen, counts.argmax(1), default)
+        agreement = counts.max(1).sum() / counts.sum()
+    player.env.close()
+    return {
+        "table": best[1],
+        "round_success": history,
+        "agreement": float(agreement),
+        "states_visited": int(seen.sum()),
+        "labels": int(counts.sum()),
+    }
+
+
+# ------------------------------------------------------------------ hand-written
+BALL_HEIGHT, GOAL_HEIGHT = 0.2, 0.4  # what the camera (0.2 m up) sees of each, in metres
+UNSEEN_GOAL = (3.0, 2.2)  # metres and radians to the side: where a goal out of view is assumed
+
+
+def _representatives(bounds: list[float], low: float, high: float) -> np.ndarray:
+    """A value for each bin of ``bounds``: the middle, and ``low``/``high`` for the outer ones."""
+    b = np.asarray(bounds, dtype=float)
+    return np.concatenate([[low], (b[1:] + b[:-1]) / 2, [high]])
+
+
+def handwritten_table(states: DiscretizeState) -> np.ndarray:
+    """A controller on the discrete state's bins only: the scripted controller on a guessed scene.
+
+    For each state it places the ball and the goal where its bins say (the bearing of each
+    bin's middle, the distance at which the bin's middle apparent height is seen: the camera
+    sees the ball's 0.2 m below its own height and the goal's 0.4 m), the goal from the ball's
+    bearing and the alignment where the design has one. A goal out of view is assumed 3 m away,
+    126 degrees to the side where it was last seen. The true-state controller of
+    ``soccer_oracle.py`` then gives the primitive for that scene. With the ball out of view it
+    turns on the spot towards the side where the ball was last seen.
+    """
+    fov = states.fov or DEFAULT_FOV
+    half_w, half_h = (math.tan(math.radians(f) / 2) for f in fov)
+
+    def bearings(image_x: torch.Tensor) -> np.ndarray:
+        degrees = np.degrees(np.arctan(image_x.numpy().astype(float) * half_w))
+        return _representatives(list(degrees), -fov[0] / 2 * 0.8, fov[0] / 2 * 0.8)
+
+    def slopes(size: torch.Tensor) -> np.ndarray:
+        # apparent height as the rise of the rays over unit depth
+        height = size.numpy().astype(float) * 2 * half_h
+        return _representatives(list(height), height[0] * 0.6, height[-1] * 1.5)
+
+    ball_at, goal_at = bearings(states._position_ball), bearings(states._position_goal)
+    ball_near, goal_near = slopes(states._size_ball), slopes(states._size_goal)
+    aligned = None
+    if ALIGNMENT in states.objects:
+        bounds = states.alignment_bounds.numpy().astype(float)
+        if states.fov is None:  # half the difference of image x: as degrees on the lens
+            bounds = np.degrees(np.arctan(2 * bounds * half_w))
+        aligned = _representatives(list(bounds), bounds[0] * 1.5, bounds[-1] * 1.5)
+    table = np.zeros(states.num_states, np.int64)
+    for s in range(states.num_states):
+        names, bins = states.decode(s), states.digits(s)
+        if bins["ball"] is None:
+            table[s] = SPIN_LEFT if names["ball"][-1] == "left" else SPIN_RIGHT
+            continue
+        # the robot's frame: x ahead, y to the left; image bearings are positive to the right
+        ball_bearing = -math.radians(ball_at[bins["ball"][0]])
+        ball_distance = BALL_HEIGHT / ball_near[bins["ball"][1]] + BALL_RADIUS
+        ball = np.array([CAMERA_AHEAD, 0.0]) + ball_distance * _unit(ball_bearing)
+        side = None
+        if aligned is not None:
+            if bins[ALIGNMENT] is not None:
+                goal_bearing = ball_bearing - math.radians(aligned[bins[ALIGNMENT][0]])
+            else:
+                side = 1.0 if names[ALIGNMENT][-1] == "left" else -1.0
+        elif bins["goal"] is not None:
+            goal_bearing = -math.radians(goal_at[bins["goal"][0]])
+        else:
+            side = 1.0 if names["goal"][-1] == "left" else -1.0
+        if side is None and bins["goal"] is not None:
+            goal_distance = GOAL_HEIGHT / goal_near[bins["goal"][1]]
+        elif side is None:  # aligned, yet the goal's size unknown: a middle distance
+            goal_distance = GOAL_HEIGHT / goal_near[1]
+        else:
+            goal_distance, goal_bearing = UNSEEN_GOAL[0], side * UNSEEN_GOAL[1]
+        goal = np.array([CAMERA_AHEAD, 0.0]) + goal_distance * _unit(goal_bearing)
+        # the scene in the controller's frame: the goal's mouth at its aim, the robot heading 0
+        robot = soccer_oracle.AIM - goal
+        table[s] = soccer_oracle.act(np.array([*robot, 0.0, *(robot + ball)]))
+    return table
+
+
+def _unit(angle: float) -> np.ndarray:
+    return np.array([math.cos(angle), math.sin(angle)])
+
+
+# ------------------------------------------------------------------ planning
+def planning(
+    design: dict, behaviour: np.ndarray, *, seed: int, actions: int, epsilon: float
+) -> dict:
+    """Value iteration on a model estimated from LEM-style starts (see the module docstring).
+
+    The model is at the action level: a primitive repeated until the state changes
+    (``RepeatUntilStateChange``), its reward 1 on a goal, discounted by ``GAMMA`` per
+    primitive; a trial's end is absorbing.
+    """
+    env = make_soccer_env(
+        design["env"], (BALL_GOAL,), seed=2000 * seed + 7, max_repeats=30, design=design["state"]
+    )
+    n, k = env.transform[0].num_states, len(PRIMITIVES)
+    rng = np.random.default_rng(seed)
+    visits = np.zeros((n, k))
+    reward = np.zeros((n, k))
+    moves: dict[tuple[int, int], Counter] = {}
+    discount: dict[tuple[int, int, int], list[float]] = {}
+    missions = np.linspace(0.0, 1.0, 11)
+    taken = 0
+    while taken < actions:
+        env.base_env.set_mission(float(rng.choice(missions)))
+        td = env.reset()
+        while taken < actions:
+            s = int(td[BALL_GOAL])
+            a = int(rng.integers(k)) if rng.random() < epsilon else int(behaviour[s])
+            td["action"] = EYE[a]
+            nxt = env.step(td)["next"]
+            taken += 1
+            s2, end = int(nxt[BALL_GOAL]), bool(nxt["terminated"].any())
+            visits[s, a] += 1
+            reward[s, a] += float(nxt["scored"].any())
+            key = -1 if end else s2  # -1: the absorbing end
+            moves.setdefault((s, a), Counter())[key] += 1
+            discount.setdefault((s, a, key), []).append(GAMMA ** int(nxt["repeats"]))
+            if bool(nxt["done"].any()):
+                break
+            td = nxt
+    env.close()
+    # P[s, a, s'] * gamma^repeats, as sparse rows
+    rows = {
+        (s, a): [
+            (s2, c / visits[s, a] * float(np.mean(discount[(s, a, s2)])))
+            for s2, c in to.items()
+            if s2 >= 0
+        ]
+        for (s, a), to in moves.items()
+    }
+    mean_reward = reward / np.maximum(visits, 1)
+    value = np.zeros(n)
+    q = np.full((n, k), -np.inf)
+    for _ in range(500):
+        for (s, a), row in rows.items():
+            q[s, a] = mean_reward[s, a] + sum(p * value[s2] for s2, p in row)
+        new = np.where(np.isfinite(q).any(1), q.max(1), 0.0)
+        if np.abs(new - value).max() < 1e-6:
+            break
+        value = new
+    known = np.isfinite(q).any(1)
+    table = np.where(known, q.argmax(1), behaviour)
+    return {
+        "table": table,
+        "actions": actions,
+        "goals_seen": int(reward.sum()),
+        "pairs": len(rows),
+        "states_known": int(known.sum()),
+    }
+
+
+def main() -> None:
+    """Measure the ceiling of a design for each seed and write (merge into) the JSON."""
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--design", default="grid", help=f"one of {sorted(DESIGNS)}")
+    parser.add_argument("--name", help="method-name prefix in the results (default: design)")
+    parser.add_argument("--env", nargs="*", default=[], help="env key=value overrides")
+    parser.add_argument("--state", nargs="*", default=[], help="DiscretizeState key=value")
+    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    parser.add_argument("--trials", type=int, default=200, help="evaluation trials per seed")
+    parser.add_argument("--rounds", type=int, default=6, help="DAgger rounds after round 0")
+    parser.add_argument("--dagger-trials", type=int, default=200, help="rollouts per round")
+    parser.add_argument("--plan-actions", type=int, default=30000, help="model's actions")
+    parser.add_argument("--epsilon", type=float, default=0.5, help="random share, planning")
+    parser.add_argument("--out", type=Path, default=RESULTS)
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    design = design_of(args.design, args.env, args.state)
+    prefix = args.name or args.design
+    t0 = time.perf_counter()
+    per_seed = []
+    for seed in args.seeds:
+        t = time.perf_counter()
+        eval_seed = 10_000 + seed
+        states = Player(design, 0).states
+        hand = handwritten_table(states)
+        found = {"handwritten": {"table": hand}}
+        found["dagger"] = dagger(
+            design, seed=seed, rounds=args.rounds, trials=args.dagger_trials, default=hand
+        )
+        found["planning"] = planning(
+            design, hand, seed=seed, actions=args.plan_actions, epsilon=args.epsilon
+        )
+        row = {"seed": seed, "states": states.num_states}
+        row["oracle"] = play(design, oracle, seed=eval_seed, trials=args.trials)
+        for method, info in found.items():
+            table = info.pop("table")
+            row[method] = {**info, **play(design, table_chooser(table), seed=eval_seed,
+                                          trials=args.trials)}  # fmt: skip
+        best = max(("dagger", "handwritten", "planning"), key=lambda m: row[m]["success"])
+        row["ceiling"] = {"success": row[best]["success"], "by": best}
+        row["seconds"] = time.perf_counter() - t
+        per_seed.append(row)
+        print(
+            f"{prefix} seed {seed}: "
+            + ", ".join(f"{m} {row[m]['success']:.1f}%" for m in ("oracle", *found, "ceiling"))
+            + f"; agreement {row['dagger']['agreement']:.2f} ({row['seconds']:.0f} s)",
+            flush=True,
+        )
+    names = {m: m if prefix == "grid" else f"{prefix}_{m}" for m in
+             ("dagger", "handwritten", "planning", "ceiling", "oracle")}  # fmt: skip
+    out = json.loads(args.out.read_text()) if args.out.exists() else {}
+    out.update(
+        command=" ".join(["python", *map(shlex.quote, sys.argv)]),
+        date=time.strftime("%Y-%m-%d"),
+        machine=f"{MACHINE} ({platform.machine()})",
+    )
+    out.setdefault("budget", {})[prefix] = {
+        "seeds": args.seeds,
+        "trials_per_seed": args.trials,
+        "dagger_rounds": args.rounds,
+        "dagger_trials_per_round": args.dagger_trials,
+        "planning_actions": args.plan_actions,
+        "planning_epsilon": args.epsilon,
+        "seconds": time.perf_counter() - t0,
+    }
+    summary = out.setdefault("summary", {})
+    for m, name in names.items():
+        summary[name] = {"success": [r[m]["success"] for r in per_seed]}
+        if m == "dagger":
+            summary[name]["agreement"] = [r[m]["agreement"] for r in per_seed]
+    design_json = {k: v for k, v in design.items()}
+    out.setdefault("designs", {})[prefix] = json.loads(json.dumps(design_json, default=list))
+    out.setdefault("runs", {})[prefix] = per_seed
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(out, indent=2, default=float))
+
+
+if __name__ == "__main__":
+    main()
