@@ -80,7 +80,7 @@ def chunks(rows: TensorDict, count: int, length: int, generator=None) -> TensorD
 @torch.no_grad()
 def probe(parts: dict, rows: TensorDict, length: int, action: int) -> dict[str, float]:
     """Held-out figures of the reward head, the critic and the actor (module docstring)."""
-    wm, behaviour = parts["world_model"], parts["behaviour"]
+    wm, behaviour = parts.world_model, parts.behaviour
     n = rows.shape[0] // length * length
     test = rows[:n].reshape(-1, length).clone()
     paid = test.get(("next", "reward")).reshape(-1) > 0.5
@@ -89,12 +89,12 @@ def probe(parts: dict, rows: TensorDict, length: int, action: int) -> dict[str, 
     pred = nxt.get("reward").reshape(-1)
     states = nxt.select("deter", "stoch").reshape(-1)
     value = wm.two_hot(behaviour.critic(states.clone()).get("value_logits")).reshape(-1)
-    imagined = parts["reward_fn"](behaviour.imagine(states))
+    imagined = parts.reward_fn(behaviour.imagine(states))
     ivalue = wm.two_hot(behaviour.critic(imagined.select("deter", "stoch")).get("value_logits"))
     discount = behaviour.gamma * imagined.get("continue")[:, 1:]
     ret = lambda_returns(imagined.get("reward")[:, 1:], ivalue, discount, behaviour.lmbda)[:, 0]
     ret = ret.reshape(-1)
-    dist = parts["actor"].get_dist(states.clone())
+    dist = parts.actor.get_dist(states.clone())
     return {
         "reward_rewarded": pred[paid].mean().item(),
         "reward_other": pred[~paid].mean().item(),

@@ -57,9 +57,7 @@ def _reverie_update(args: argparse.Namespace, kernel: int, ail: bool):
     algo.reward = "ail" if ail else "env"
     device = torch.device(args.device)
     parts = build_dreamer(algo, OneHot(17, dtype=torch.bool), image_size=args.image)
-    for name in ("world_model", "behaviour", "discriminator", "reward_fn"):
-        if name in parts:
-            parts[name].to(device)
+    parts.to(device)
     data = _random_batch(args.batch, args.length, 17, torch.Generator().manual_seed(0), args.image)
     # the training loop's very update: AIL's expert chunks are the recipe's share of the batch
     expert = None
@@ -68,8 +66,8 @@ def _reverie_update(args: argparse.Namespace, kernel: int, ail: bool):
         expert = data[:n].clone().to(device)
         data = data[n:] if expert_chunks(algo) else data
     data = data.to(device)
-    modules = [parts["world_model"], parts["actor"], parts["behaviour"].critic]
-    modules += [parts["discriminator"]] if ail else []
+    modules = [parts.world_model, parts.actor, parts.behaviour.critic]
+    modules += [parts.discriminator] if ail else []
     params = sum(p.numel() for m in modules for p in m.parameters())
 
     def update():

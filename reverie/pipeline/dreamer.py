@@ -17,6 +17,7 @@ the transitions are stored, and the reward head is not trained.
 
 from __future__ import annotations
 
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -48,6 +49,7 @@ from reverie.transforms.rewards import DiscriminatorReward
 
 __all__ = [
     "train_dreamer",
+    "DreamerParts",
     "build_dreamer",
     "dreamer_update",
     "expert_sequences",
@@ -80,7 +82,47 @@ def _model_groups(wm: WorldModel, algo: DictConfig) -> list[dict]:
     return [{"params": trunk, "lr": algo.model_lr}, {"params": heads, "lr": algo.head_lr}]
 
 
-def build_dreamer(algo: DictConfig, action_spec, image_size: int = 64) -> dict[str, Any]:
+@dataclass
+class DreamerParts:
+    """What :func:`build_dreamer` builds: the networks, their losses and optimisers.
+
+    Attributes:
+        world_model: the RSSM with its encoder, decoder and heads.
+        actor: the policy on model states.
+        behaviour: the actor-critic loss in imagination; it holds the critic and slow critic.
+        model_loss: the world-model loss.
+        policy: the actor acting in the env, filtering observations through the model.
+        reward_fn: what rewards imagined states: the model's reward head, or
+            ``DiscriminatorReward`` (AIL).
+        optims: ``model`` and ``behaviour``; with AIL also ``discriminator``.
+        discriminator: the AIL discriminator (``None`` for plain Dreamer).
+        disc_loss: its loss (``None`` for plain Dreamer).
+    """
+
+    world_model: WorldModel
+    actor: Any
+    behaviour: DreamerBehaviourLoss
+    model_loss: Any
+    policy: WorldModelPolicy
+    reward_fn: Any
+    optims: dict[str, torch.optim.Optimizer] = field(default_factory=dict)
+    discriminator: Any = None
+    disc_loss: DiscriminatorLoss | None = None
+
+    @property
+    def ail(self) -> bool:
+        """Whether a discriminator rewards imagination."""
+        return self.discriminator is not None
+
+    def to(self, device: torch.device) -> DreamerParts:
+        """Move every network in place (the optimisers keep their parameters)."""
+        for module in (self.world_model, self.behaviour, self.discriminator, self.reward_fn):
+            if module is not None:
+                module.to(device)
+        return self
+
+
+def build_dreamer(algo: DictConfig, action_spec, image_size: int = 64) -> DreamerParts:
     """Build the world model, actor, critic, their losses and optimisers from ``cfg.algo``.
 
     Args:
@@ -89,11 +131,8 @@ def build_dreamer(algo: DictConfig, action_spec, image_size: int = 64) -> dict[s
         image_size: the env's image size.
 
     Returns:
-        A dict of ``world_model``, ``actor``, ``behaviour`` (the behaviour loss, holding the
-        critic and slow critic), ``model_loss``, ``policy`` (acting in the env) and
-        ``optims`` (``model`` and ``behaviour``), ``reward_fn`` (what rewards imagined
-        states: the model's reward head, or ``DiscriminatorReward``); with AIL also
-        ``discriminator``, ``disc_loss`` and ``optims["discriminator"]``.
+        The :class:`DreamerParts`; with AIL its ``discriminator``, ``disc_loss`` and
+        ``optims["discriminator"]`` are set.
     """
     ail = _name(algo.reward) == "ail"
     wm = WorldModel(
@@ -123,24 +162,26 @@ def build_dreamer(algo: DictConfig, action_spec, image_size: int = 64) -> dict[s
         reward=not ail,
     )
     eps, betas = algo.adam_eps, (0.9, algo.adam_beta2)
-    parts = {
-        "world_model": wm,
-        "actor": actor,
-        "behaviour": behaviour,
-        "model_loss": model_loss,
-        "policy": WorldModelPolicy(wm, actor),
-        "optims": {
-            "model": torch.optim.Adam(_model_groups(wm, algo), eps=eps, betas=betas),
-            "behaviour": torch.optim.Adam(
-                [
-                    {"params": actor.parameters(), "lr": algo.actor_lr},
-                    {"params": critic.parameters(), "lr": algo.critic_lr},
-                ],
-                eps=eps,
-                betas=betas,
-            ),
-        },
+    optims = {
+        "model": torch.optim.Adam(_model_groups(wm, algo), eps=eps, betas=betas),
+        "behaviour": torch.optim.Adam(
+            [
+                {"params": actor.parameters(), "lr": algo.actor_lr},
+                {"params": critic.parameters(), "lr": algo.critic_lr},
+            ],
+            eps=eps,
+            betas=betas,
+        ),
     }
+    parts = DreamerParts(
+        world_model=wm,
+        actor=actor,
+        behaviour=behaviour,
+        model_loss=model_loss,
+        policy=WorldModelPolicy(wm, actor),
+        reward_fn=WorldModelReward(wm),
+        optims=optims,
+    )
     if ail:
         keys = ["deter", "stoch"] + (["action"] if algo.disc_action else [])
         features = wm.rssm.feature_size + (action_spec.shape[-1] if algo.disc_action else 0)
@@ -151,14 +192,12 @@ def build_dreamer(algo: DictConfig, action_spec, image_size: int = 64) -> dict[s
             depth=algo.disc_layers,
             spectral_norm=algo.spectral_norm,
         )
-        parts["discriminator"] = disc
-        parts["disc_loss"] = DiscriminatorLoss(disc, gradient_penalty=algo.gradient_penalty)
-        parts["optims"]["discriminator"] = torch.optim.Adam(
+        parts.discriminator = disc
+        parts.disc_loss = DiscriminatorLoss(disc, gradient_penalty=algo.gradient_penalty)
+        optims["discriminator"] = torch.optim.Adam(
             disc.parameters(), lr=algo.disc_lr, eps=eps, betas=betas
         )
-        parts["reward_fn"] = DiscriminatorReward(disc, formula=_name(algo.ail_reward))
-    else:
-        parts["reward_fn"] = WorldModelReward(wm)
+        parts.reward_fn = DiscriminatorReward(disc, formula=_name(algo.ail_reward))
     return parts
 
 
@@ -277,7 +316,7 @@ def credit_actions(imagined: TensorDict, key: str = "reward") -> TensorDict:
 
 
 def dreamer_update(
-    parts: dict[str, Any],
+    parts: DreamerParts,
     algo: DictConfig,
     batch: TensorDict,
     expert_batch: TensorDict | None = None,
@@ -295,14 +334,14 @@ def dreamer_update(
         batch: ``(B, T)`` chunks of the agent's replay.
         expert_batch: ``(E, T)`` chunks of :func:`expert_sequences` (Dreamer + AIL only).
     """
-    wm, behaviour, optims = parts["world_model"], parts["behaviour"], parts["optims"]
-    ail = "discriminator" in parts
+    wm, behaviour, optims = parts.world_model, parts.behaviour, parts.optims
+    ail = parts.ail
     if ail and expert_batch is None:
         raise ValueError("Dreamer + AIL needs an expert_batch for its discriminator.")
     agent = _model_rows(batch)
     joint = ail and algo.expert_share > 0
     model_batch = torch.cat([agent, _model_rows(expert_batch)], 0) if joint else agent
-    losses, out = parts["model_loss"](model_batch)
+    losses, out = parts.model_loss(model_batch)
     model_total = sum(v for k, v in losses.items() if k.startswith("loss_")).squeeze()
     _step(optims["model"], model_total, algo.model_grad_clip)
     states = out.get("next").select("deter", "stoch")
@@ -329,12 +368,12 @@ def dreamer_update(
             ),
             batch_size=[],
         )
-        d = parts["disc_loss"](sample)
+        d = parts.disc_loss(sample)
         _step(optims["discriminator"], d["loss_discriminator"], algo.disc_grad_clip)
         logs["loss/discriminator"] = d["loss_discriminator"].item()
         logs["train/expert_probability"] = d["expert_probability"].item()
         logs["train/policy_probability"] = d["policy_probability"].item()
-    imagined = parts["reward_fn"](imagined)
+    imagined = parts.reward_fn(imagined)
     if ail and algo.disc_action:
         imagined = credit_actions(imagined)
     b = behaviour(imagined)
@@ -362,12 +401,10 @@ def train_dreamer(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
     device = builders.learner_device(cfg.device)
     eval_env = _env(cfg, cfg.seed + 1_000_003, single=True)
     parts = build_dreamer(algo, eval_env.action_spec, image_size=cfg.env.size)
-    for name in ("world_model", "behaviour", "discriminator", "reward_fn"):
-        if name in parts:  # in place: the optimisers keep their parameters
-            parts[name].to(device)
-    wm, behaviour = parts["world_model"], parts["behaviour"]
-    policy, optims = parts["policy"], parts["optims"]
-    eval_policy = WorldModelPolicy(wm, parts["actor"])
+    parts.to(device)
+    wm, behaviour = parts.world_model, parts.behaviour
+    policy, optims = parts.policy, parts.optims
+    eval_policy = WorldModelPolicy(wm, parts.actor)
     seq, streams = algo.batch_length, int(cfg.env.get("num_envs") or 1)
     # the expert's share of a world-model batch; without one, a whole batch for the discriminator
     n_expert = expert_chunks(algo)
@@ -391,7 +428,7 @@ def train_dreamer(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
         for name, module in [("world_model", wm), ("behaviour", behaviour)]:
             module.load_state_dict(ckpt[name])
         if ail:
-            parts["discriminator"].load_state_dict(ckpt["discriminator"])
+            parts.discriminator.load_state_dict(ckpt["discriminator"])
         for name, optim in optims.items():
             optim.load_state_dict(ckpt["optims"][name])
         reopen_buffer(rb, run_dir / "buffer", ckpt["buffer"])
@@ -420,7 +457,7 @@ def train_dreamer(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
             "config": config,
         }
         if ail:
-            state["discriminator"] = parts["discriminator"].state_dict()
+            state["discriminator"] = parts.discriminator.state_dict()
         save_checkpoint(state, run_dir)
 
     @torch.no_grad()

@@ -61,14 +61,14 @@ def trained():
         dreamer_update(parts, algo, rb.sample(BATCH * LENGTH).reshape(BATCH, LENGTH))
     probes.append(_probe(parts, test, sleep))
     # the actor and critic learn on the trained world model, which stays as it is
-    wm, behaviour, optim = parts["world_model"], parts["behaviour"], parts["optims"]["behaviour"]
+    wm, behaviour, optim = parts.world_model, parts.behaviour, parts.optims["behaviour"]
     for _ in range(BEHAVIOUR_UPDATES):
         chunk = rb.sample(BATCH * LENGTH).reshape(BATCH, LENGTH).clone()
         chunk.set("action", chunk["action"].float())
         with torch.no_grad():
             states = wm(chunk)["next"].select("deter", "stoch").reshape(-1)
         starts = states[torch.randperm(states.shape[0])[: algo.imagine_starts]]
-        out = behaviour(parts["reward_fn"](behaviour.imagine(starts)))
+        out = behaviour(parts.reward_fn(behaviour.imagine(starts)))
         optim.zero_grad()
         (out["loss_actor"] + out["loss_value"]).backward()
         optim.step()
@@ -79,18 +79,18 @@ def trained():
 
 @torch.no_grad()
 def _probe(parts, rows, action):
-    wm, behaviour = parts["world_model"], parts["behaviour"]
+    wm, behaviour = parts.world_model, parts.behaviour
     test = rows[: rows.shape[0] // LENGTH * LENGTH].reshape(-1, LENGTH).clone()
     asleep = test["next", "reward"].reshape(-1) > 0.5
     test.set("action", test["action"].float())
     nxt = wm(test)["next"]
     states = nxt.select("deter", "stoch").reshape(-1)
     value = wm.two_hot(behaviour.critic(states.clone())["value_logits"]).reshape(-1)
-    imagined = parts["reward_fn"](behaviour.imagine(states))
+    imagined = parts.reward_fn(behaviour.imagine(states))
     ivalue = wm.two_hot(behaviour.critic(imagined.select("deter", "stoch"))["value_logits"])
     discount = behaviour.gamma * imagined["continue"][:, 1:]
     ret = lambda_returns(imagined["reward"][:, 1:], ivalue, discount, behaviour.lmbda)[:, 0, 0]
-    dist = parts["actor"].get_dist(states.clone())
+    dist = parts.actor.get_dist(states.clone())
     pred = nxt["reward"].reshape(-1)
     return {
         "reward_gap": (pred[asleep].mean() - pred[~asleep].mean()).item(),

@@ -281,7 +281,7 @@ def test_a_state_action_score_rewards_the_action_it_judges(monkeypatch):
     rollout = seen["rollout"]
     with torch.no_grad():
         pairs = rollout[:, :-1].select("deter", "stoch", "action").clone(False)
-        own = parts["reward_fn"](pairs).get("reward")
+        own = parts.reward_fn(pairs).get("reward")
     assert torch.allclose(rollout["reward"][:, 1:], own)
     assert not torch.allclose(rollout["reward"][:, 1:], rollout["reward"][:, :-1])
 
