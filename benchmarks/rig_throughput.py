@@ -6,8 +6,11 @@ buffer with exploration frames, then runs the training phase (collect a batch, e
 buffer, TD3 updates, a VAE fine-tuning round every ``vae_every`` frames) twice in one process:
 
 - ``before``: no latent cache (every sampled image re-encoded) at 0.2 updates per env step, the
-  recipe as it was (10 updates per 50-step batch);
-- ``after``: the latent cache (bulk refresh after each VAE round) at ``algo.utd`` (default 1).
+  recipe as it was (10 updates per 50-step batch, ``rb.sample()``, TD3Loss.forward, SoftUpdate
+  and Adam);
+- ``after``: ``train_rig``'s path at ``algo.utd`` (default 1): the latent cache (bulk refresh
+  after each VAE round), batches gathered without their images (``sample_columns``) and the
+  learner of ``build_td3`` (LeanTD3Loss, ForeachSoftUpdate, fused Adam) through ``td3_update``.
 
 It prints env steps/s of each phase, their ratio, and the parts (collection, sampling with
 relabeling, TD3 loss and step, VAE rounds with the cache refresh), and can write them as JSON.
@@ -32,8 +35,13 @@ from hydra import compose, initialize_config_module
 from reverie.pipeline.cli import _register
 
 
-def build(cfg, cache: bool, scratch: str):
-    """The recipe's env, collector policy, TD3 loss, optimisers, VAE and relabeling buffer."""
+def build(cfg, new: bool, scratch: str):
+    """The recipe's env, collector policy, TD3 parts, VAE and relabeling buffer.
+
+    ``new``: ``train_rig``'s learner (``build_td3``: LeanTD3Loss, ForeachSoftUpdate, fused Adam)
+    and the latent cache; otherwise TD3Loss, SoftUpdate and Adam as the recipe had them, and no
+    cache.
+    """
     from tensordict.nn import TensorDictSequential
     from torchrl.data import LazyMemmapStorage, TensorDictReplayBuffer
     from torchrl.modules import AdditiveGaussianModule
@@ -42,7 +50,7 @@ def build(cfg, cache: bool, scratch: str):
     from reverie.losses.vae import VAELoss
     from reverie.modules.actor_critic import make_goal_actor, make_goal_critic
     from reverie.modules.vae import VAE
-    from reverie.pipeline.rig import LATENT_VERSION, build_rig_agent
+    from reverie.pipeline.rig import LATENT_VERSION, build_rig_agent, build_td3
     from reverie.transforms.goals import GoalRelabel
 
     algo = cfg.algo
@@ -50,19 +58,27 @@ def build(cfg, cache: bool, scratch: str):
     vae = VAE(size=cfg.env.size, latent_dim=algo.latent_dim, depth=algo.vae_depth)
     env, keys, _ = build_rig_agent(cfg, vae, seed=0, eval_mode=False)
     spec = env.full_action_spec["action"]
-    dims = sum(env.observation_spec[k].shape[-1] for k in keys)
-    actor = make_goal_actor(spec, keys, dims, hidden=algo.hidden)
-    critic = make_goal_critic([*keys, "action"], dims + spec.shape[-1], hidden=algo.hidden)
-    actor(env.fake_tensordict())
+    if new:
+        td3 = build_td3(algo, env, keys)
+        actor, loss, target = td3.actor, td3.loss, td3.target
+        actor_optim, critic_optim = td3.actor_optim, td3.critic_optim
+    else:
+        dims = sum(env.observation_spec[k].shape[-1] for k in keys)
+        actor = make_goal_actor(spec, keys, dims, hidden=algo.hidden)
+        critic = make_goal_critic([*keys, "action"], dims + spec.shape[-1], hidden=algo.hidden)
+        actor(env.fake_tensordict())
+        loss = TD3Loss(actor, critic, action_spec=spec)
+        loss.make_value_estimator(gamma=algo.gamma)
+        target = SoftUpdate(loss, tau=algo.tau)
+        actor_optim = torch.optim.Adam(loss.actor_network_params.values(True, True))
+        critic_optim = torch.optim.Adam(loss.qvalue_network_params.values(True, True))
     noise = AdditiveGaussianModule(spec, sigma_init=0.2, sigma_end=0.2, annealing_num_steps=1)
     policy = TensorDictSequential(actor, noise)
-    loss = TD3Loss(actor, critic, action_spec=spec)
-    loss.make_value_estimator(gamma=algo.gamma)
     parts = {
         "loss": loss,
-        "target": SoftUpdate(loss, tau=algo.tau),
-        "actor_optim": torch.optim.Adam(loss.actor_network_params.values(True, True)),
-        "critic_optim": torch.optim.Adam(loss.qvalue_network_params.values(True, True)),
+        "target": target,
+        "actor_optim": actor_optim,
+        "critic_optim": critic_optim,
         "vae": vae,
         "vae_loss": VAELoss(vae, beta=algo.beta),
         "vae_optim": vae.track(torch.optim.Adam(vae.parameters(), lr=algo.vae_lr)),
@@ -70,22 +86,21 @@ def build(cfg, cache: bool, scratch: str):
     rb = TensorDictReplayBuffer(
         storage=LazyMemmapStorage(100_000, scratch_dir=scratch), batch_size=algo.batch_size
     )
-    relabel = GoalRelabel(
-        vae, fractions=list(algo.relabel), cache=cache, version_key=LATENT_VERSION
-    )
+    relabel = GoalRelabel(vae, fractions=list(algo.relabel), cache=new, version_key=LATENT_VERSION)
     rb.append_transform(relabel)
     relabel.attach(rb)
+    parts["batch_keys"] = list(dict.fromkeys([*loss.in_keys, *relabel.batch_keys]))
     return env, policy, rb, relabel, parts
 
 
-def phase(cfg, *, cache: bool, utd: float, fill: int, frames: int, scratch: str) -> dict:
+def phase(cfg, *, new: bool, utd: float, fill: int, frames: int, scratch: str) -> dict:
     """Fill the buffer, then time ``frames`` env steps of the training phase."""
     from reverie.pipeline import builders
-    from reverie.pipeline.rig import GOAL_PIXELS, td3_update
+    from reverie.pipeline.rig import GOAL_PIXELS, sample_columns, td3_update
     from reverie.pipeline.runs import crossed
 
     algo = cfg.algo
-    env, policy, rb, relabel, p = build(cfg, cache, scratch)
+    env, policy, rb, relabel, p = build(cfg, new, scratch)
     collector = builders.make_collector(
         cfg.collector, [lambda: env], policy, total_frames=fill + frames, seed=0
     )
@@ -97,7 +112,7 @@ def phase(cfg, *, cache: bool, utd: float, fill: int, frames: int, scratch: str)
         clock["collect"] += time.perf_counter() - t if timing else 0.0
         data = data.reshape(-1)
         # today's buffer kept the env's goal images; the new path drops them as train_rig does
-        rb.extend(data.exclude(*GOAL_PIXELS) if cache else data)
+        rb.extend(data.exclude(*GOAL_PIXELS) if new else data)
         before, done = done, done + data.numel()
         if done <= fill:
             if done == fill:  # the pretrained VAE the training phase starts from
@@ -115,10 +130,11 @@ def phase(cfg, *, cache: bool, utd: float, fill: int, frames: int, scratch: str)
         owed += utd * data.numel()
         for _ in range(int(owed)):
             s = time.perf_counter()
-            batch = rb.sample()
+            # the new path reads only the batch's keys (no images); the old one, every entry
+            batch = sample_columns(rb, p["batch_keys"]) if new else rb.sample()
             clock["sample"] += time.perf_counter() - s
             s = time.perf_counter()
-            if cache:  # the new path: train_rig's update
+            if new:  # train_rig's update
                 update_actor = updates % algo.policy_delay == 0
                 actor_optim = p["actor_optim"] if update_actor else None
                 td3_update(p["loss"], batch, p["critic_optim"], actor_optim)
@@ -133,7 +149,7 @@ def phase(cfg, *, cache: bool, utd: float, fill: int, frames: int, scratch: str)
     collector.shutdown()
     total = sum(clock.values())
     return {
-        "cache": cache,
+        "new": new,
         "utd": utd,
         "env_steps": frames,
         "updates": updates,
@@ -186,10 +202,10 @@ def main() -> None:
     with initialize_config_module("reverie.recipes", version_base="1.3"):
         cfg = compose("config", overrides=["recipe=rig_reacher"])
     runs = {}
-    for name, cache, utd in (("before", False, 0.2), ("after", True, args.utd)):
+    for name, new, utd in (("before", False, 0.2), ("after", True, args.utd)):
         with tempfile.TemporaryDirectory() as tmp:
             kw = {"fill": args.fill, "frames": args.frames, "scratch": tmp}
-            runs[name] = phase(cfg, cache=cache, utd=utd, **kw)
+            runs[name] = phase(cfg, new=new, utd=utd, **kw)
     ratio = runs["after"]["env_steps_per_s"] / runs["before"]["env_steps_per_s"]
     updates_ratio = runs["after"]["updates_per_s"] / runs["before"]["updates_per_s"]
     print(f"threads={args.threads} fill={args.fill} timed frames={args.frames} per phase")

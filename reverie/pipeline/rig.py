@@ -6,21 +6,23 @@ The same loop runs the paper's comparisons by configuration: ``her`` (future rel
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import torch
 from omegaconf import DictConfig, OmegaConf
-from tensordict import TensorDictBase
+from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictSequential
+from tensordict.utils import NestedKey
 from torchrl.data import LazyMemmapStorage, TensorDictReplayBuffer
 from torchrl.envs import Compose
 from torchrl.envs.utils import RandomPolicy
 from torchrl.modules import AdditiveGaussianModule
-from torchrl.objectives import SoftUpdate, TD3Loss
+from torchrl.objectives import TD3Loss
 
-from reverie._shim import buffer_state, reopen_buffer
+from reverie._shim import buffer_state, reopen_buffer, storage_column
+from reverie.losses.td3 import ForeachSoftUpdate, LeanTD3Loss
 from reverie.losses.vae import VAELoss
 from reverie.modules.actor_critic import make_goal_actor, make_goal_critic
 from reverie.modules.vae import VAE
@@ -38,7 +40,10 @@ __all__ = [
     "train_rig",
     "build_rig_agent",
     "fit_vae",
+    "build_td3",
+    "TD3Parts",
     "td3_update",
+    "sample_columns",
     "latent_spread",
     "load_goal_image",
     "reach_goal_image",
@@ -76,6 +81,49 @@ def build_rig_agent(cfg: DictConfig, vae: VAE | None, *, seed: int, eval_mode: b
     return env, ["latent", ("goal", "latent")], sampler
 
 
+class TD3Parts(NamedTuple):
+    """RIG's TD3 learner: the actor, its loss, the target updater and the two optimisers."""
+
+    actor: TensorDictSequential
+    loss: LeanTD3Loss
+    target: ForeachSoftUpdate
+    actor_optim: torch.optim.Optimizer
+    critic_optim: torch.optim.Optimizer
+
+
+def build_td3(algo: DictConfig, env, obs_keys: Sequence[NestedKey]) -> TD3Parts:
+    """Goal-conditioned TD3 on ``obs_keys`` of ``env``, sized by the ``algo`` node.
+
+    TD3Loss's losses are computed on plain tensors (:class:`LeanTD3Loss`), the target update is
+    one foreach call and Adam is fused: the same updates as TD3Loss, SoftUpdate and Adam, in
+    less time per step on CPU (BENCHMARKS.md, issue 13).
+    """
+    spec = env.full_action_spec["action"]
+    dims = sum(env.observation_spec[k].shape[-1] for k in obs_keys)
+    actor = make_goal_actor(spec, obs_keys, dims, hidden=algo.hidden)
+    critic = make_goal_critic([*obs_keys, "action"], dims + spec.shape[-1], hidden=algo.hidden)
+    actor(env.fake_tensordict())  # materialise shapes
+    loss = LeanTD3Loss(
+        actor,
+        critic,
+        action_spec=spec,
+        policy_noise=algo.policy_noise,
+        noise_clip=algo.noise_clip,
+    )
+    loss.make_value_estimator(gamma=algo.gamma)
+    return TD3Parts(
+        actor=actor,
+        loss=loss,
+        target=ForeachSoftUpdate(loss, tau=algo.tau),
+        actor_optim=torch.optim.Adam(
+            loss.actor_network_params.values(True, True), lr=algo.actor_lr, fused=True
+        ),
+        critic_optim=torch.optim.Adam(
+            loss.qvalue_network_params.values(True, True), lr=algo.critic_lr, fused=True
+        ),
+    )
+
+
 def train_rig(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
     """Train a RIG-family recipe into ``run_dir`` (resumable like every run)."""
     run_dir, algo = Path(run_dir), cfg.algo
@@ -86,28 +134,14 @@ def train_rig(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
 
     env, obs_keys, _ = build_rig_agent(cfg, vae, seed=cfg.seed + frames, eval_mode=False)
     eval_env, _, _ = build_rig_agent(cfg, vae, seed=cfg.seed + 1_000_003, eval_mode=True)
+    td3 = build_td3(algo, env, obs_keys)
+    actor, loss, target = td3.actor, td3.loss, td3.target
+    actor_optim, critic_optim = td3.actor_optim, td3.critic_optim
     spec = env.full_action_spec["action"]
-    dims = sum(env.observation_spec[k].shape[-1] for k in obs_keys)
-    actor = make_goal_actor(spec, obs_keys, dims, hidden=algo.hidden)
-    critic = make_goal_critic([*obs_keys, "action"], dims + spec.shape[-1], hidden=algo.hidden)
-    actor(env.fake_tensordict())  # materialise shapes
-    loss = TD3Loss(
-        actor,
-        critic,
-        action_spec=spec,
-        policy_noise=algo.policy_noise,
-        noise_clip=algo.noise_clip,
-    )
-    loss.make_value_estimator(gamma=algo.gamma)
-    target = SoftUpdate(loss, tau=algo.tau)
     noise = AdditiveGaussianModule(
         spec, sigma_init=algo.explore_sigma, sigma_end=algo.explore_sigma, annealing_num_steps=1
     )
     policy = RandomPolicy(spec) if algo.random_policy else TensorDictSequential(actor, noise)
-    actor_optim = torch.optim.Adam(loss.actor_network_params.values(True, True), lr=algo.actor_lr)
-    critic_optim = torch.optim.Adam(
-        loss.qvalue_network_params.values(True, True), lr=algo.critic_lr
-    )
 
     rb = TensorDictReplayBuffer(
         storage=LazyMemmapStorage(cfg.buffer.size, scratch_dir=run_dir / "buffer", existsok=True),
@@ -134,6 +168,8 @@ def train_rig(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
         )
     rb.append_transform(relabel)
     relabel.attach(rb)
+    # what the update reads; with the latent cache, the stored images stay on disk
+    batch_keys = list(dict.fromkeys([*loss.in_keys, *relabel.batch_keys]))
     vae_loss = VAELoss(vae, beta=algo.beta, free_bits=algo.free_bits) if vae is not None else None
     # every VAE step bumps vae.version: the cached latents it made stale are re-encoded
     vae_optim = vae.track(torch.optim.Adam(vae.parameters(), lr=algo.vae_lr)) if vae else None
@@ -247,8 +283,9 @@ def train_rig(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
                     owed += algo.utd * data.numel()
                     for _ in range(int(owed)):
                         update_actor = updates % algo.policy_delay == 0
+                        batch = sample_columns(rb, batch_keys)
                         q, act = td3_update(
-                            loss, rb.sample(), critic_optim, actor_optim if update_actor else None
+                            loss, batch, critic_optim, actor_optim if update_actor else None
                         )
                         updates += 1
                         if update_actor:
@@ -271,6 +308,26 @@ def train_rig(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
         last_eval=schedule.last_eval,
         plot=plot,
     )
+
+
+def sample_columns(rb: TensorDictReplayBuffer, keys: Sequence[NestedKey]) -> TensorDictBase:
+    """``rb.sample()`` that gathers only ``keys`` from storage, then runs the buffer's transforms.
+
+    The indices are drawn by the buffer's own sampler, as ``rb.sample()`` draws them, and set
+    under ``index``. Entries not in ``keys`` (the uint8 images, most of a row's bytes, when the
+    latent cache is on) are not read: gathering all of a sampled batch's entries from the
+    memmap cost the RIG recipe most of its sampling time.
+
+    Raises:
+        ValueError: when the sampler returns more than indices (priorities), which this drops.
+    """
+    index, info = rb.sampler.sample(rb.storage, rb.batch_size)
+    if info:
+        raise ValueError(f"sample_columns needs a plain sampler, got info {sorted(info)}.")
+    columns = {key: storage_column(rb, key)[index] for key in keys if key != "index"}
+    batch = TensorDict(columns, batch_size=index.shape)
+    batch.set("index", index)
+    return rb.transform(batch)
 
 
 def td3_update(

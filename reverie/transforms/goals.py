@@ -154,20 +154,44 @@ class GoalRelabel(Transform):
         version = torch.full((len(index), 1), self.vae.version, dtype=torch.int64)
         storage_column(self._buffer, _under(prefix, self.version_key))[index] = version
 
+    @property
+    def batch_keys(self) -> list[NestedKey]:
+        """The entries :meth:`forward` reads from a sampled batch, besides its ``index``.
+
+        With ``cache`` (and the latent reward) these are latents, versions and goals, not the
+        images: a sampler may leave those in storage, and stale rows' images are read from
+        there.
+        """
+        keys = [self.goal_key]
+        for prefix in ((), ("next",)):
+            if self.cache:
+                keys += [_under(prefix, self.latent_key), _under(prefix, self.version_key)]
+                if self.var_key is not None:
+                    keys.append(_under(prefix, self.var_key))
+            else:
+                keys.append(_under(prefix, self.pixels_key))
+        if self.reward == "pixel_mse":
+            keys.append(("next", self.pixels_key))
+        return list(dict.fromkeys(keys))
+
     def _batch_latents(self, td: TensorDictBase, index, prefix) -> tuple[torch.Tensor, ...]:
         """The batch's latents (and variances) under ``prefix``, none of them stale."""
-        pixels = td.get(_under(prefix, self.pixels_key))
+        key = _under(prefix, self.pixels_key)
         if not self.cache:
-            return self._encode(pixels)
+            return self._encode(td.get(key))
         z = td.get(_under(prefix, self.latent_key)).clone()
         var = td.get(_under(prefix, self.var_key)).clone() if self.var_key else None
         stale = td.get(_under(prefix, self.version_key)).reshape(-1) != self.vae.version
         if stale.any():
-            mean, new_var = self._encode(pixels[stale])
+            rows = index.reshape(-1)[stale]
+            pixels = td.get(key, None)
+            # a batch sampled without its images reads the stale rows' images from storage
+            pixels = storage_column(self._buffer, key)[rows] if pixels is None else pixels[stale]
+            mean, new_var = self._encode(pixels)
             z[stale] = mean
             if var is not None:
                 var[stale] = new_var
-            self._write_back(index.reshape(-1)[stale], prefix, mean, new_var)
+            self._write_back(rows, prefix, mean, new_var)
         return z, var
 
     def _stored_latents(self, index: torch.Tensor, prefix) -> torch.Tensor:
