@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
 import sys
 import tempfile
@@ -106,7 +107,7 @@ def phase(cfg, *, new: bool, utd: float, fill: int, frames: int, scratch: str) -
     )
     clock = {"collect": 0.0, "sample": 0.0, "td3": 0.0, "vae": 0.0}
     done, owed, updates, vae_rounds = 0, 0.0, 0, 0
-    timing = False
+    timing, load_start = False, os.getloadavg()[0]
     t = time.perf_counter()
     for data in collector:
         clock["collect"] += time.perf_counter() - t if timing else 0.0
@@ -119,6 +120,7 @@ def phase(cfg, *, new: bool, utd: float, fill: int, frames: int, scratch: str) -
                 vae_round(rb, p, algo, 200)
                 relabel.refresh()
                 timing, relabel.encoded = True, 0
+                load_start = os.getloadavg()[0]
             t = time.perf_counter()
             continue
         if crossed(before - fill, done - fill, algo.vae_every):
@@ -162,6 +164,8 @@ def phase(cfg, *, new: bool, utd: float, fill: int, frames: int, scratch: str) -
         "s_per_vae_round": clock["vae"] / max(vae_rounds, 1),
         "images_encoded_per_update": relabel.encoded / max(updates, 1),
         "seconds": total,
+        # other jobs share the machine: the 1-minute load average as the timed part began, ended
+        "load_average": [load_start, os.getloadavg()[0]],
     }
 
 
@@ -224,11 +228,16 @@ def main() -> None:
         before, after = (fmt.format(runs[n][key]) for n in ("before", "after"))
         print(f"| {label} | {before} | {after} |")
     print(f"ratio after/before: env steps/s {ratio:.2f}x, updates/s {updates_ratio:.2f}x")
+    for name in ("before", "after"):
+        start, end = runs[name]["load_average"]
+        print(f"load average while timing {name}: {start:.1f} at the start, {end:.1f} at the end")
     if args.json:
         out = {
             "command": " ".join([Path(sys.argv[0]).as_posix(), *sys.argv[1:]]),
             "date": str(date.today()),
-            "machine": f"{platform.machine()}, {torch.get_num_threads()} torch thread(s)",
+            "machine": f"{os.cpu_count()}-core {platform.machine()} CPU, "
+            f"{'a GPU (unused)' if torch.cuda.is_available() else 'no GPU'}, "
+            f"{torch.get_num_threads()} torch thread(s)",
             "runs": runs,
             "ratio_env_steps_per_s": ratio,
             "ratio_updates_per_s": updates_ratio,
