@@ -49,16 +49,15 @@ import torch
 from tensordict import TensorDict
 
 from reverie.envs.soccer import (
-    BALL_RADIUS,
-    CAMERA_AHEAD,
     FIELD_HALF_LENGTH,
     FIELD_HALF_WIDTH,
     PRIMITIVES,
     camera_fov,
 )
+from reverie.pipeline import builders
 from reverie.pipeline.config import SoccerEnvConfig
 from reverie.pipeline.tabular import BALL_GOAL, make_soccer_env
-from reverie.transforms.vision import ALIGNMENT, DEFAULT_FOV, DiscretizeState
+from reverie.transforms.vision import ALIGNMENT, ColorBlobs, DiscretizeState
 
 RESULTS = Path(__file__).parent / "results" / "soccer_ceiling.json"
 MACHINE = "2-core x86_64 CPU, no GPU"
@@ -70,9 +69,10 @@ GAMMA = 0.9  # per primitive, for planning
 DESIGNS: dict[str, dict] = {
     # the paper's grid as the recipes use it: 3 x 3 bins in image fractions, 319 states
     "grid": {"env": {}, "state": {}, "degrees": False},
-    # the same bins in degrees on a wide lens (150 degrees across), and the alignment
+    # a wide lens (150 degrees across) above the ball's top, finer ball bearings in degrees,
+    # the goal's orientation from its shape, and the alignment
     "wide": {
-        "env": {"fovy": 140.0, "width": 128, "height": 96},
+        "env": {"fovy": 140.0, "width": 128, "height": 96, "camera_height": 0.25},
         "state": {
             "objects": ("ball", "goal", ALIGNMENT),
             "position_bounds": {"ball": (-40.0, -20.0, -6.0, 6.0, 20.0, 40.0)},
@@ -204,82 +204,89 @@ def dagger(design: dict, *, seed: int, rounds: int, trials: int, default: np.nda
 
 
 # ------------------------------------------------------------------ hand-written
-BALL_HEIGHT, GOAL_HEIGHT = 0.2, 0.4  # what the camera (0.2 m up) sees of each, in metres
-UNSEEN_GOAL = (3.0, 2.2)  # metres and radians to the side: where a goal out of view is assumed
+HAND_GAIN = 3.0  # desired ball bearing per unit of misalignment (chosen on starts of seed 20000)
 
 
-def _representatives(bounds: list[float], low: float, high: float) -> np.ndarray:
-    """A value for each bin of ``bounds``: the middle, and ``low``/``high`` for the outer ones."""
-    b = np.asarray(bounds, dtype=float)
-    return np.concatenate([[low], (b[1:] + b[:-1]) / 2, [high]])
+def _centres(bounds: torch.Tensor, spread: float) -> np.ndarray:
+    """A value for each bin of ``bounds``: the middle, and ``spread`` beyond the outer ones."""
+    b = bounds.numpy().astype(float)
+    return np.concatenate([[b[0] - spread], (b[1:] + b[:-1]) / 2, [b[-1] + spread]])
 
 
-def handwritten_table(states: DiscretizeState) -> np.ndarray:
-    """A controller on the discrete state's bins only: the scripted controller on a guessed scene.
+def handwritten_table(states: DiscretizeState, gain: float = HAND_GAIN) -> np.ndarray:
+    """A controller on the discrete state's bins only: swing round the ball onto the line, push.
 
-    For each state it places the ball and the goal where its bins say (the bearing of each
-    bin's middle, the distance at which the bin's middle apparent height is seen: the camera
-    sees the ball's 0.2 m below its own height and the goal's 0.4 m), the goal from the ball's
-    bearing and the alignment where the design has one. A goal out of view is assumed 3 m away,
-    126 degrees to the side where it was last seen. The true-state controller of
-    ``soccer_oracle.py`` then gives the primitive for that scene. With the ball out of view it
-    turns on the spot towards the side where the ball was last seen.
+    - ball out of view: turn on the spot towards the side where it was last seen;
+    - ball in view: the misalignment is the goal's bearing minus the ball's (the alignment's
+      bin, or the difference of the two objects' position bins without one); the robot wants
+      the ball at ``gain`` times it in the image, up to just past the outer ball bin, so that
+      driving on carries it round the ball towards the ball-goal line (goal right of the ball:
+      pass the ball on its left). With the goal out of view, the side where the alignment was
+      last seen sets the way round, at full offset. It drives straight when the ball is within
+      half a bin of where it is wanted, turns on the spot when more than three bins off, and
+      turns while driving in between. Aligned and centred, it pushes.
     """
-    fov = states.fov or DEFAULT_FOV
-    half_w, half_h = (math.tan(math.radians(f) / 2) for f in fov)
-
-    def bearings(image_x: torch.Tensor) -> np.ndarray:
-        degrees = np.degrees(np.arctan(image_x.numpy().astype(float) * half_w))
-        return _representatives(list(degrees), -fov[0] / 2 * 0.8, fov[0] / 2 * 0.8)
-
-    def slopes(size: torch.Tensor) -> np.ndarray:
-        # apparent height as the rise of the rays over unit depth
-        height = size.numpy().astype(float) * 2 * half_h
-        return _representatives(list(height), height[0] * 0.6, height[-1] * 1.5)
-
-    ball_at, goal_at = bearings(states._position_ball), bearings(states._position_goal)
-    ball_near, goal_near = slopes(states._size_ball), slopes(states._size_goal)
-    aligned = None
-    if ALIGNMENT in states.objects:
-        bounds = states.alignment_bounds.numpy().astype(float)
-        if states.fov is None:  # half the difference of image x: as degrees on the lens
-            bounds = np.degrees(np.arctan(2 * bounds * half_w))
-        aligned = _representatives(list(bounds), bounds[0] * 1.5, bounds[-1] * 1.5)
+    ball_x = states._position_ball
+    ball_at = _centres(ball_x, 0.25)  # image x
+    goal_at = _centres(states._position_goal, 0.25)
+    aligned_at = _centres(states.alignment_bounds, float(states.alignment_bounds[-1]) * 0.5)
+    reach = float(ball_x[-1]) + 0.2
+    if states.fov is not None:  # the alignment's degrees as image x
+        half = math.tan(math.radians(states.fov[0]) / 2)
+        aligned_at = np.tan(np.radians(np.clip(aligned_at, -89.0, 89.0))) / half
+    width = float(ball_x[1] - ball_x[0]) if len(ball_x) > 1 else 0.3
     table = np.zeros(states.num_states, np.int64)
     for s in range(states.num_states):
         names, bins = states.decode(s), states.digits(s)
         if bins["ball"] is None:
             table[s] = SPIN_LEFT if names["ball"][-1] == "left" else SPIN_RIGHT
             continue
-        # the robot's frame: x ahead, y to the left; image bearings are positive to the right
-        ball_bearing = -math.radians(ball_at[bins["ball"][0]])
-        ball_distance = BALL_HEIGHT / ball_near[bins["ball"][1]] + BALL_RADIUS
-        ball = np.array([CAMERA_AHEAD, 0.0]) + ball_distance * _unit(ball_bearing)
-        side = None
-        if aligned is not None:
+        ball = ball_at[bins["ball"][0]]
+        if ALIGNMENT in states.objects:
             if bins[ALIGNMENT] is not None:
-                goal_bearing = ball_bearing - math.radians(aligned[bins[ALIGNMENT][0]])
+                offset = aligned_at[bins[ALIGNMENT][0]]
             else:
-                side = 1.0 if names[ALIGNMENT][-1] == "left" else -1.0
+                offset = (1.0 if names[ALIGNMENT][-1] == "right" else -1.0) * reach
         elif bins["goal"] is not None:
-            goal_bearing = -math.radians(goal_at[bins["goal"][0]])
+            offset = goal_at[bins["goal"][0]] - ball
         else:
-            side = 1.0 if names["goal"][-1] == "left" else -1.0
-        if side is None and bins["goal"] is not None:
-            goal_distance = GOAL_HEIGHT / goal_near[bins["goal"][1]]
-        elif side is None:  # aligned, yet the goal's size unknown: a middle distance
-            goal_distance = GOAL_HEIGHT / goal_near[1]
+            offset = 0.0
+        error = ball - float(np.clip(gain * offset, -reach, reach))
+        if abs(error) <= width / 2:
+            table[s] = FORWARD
+        elif abs(error) > 3 * width:
+            table[s] = SPIN_RIGHT if error > 0 else SPIN_LEFT
         else:
-            goal_distance, goal_bearing = UNSEEN_GOAL[0], side * UNSEEN_GOAL[1]
-        goal = np.array([CAMERA_AHEAD, 0.0]) + goal_distance * _unit(goal_bearing)
-        # the scene in the controller's frame: the goal's mouth at its aim, the robot heading 0
-        robot = soccer_oracle.AIM - goal
-        table[s] = soccer_oracle.act(np.array([*robot, 0.0, *(robot + ball)]))
+            table[s] = ARC_RIGHT if error > 0 else ARC_LEFT
     return table
 
 
-def _unit(angle: float) -> np.ndarray:
-    return np.array([math.cos(angle), math.sin(angle)])
+# ------------------------------------------------------------------ pixels against geometry
+def agreement(design: dict, *, steps: int, seed: int) -> dict:
+    """The share of steps whose state from pixels (``ColorBlobs``) equals the rendering-free one.
+
+    One rendering env gives both: its geometric ``blobs`` and ``ColorBlobs`` on its pixels,
+    each through the design's ``DiscretizeState``, under uniformly random primitives, from
+    mission-0.5 starts (ball and goal often in view), 200-step trials.
+    """
+    env_cfg = {**design["env"], "render": True, "mission": 0.5, "time_limit": 200}
+    env = builders.make_env(
+        env_cfg,
+        seed=seed,
+        transforms=[
+            ColorBlobs(out_keys=["pixel_blobs"]),
+            DiscretizeState(**design["state"]),
+            DiscretizeState(in_keys=["pixel_blobs"], out_keys=["pixel_state"], **design["state"]),
+        ],
+    )
+    rng = np.random.default_rng(seed)
+    td, same = env.reset(), 0
+    for _ in range(steps):
+        td["action"] = EYE[int(rng.integers(len(PRIMITIVES)))]
+        out, td = env.step_and_maybe_reset(td)
+        same += int(out["next", BALL_GOAL] == out["next", "pixel_state"])
+    env.close()
+    return {"steps": steps, "agreement": same / steps}
 
 
 # ------------------------------------------------------------------ planning
@@ -365,6 +372,7 @@ def main() -> None:
     parser.add_argument("--dagger-trials", type=int, default=200, help="rollouts per round")
     parser.add_argument("--plan-actions", type=int, default=30000, help="model's actions")
     parser.add_argument("--epsilon", type=float, default=0.5, help="random share, planning")
+    parser.add_argument("--agreement", type=int, default=0, help="pixel-path steps (0: none)")
     parser.add_argument("--out", type=Path, default=RESULTS)
     args = parser.parse_args()
     torch.set_num_threads(1)
@@ -408,7 +416,11 @@ def main() -> None:
         date=time.strftime("%Y-%m-%d"),
         machine=f"{MACHINE} ({platform.machine()})",
     )
+    if args.agreement:
+        out.setdefault("agreement", {})[prefix] = agreement(design, steps=args.agreement, seed=0)
+        print(f"{prefix}: pixels agree with the geometry on {out['agreement'][prefix]}")
     out.setdefault("budget", {})[prefix] = {
+        "command": out["command"],
         "seeds": args.seeds,
         "trials_per_seed": args.trials,
         "dagger_rounds": args.rounds,

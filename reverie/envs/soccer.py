@@ -121,7 +121,14 @@ def _rgba(name: str) -> str:
     return " ".join(f"{c / 255:.6f}" for c in SOCCER_COLORS[name]) + " 1"
 
 
-def scene_xml(*, keeper: bool, width: int, height: int, fovy: float = FOVY) -> str:
+def scene_xml(
+    *,
+    keeper: bool,
+    width: int,
+    height: int,
+    fovy: float = FOVY,
+    camera_height: float = CAMERA_HEIGHT,
+) -> str:
     """The MJCF of the soccer scene.
 
     Colours are exact in the image: with no lights, MuJoCo draws a surface in
@@ -132,6 +139,7 @@ def scene_xml(*, keeper: bool, width: int, height: int, fovy: float = FOVY) -> s
         width: camera image width (sets the offscreen buffer).
         height: camera image height.
         fovy: the camera's vertical field of view in degrees.
+        camera_height: the camera's height above the floor in metres.
     """
     flat = 'emission="0.7" specular="0" shininess="0" reflectance="0"'
     rx, ry, rz = ROBOT_HALF
@@ -188,7 +196,7 @@ def scene_xml(*, keeper: bool, width: int, height: int, fovy: float = FOVY) -> s
       <joint name="robot_yaw" type="hinge" axis="0 0 1"/>
       <geom name="robot" type="box" size="{rx} {ry} {rz}" pos="0 0 {rz}" material="robot"
             mass="20" contype="2" conaffinity="2"/>
-      <camera name="eye" pos="{CAMERA_AHEAD} 0 {CAMERA_HEIGHT}" xyaxes="0 -1 0 0 0 1"
+      <camera name="eye" pos="{CAMERA_AHEAD} 0 {camera_height}" xyaxes="0 -1 0 0 0 1"
               fovy="{fovy}"/>
     </body>
     <body name="ball" pos="0 0 {BALL_RADIUS}">
@@ -357,6 +365,10 @@ class SoccerShootEnv(EnvBase):
         frame_skip: physics steps (0.01 s) per env step.
         fovy: the camera's vertical field of view in degrees, in ``(0, 170]`` (45 by default;
             the horizontal one follows from the image's aspect, see :attr:`fov`).
+        camera_height: the camera's height in metres, in ``(0, 0.3)``: 0.2 by default, level
+            with the top of the ball, so that a ball the robot pushes fills the image's lower
+            half up to the horizon; above 0.2 it looks down on it. Below 0.3 it stays below
+            the tops of the goal and the keeper, which the rendering-free view assumes.
         size: a square image of this side; overrides ``width`` and ``height`` when given.
         seed: seed of the start positions and of the keeper; ``None`` draws one.
         device: where the output tensors live.
@@ -385,6 +397,7 @@ class SoccerShootEnv(EnvBase):
         time_limit: int = 500,
         frame_skip: int = 5,
         fovy: float = FOVY,
+        camera_height: float = CAMERA_HEIGHT,
         size: int | None = None,
         seed: int | None = None,
         device: torch.device | str = "cpu",
@@ -408,17 +421,32 @@ class SoccerShootEnv(EnvBase):
             wide = False
         if not wide:
             raise ValueError(f"fovy must be a number of degrees in (0, 170], got {fovy!r}.")
+        try:
+            level = 0.0 < float(camera_height) < KEEPER_HALF[2] * 2
+        except (TypeError, ValueError):
+            level = False
+        if not level:
+            raise ValueError(
+                f"camera_height must be a number of metres in (0, 0.3), got {camera_height!r}."
+            )
         super().__init__(device=device, batch_size=torch.Size([]))
         self.width, self.height = int(width), int(height)
         self.renders, self.keeper = bool(render), bool(keeper)
         self.reward_mode, self.time_limit = reward_mode, int(time_limit)
         self.frame_skip, self.fovy = int(frame_skip), float(fovy)
+        self.camera_height = float(camera_height)
         # what reset uses next; set_mission and set_keeper_speed change them
         self._next_mission, self._next_keeper_speed = float(mission), float(keeper_speed)
         self.mission, self.keeper_speed = float(mission), float(keeper_speed)
 
         self._model = mujoco.MjModel.from_xml_string(
-            scene_xml(keeper=self.keeper, width=self.width, height=self.height, fovy=self.fovy)
+            scene_xml(
+                keeper=self.keeper,
+                width=self.width,
+                height=self.height,
+                fovy=self.fovy,
+                camera_height=self.camera_height,
+            )
         )
         self._data = mujoco.MjData(self._model)
         m = self._model
@@ -661,7 +689,7 @@ class SoccerShootEnv(EnvBase):
             [
                 q[0] + CAMERA_AHEAD * math.cos(heading),
                 q[1] + CAMERA_AHEAD * math.sin(heading),
-                CAMERA_HEIGHT,
+                self.camera_height,
             ]
         )
         blobs = np.empty(len(BLOB_FIELDS), np.float32)

@@ -33,6 +33,7 @@ object that is not in view is 0.
 
 from __future__ import annotations
 
+import bisect
 import itertools
 import math
 from collections.abc import Mapping, Sequence
@@ -621,6 +622,8 @@ class DiscretizeState(Transform):
     def _index_np(self, t, blobs: np.ndarray, memory: np.ndarray | None) -> np.ndarray:
         if memory is None:
             memory = self._memory_np(t, blobs, None)
+        # in double precision, as the one-step path (:meth:`_scalar`) computes on Python floats
+        blobs = blobs.astype(np.float64)
         flat = np.zeros(blobs.shape[:-1], np.int64)
         for k, (name, stride) in enumerate(zip(self.objects, self._strides)):
             present, value = self._seen(blobs, name)
@@ -684,10 +687,63 @@ class DiscretizeState(Transform):
         """
         tables, memory = self._tables(), None
         blobs = arrays[self.in_keys[0]]
+        if blobs.ndim == 1:  # one env, one step: on Python floats, a tenth of the cost
+            last = previous[self.memory_key].tolist() if self.needs_memory else None
+            memory, index = self._scalar(tables, blobs.tolist(), last)
+            if self.needs_memory:
+                arrays[self.memory_key] = np.array(memory, np.float32)
+            arrays[self.out_keys[0]] = np.array(index, np.int64)
+            return
         if self.needs_memory:
             memory = self._memory_np(tables, blobs, previous[self.memory_key])
             arrays[self.memory_key] = memory
         arrays[self.out_keys[0]] = self._index_np(tables, blobs, memory)
+
+    def _scalar(self, t, blobs: list[float], previous: list[float] | None):
+        """The memory and state index of one blob vector, as :meth:`_index_np` computes them."""
+        lists = t.get("lists")
+        if lists is None:
+            lists = t["lists"] = {k: v.tolist() for k, v in t.items() if k != "lists"}
+        half = math.tan(math.radians(self.fov[0]) / 2) if self.fov is not None else None
+        memory, flat = [], 0
+        for k, (name, stride) in enumerate(zip(self.objects, self._strides)):
+            if name == ALIGNMENT:
+                present = blobs[BLOB_INDEX["ball_present"]] > 0.5
+                present = present and blobs[BLOB_INDEX["goal_present"]] > 0.5
+                ball, goal = blobs[BLOB_INDEX["ball_x"]], blobs[BLOB_INDEX["goal_x"]]
+                value = (goal - ball) / 2
+                difference = value
+                if half is not None:
+                    difference = math.degrees(math.atan(goal * half) - math.atan(ball * half))
+                sub = bisect.bisect_right(lists["alignment_bounds"], difference)
+            else:
+                present = blobs[BLOB_INDEX[f"{name}_present"]] > 0.5
+                value = blobs[BLOB_INDEX[f"{name}_x"]]
+                sizes = lists[f"_size_{name}"]
+                height = blobs[BLOB_INDEX[f"{name}_size"]]
+                if half is not None:
+                    height = height / math.sqrt(1 + (value * half) ** 2)
+                sub = bisect.bisect_right(lists[f"_position_{name}"], value) * (len(sizes) + 1)
+                sub += bisect.bisect_right(sizes, height)
+                if name == "goal":
+                    bounds = lists["orientation_bounds"]
+                    ratio = blobs[BLOB_INDEX[_ORIENTATION_FIELDS[self.orientation]]]
+                    sub = sub * (len(bounds) + 1) + bisect.bisect_right(bounds, ratio)
+            # float32, as the array path keeps it
+            last = float(np.float32(value)) if present else (previous or [0.0] * 4)[k]
+            memory.append(last)
+            if not present:
+                sub = self._visible[name] + (self.lost == "side" and last >= 0)
+                if self.occluded and name == "ball":
+                    covered = (
+                        blobs[BLOB_INDEX["keeper_present"]] > 0.5
+                        and abs(last - blobs[BLOB_INDEX["keeper_x"]])
+                        <= blobs[BLOB_INDEX["keeper_width"]]
+                    )
+                    if covered:
+                        sub = self._visible[name] + len(_LOST[self.lost])
+            flat += sub * stride
+        return memory, lists["_lookup"][flat]
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         """Write the state index of ``tensordict`` (replay-buffer use), reading its memory."""

@@ -311,7 +311,8 @@ def test_goal_shape_needs_both_posts_in_view():
 @pytest.mark.slow
 def test_wide_lens_pixels_agree_with_the_rendering_free_blobs():
     actions = random_actions(150, 3)
-    kwargs = {"fovy": 140.0, "width": 128, "height": 96, "mission": 0.5, "seed": 4}
+    kwargs = {"fovy": 140.0, "width": 128, "height": 96, "camera_height": 0.25}
+    kwargs.update(mission=0.5, seed=4)
     envs = [SoccerShootEnv(render=r, **kwargs) for r in (True, False)]
     colors = ColorBlobs()
     tds = [env.reset() for env in envs]
@@ -325,3 +326,23 @@ def test_wide_lens_pixels_agree_with_the_rendering_free_blobs():
         found = colors._apply_transform(outs[0]["pixels"])
         close += int((found - outs[1]["blobs"]).abs().max() < 0.05)
     assert close >= 0.97 * len(actions), close
+
+
+def test_a_raised_camera_looks_down_on_the_ball_it_pushes():
+    touching = {"robot": (0.0, 0.0, 0.0), "ball": (0.26, 0.0)}  # against the robot's face
+    views, labels = [], []
+    for height in (0.2, 0.25):
+        env = SoccerShootEnv(
+            render=False, seed=0, fovy=140.0, width=128, height=96, camera_height=height
+        )
+        env.reset()
+        views.append(env.place(**touching)["blobs"])
+        labels.append(env.labels)
+    for blobs in views:  # straight ahead either way
+        assert blobs[BLOB_INDEX["ball_present"]] == 1 and abs(blobs[BLOB_INDEX["ball_x"]]) < 0.05
+    # from 0.25 m the whole ball lies below the horizon, lower in the image than from 0.2 m
+    assert views[1][BLOB_INDEX["ball_y"]] > views[0][BLOB_INDEX["ball_y"]] + 0.03
+    assert not (labels[1][: 96 // 2] == 1).any()
+    for bad in (0.0, 0.3, None):
+        with pytest.raises(ValueError, match="camera_height"):
+            SoccerShootEnv(render=False, camera_height=bad)

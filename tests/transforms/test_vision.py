@@ -5,6 +5,7 @@ from __future__ import annotations
 import itertools
 import math
 
+import numpy as np
 import pytest
 import torch
 from tensordict import TensorDict
@@ -392,3 +393,29 @@ def test_more_bins_and_their_names():
     assert ds.digits(index)["ball"] == (4, 2) and ds.digits(index)["goal"] == (1, 2, 1)
     with pytest.raises(ValueError, match="position_bounds"):
         DiscretizeState(position_bounds={"ball": (0.2, 0.1)})
+
+
+def test_the_one_step_path_gives_the_states_of_the_batched_path():
+    ds = DiscretizeState(
+        objects=("ball", "goal", "alignment", "keeper"),
+        fov=(149.5, 140.0),
+        position_bounds={"ball": (-40.0, -20.0, -6.0, 6.0, 20.0, 40.0)},
+        alignment_bounds=(-40.0, -15.0, -5.0, 5.0, 15.0, 40.0),
+        orientation="shape",
+        occluded=True,
+    )
+    base = SoccerShootEnv(render=False, keeper=True, mission=0.5, seed=1, fovy=140.0)
+    td = frames(TransformedEnv(base, ds), 150, 1)
+    blobs, memory = td["blobs"].numpy(), td["discrete_state_last_x"].numpy()
+    tables = ds._tables()
+    kinds = set()
+    for row in range(len(blobs)):
+        # the memory after a step holds what the step saw, and the earlier memory elsewhere
+        last, index = ds._scalar(tables, blobs[row].tolist(), memory[row].tolist())
+        assert index == int(td["discrete_state"][row]), row
+        assert np.array_equal(np.array(last, np.float32), memory[row])
+        kinds.add(tuple(sub[0] in ("lost", "occluded") for sub in ds.decode(index).values()))
+    assert len(kinds) >= 3  # objects in view and out of it
+    # the whole batch at once, as replay samples are indexed
+    index = ds.state_index(td["blobs"], td["discrete_state_last_x"])
+    assert torch.equal(index, td["discrete_state"])
