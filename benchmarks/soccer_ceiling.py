@@ -17,7 +17,7 @@ learning:
   level (a primitive repeated until the state changes), from LEM-style starts (the mission
   drawn from 0 to 1 per trial, so that goals are seen), played by the hand-written policy with
   ``--epsilon`` random actions;
-- ``ceiling``: the best of the three, per seed.
+- ``ceiling``: the best of the three (of those run, ``--methods``), per seed.
 
 Each policy is then played from arbitrary starts (mission 1), ``--trials`` trials per seed on
 the same starts, each ending at a goal, off the field or at the env's 500-step limit; the
@@ -64,6 +64,7 @@ MACHINE = "2-core x86_64 CPU, no GPU"
 EYE = torch.eye(len(PRIMITIVES), dtype=torch.bool)
 FORWARD, ARC_RIGHT, SPIN_RIGHT, ARC_LEFT, SPIN_LEFT = 0, 1, 2, 3, 6  # PRIMITIVES indices
 GAMMA = 0.9  # per primitive, for planning
+METHODS = ("dagger", "handwritten", "planning")
 #: State designs: the env's keywords and the ball-goal DiscretizeState's. With ``degrees``,
 #: the state's bins are angles and its ``fov`` is the env's camera.
 DESIGNS: dict[str, dict] = {
@@ -372,6 +373,9 @@ def main() -> None:
     parser.add_argument("--dagger-trials", type=int, default=200, help="rollouts per round")
     parser.add_argument("--plan-actions", type=int, default=30000, help="model's actions")
     parser.add_argument("--epsilon", type=float, default=0.5, help="random share, planning")
+    parser.add_argument(
+        "--methods", nargs="+", choices=METHODS, default=list(METHODS), help="searches to run"
+    )
     parser.add_argument("--agreement", type=int, default=0, help="pixel-path steps (0: none)")
     parser.add_argument("--out", type=Path, default=RESULTS)
     args = parser.parse_args()
@@ -386,30 +390,34 @@ def main() -> None:
         states = Player(design, 0).states
         hand = handwritten_table(states)
         found = {"handwritten": {"table": hand}}
-        found["dagger"] = dagger(
-            design, seed=seed, rounds=args.rounds, trials=args.dagger_trials, default=hand
-        )
-        found["planning"] = planning(
-            design, hand, seed=seed, actions=args.plan_actions, epsilon=args.epsilon
-        )
+        if "dagger" in args.methods:
+            found["dagger"] = dagger(
+                design, seed=seed, rounds=args.rounds, trials=args.dagger_trials, default=hand
+            )
+        if "planning" in args.methods:
+            found["planning"] = planning(
+                design, hand, seed=seed, actions=args.plan_actions, epsilon=args.epsilon
+            )
+        found = {m: found[m] for m in args.methods}
         row = {"seed": seed, "states": states.num_states}
         row["oracle"] = play(design, oracle, seed=eval_seed, trials=args.trials)
         for method, info in found.items():
             table = info.pop("table")
             row[method] = {**info, **play(design, table_chooser(table), seed=eval_seed,
                                           trials=args.trials)}  # fmt: skip
-        best = max(("dagger", "handwritten", "planning"), key=lambda m: row[m]["success"])
+        best = max(args.methods, key=lambda m: row[m]["success"])
         row["ceiling"] = {"success": row[best]["success"], "by": best}
         row["seconds"] = time.perf_counter() - t
         per_seed.append(row)
         print(
             f"{prefix} seed {seed}: "
             + ", ".join(f"{m} {row[m]['success']:.1f}%" for m in ("oracle", *found, "ceiling"))
-            + f"; agreement {row['dagger']['agreement']:.2f} ({row['seconds']:.0f} s)",
+            + f"; agreement {row.get('dagger', {}).get('agreement', float('nan')):.2f}"
+            + f" ({row['seconds']:.0f} s)",
             flush=True,
         )
     names = {m: m if prefix == "grid" else f"{prefix}_{m}" for m in
-             ("dagger", "handwritten", "planning", "ceiling", "oracle")}  # fmt: skip
+             (*args.methods, "ceiling", "oracle")}  # fmt: skip
     out = json.loads(args.out.read_text()) if args.out.exists() else {}
     out.update(
         command=" ".join(["python", *map(shlex.quote, sys.argv)]),
@@ -427,6 +435,7 @@ def main() -> None:
         "dagger_trials_per_round": args.dagger_trials,
         "planning_actions": args.plan_actions,
         "planning_epsilon": args.epsilon,
+        "methods": args.methods,
         "seconds": time.perf_counter() - t0,
     }
     summary = out.setdefault("summary", {})

@@ -5,7 +5,8 @@ through a camera that looks forward from its front. An optional goalkeeper guard
 The scene is a MuJoCo model built from our own MJCF (:func:`scene_xml`):
 
 - the field is ``4 x 3`` m (``x`` in ``[-2, 2]``, ``y`` in ``[-1.5, 1.5]``) with no walls: the
-  trial ends when the ball or the robot leaves it;
+  trial ends when the ball or the robot leaves it (``keep_ball_in=True`` adds unseen walls that
+  only the ball meets, and then only the robot's leaving ends it, as in the paper);
 - the goal is 1 m wide and 0.4 m high, its mouth on the line ``x = 2``; its back panel is blue,
   its left post (``y > 0``, on the left of a robot facing the goal) light blue and its right
   post dark blue, so that the goal's orientation can be read from the two posts;
@@ -128,6 +129,7 @@ def scene_xml(
     height: int,
     fovy: float = FOVY,
     camera_height: float = CAMERA_HEIGHT,
+    walls: bool = False,
 ) -> str:
     """The MJCF of the soccer scene.
 
@@ -140,6 +142,8 @@ def scene_xml(
         height: camera image height.
         fovy: the camera's vertical field of view in degrees.
         camera_height: the camera's height above the floor in metres.
+        walls: add unseen walls on the field lines that only the ball meets, open at the
+            goal's mouth.
     """
     flat = 'emission="0.7" specular="0" shininess="0" reflectance="0"'
     rx, ry, rz = ROBOT_HALF
@@ -203,7 +207,7 @@ def scene_xml(
       <joint name="ball" type="free" damping="0.005"/>
       <geom name="ball" type="sphere" size="{BALL_RADIUS}" material="ball" mass="0.4"
             contype="3" conaffinity="3" friction="0.8 0.005 0.001"/>
-    </body>{keeper_body if keeper else ""}
+    </body>{keeper_body if keeper else ""}{_walls() if walls else ""}
   </worldbody>{keeper_sensor if keeper else ""}
 </mujoco>
 """
@@ -211,6 +215,31 @@ def scene_xml(
 
 # _view writes the blob vector by position; they must be the layout's
 assert (BLOB_INDEX["goal_orientation"], BLOB_INDEX["goal_shape"]) == (10, 16), BLOB_INDEX
+
+
+def _walls() -> str:
+    """The MJCF of boxes just outside the field lines, open at the goal's mouth.
+
+    The ball (contype 1) bounces off them, the robot and the keeper (bit 1 only) pass through.
+    They are in geom group 3, which the renderer leaves out, so that the camera never sees
+    them, as the rendering-free view does not.
+    """
+    t, h = 0.05, 0.15  # half thickness and half height
+    lx, ly = FIELD_HALF_LENGTH, FIELD_HALF_WIDTH
+    side = (ly - GOAL_HALF_WIDTH - 2 * POST_HALF) / 2  # half length of a goal-line piece
+    boxes = [
+        (0.0, ly + t, lx + 2 * t, t),
+        (0.0, -ly - t, lx + 2 * t, t),
+        (-lx - t, 0.0, t, ly),
+        (lx + t, ly - side, t, side),
+        (lx + t, -ly + side, t, side),
+    ]
+    return "".join(
+        f"""
+    <geom name="wall{i}" type="box" pos="{x} {y} {h}" size="{sx} {sy} {h}" group="3"
+          rgba="0 0 0 0" contype="1" conaffinity="1"/>"""
+        for i, (x, y, sx, sy) in enumerate(boxes)
+    )
 
 
 @numba.njit(cache=True)
@@ -336,7 +365,8 @@ class SoccerShootEnv(EnvBase):
     - ``collision``: bool ``(1,)``, the robot touched the keeper this step;
     - ``reward``: ``"shoot"``: 3.0 on a goal, else 0; ``"avoid"``: -1.0 on a collision with
       the keeper, else 0;
-    - ``terminated`` on a goal or when the ball or the robot leaves the field; ``truncated``
+    - ``terminated`` on a goal or when the ball or the robot leaves the field (with
+      ``keep_ball_in``, on a goal or when the robot leaves it); ``truncated``
       after ``time_limit`` steps. A collision does not end the trial.
 
     **Start positions.** ``mission`` sets their difficulty (Learning from Easy Missions). At 0,
@@ -369,6 +399,10 @@ class SoccerShootEnv(EnvBase):
             with the top of the ball, so that a ball the robot pushes fills the image's lower
             half up to the horizon; above 0.2 it looks down on it. Below 0.3 it stays below
             the tops of the goal and the keeper, which the rendering-free view assumes.
+        keep_ball_in: the paper's trials: unseen walls on the field lines keep the ball on
+            the field (open at the goal's mouth), and a trial ends at a goal or when the robot
+            crosses the field line (or at ``time_limit``), so that a missed shot can be
+            retried.
         size: a square image of this side; overrides ``width`` and ``height`` when given.
         seed: seed of the start positions and of the keeper; ``None`` draws one.
         device: where the output tensors live.
@@ -398,6 +432,7 @@ class SoccerShootEnv(EnvBase):
         frame_skip: int = 5,
         fovy: float = FOVY,
         camera_height: float = CAMERA_HEIGHT,
+        keep_ball_in: bool = False,
         size: int | None = None,
         seed: int | None = None,
         device: torch.device | str = "cpu",
@@ -434,7 +469,7 @@ class SoccerShootEnv(EnvBase):
         self.renders, self.keeper = bool(render), bool(keeper)
         self.reward_mode, self.time_limit = reward_mode, int(time_limit)
         self.frame_skip, self.fovy = int(frame_skip), float(fovy)
-        self.camera_height = float(camera_height)
+        self.camera_height, self.keep_ball_in = float(camera_height), bool(keep_ball_in)
         # what reset uses next; set_mission and set_keeper_speed change them
         self._next_mission, self._next_keeper_speed = float(mission), float(keeper_speed)
         self.mission, self.keeper_speed = float(mission), float(keeper_speed)
@@ -446,6 +481,7 @@ class SoccerShootEnv(EnvBase):
                 height=self.height,
                 fovy=self.fovy,
                 camera_height=self.camera_height,
+                walls=self.keep_ball_in,
             )
         )
         self._data = mujoco.MjData(self._model)
@@ -632,6 +668,7 @@ class SoccerShootEnv(EnvBase):
         scored = out = collision = False
         qpos, qvel, sensor = d.qpos, d.qvel, d.sensordata
         ball_x, keeper_q, keeper_v = self._ball_qpos, self._keeper_qpos, self._keeper_qvel
+        ball_in = self.keep_ball_in
         for _ in range(self.frame_skip):
             heading = qpos[2]
             qvel[0] = forward * math.cos(heading)
@@ -645,7 +682,7 @@ class SoccerShootEnv(EnvBase):
             mujoco.mj_step(m, d)
             # mj_step's sensors saw the contacts at the start of this physics step
             collision = collision or (self.keeper and sensor[0] > 0)
-            scored, out = _judge(qpos[0], qpos[1], qpos[ball_x], qpos[ball_x + 1])
+            scored, out = _judge(qpos[0], qpos[1], qpos[ball_x], qpos[ball_x + 1], ball_in)
             if scored or out:
                 break
         # the image shows the state after the step: frames of bodies and camera
@@ -739,14 +776,17 @@ def camera_fov(fovy: float, width: int, height: int) -> tuple[float, float]:
     return math.degrees(2 * math.atan(half)), float(fovy)
 
 
-def _judge(robot_x: float, robot_y: float, ball_x: float, ball_y: float) -> tuple[bool, bool]:
+def _judge(
+    robot_x: float, robot_y: float, ball_x: float, ball_y: float, ball_in: bool = False
+) -> tuple[bool, bool]:
     """Judge the positions: ``(scored, out)``.
 
     ``scored``: the ball is past the goal line between the posts; ``out``: the ball (when not
-    scored) or the robot is off the field.
+    scored, and unless walls keep it in: ``ball_in``) or the robot is off the field.
     """
     scored = ball_x > GOAL_X and abs(ball_y) < GOAL_HALF_WIDTH
-    ball_out = not scored and (abs(ball_x) > FIELD_HALF_LENGTH or abs(ball_y) > FIELD_HALF_WIDTH)
+    off = abs(ball_x) > FIELD_HALF_LENGTH or abs(ball_y) > FIELD_HALF_WIDTH
+    ball_out = not (scored or ball_in) and off
     robot_out = abs(robot_x) > FIELD_HALF_LENGTH or abs(robot_y) > FIELD_HALF_WIDTH
     return scored, ball_out or robot_out
 

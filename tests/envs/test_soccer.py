@@ -346,3 +346,41 @@ def test_a_raised_camera_looks_down_on_the_ball_it_pushes():
     for bad in (0.0, 0.3, None):
         with pytest.raises(ValueError, match="camera_height"):
             SoccerShootEnv(render=False, camera_height=bad)
+
+
+def test_keep_ball_in_bounces_the_ball_and_ends_only_when_the_robot_leaves():
+    env = SoccerShootEnv(render=False, seed=0, keep_ball_in=True)
+    env.reset()
+    # the robot pushing the ball at the side line: the ball stays in, the trial goes on
+    td = env.place(robot=(0.0, 0.95, math.pi / 2), ball=(0.0, 1.25))
+    steps = drive(env, td, [0] * 20)
+    ball_y = [s["state"][STATE_FIELDS.index("ball_y")].item() for s in steps]
+    assert max(ball_y) > 1.3 and max(ball_y) < 1.5  # it reached the line, and stayed in
+    assert not any(s["done"].item() for s in steps)
+    # the robot crossing the line ends it
+    env.reset()
+    out = drive(env, env.place(robot=(0.0, 1.2, math.pi / 2), ball=(-1.0, -1.0)), [0] * 40)
+    assert out[-1]["terminated"].item() and not out[-1]["scored"].item()
+    assert out[-1]["state"][STATE_FIELDS.index("robot_y")] >= 1.5
+    # the goal's mouth stays open
+    env.reset()
+    goal = drive(env, env.place(robot=(1.1, 0.0, 0.0), ball=(1.45, 0.0)), [0] * 60)
+    assert goal[-1]["scored"].item()
+    # a missed shot beside the goal does not end the trial
+    env.reset()
+    miss = drive(env, env.place(robot=(1.1, 0.9, 0.0), ball=(1.45, 0.9)), [0] * 20)
+    assert not any(s["done"].item() for s in miss)
+    assert miss[-1]["state"][STATE_FIELDS.index("ball_x")] < 2.0
+
+
+def test_the_walls_are_unseen():
+    envs = [SoccerShootEnv(seed=1, keep_ball_in=k, mission=1.0) for k in (True, False)]
+    tds = [env.reset() for env in envs]
+    for a in random_actions(10, 5):
+        outs = []
+        for i, env in enumerate(envs):
+            tds[i]["action"] = EYE[a]
+            out, tds[i] = env.step_and_maybe_reset(tds[i])
+            outs.append(out["next"])
+        assert torch.equal(outs[0]["state"], outs[1]["state"])  # no wall met yet
+        assert torch.equal(outs[0]["pixels"], outs[1]["pixels"])
