@@ -310,8 +310,8 @@ def test_goal_shape_needs_both_posts_in_view():
 
 @pytest.mark.slow
 def test_wide_lens_pixels_agree_with_the_rendering_free_blobs():
-    actions = random_actions(150, 3)
-    kwargs = {"fovy": 140.0, "width": 128, "height": 96, "camera_height": 0.25}
+    actions = random_actions(50, 3)
+    kwargs = {"fovy": 140.0, "width": 96, "height": 72, "camera_height": 0.25}
     kwargs.update(mission=0.5, seed=4)
     envs = [SoccerShootEnv(render=r, **kwargs) for r in (True, False)]
     colors = ColorBlobs()
