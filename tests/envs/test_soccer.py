@@ -121,9 +121,8 @@ def test_seeding_reproduces_and_seeds_differ():
     assert not torch.equal(run(3)[0], run(4)[0])
 
 
-def test_rendering_free_env_follows_the_same_trajectory():
-    actions = random_actions(80, 1)
-    envs = [SoccerShootEnv(render=r, keeper=True, seed=5) for r in (True, False)]
+def _lockstep(envs, actions):
+    """Step every env with the same actions; yield their ``"next"`` tensordicts at each step."""
     tds = [env.reset() for env in envs]
     for a in actions:
         outs = []
@@ -131,6 +130,13 @@ def test_rendering_free_env_follows_the_same_trajectory():
             tds[i]["action"] = EYE[a]
             out, tds[i] = env.step_and_maybe_reset(tds[i])
             outs.append(out["next"])
+        yield outs
+
+
+def test_rendering_free_env_follows_the_same_trajectory():
+    actions = random_actions(80, 1)
+    envs = [SoccerShootEnv(render=r, keeper=True, seed=5) for r in (True, False)]
+    for outs in _lockstep(envs, actions):
         assert torch.equal(outs[0]["state"], outs[1]["state"])
         assert torch.equal(outs[0]["blobs"], outs[1]["blobs"])
         assert torch.equal(outs[0]["reward"], outs[1]["reward"])
@@ -315,14 +321,8 @@ def test_wide_lens_pixels_agree_with_the_rendering_free_blobs():
     kwargs.update(mission=0.5, seed=4)
     envs = [SoccerShootEnv(render=r, **kwargs) for r in (True, False)]
     colors = ColorBlobs()
-    tds = [env.reset() for env in envs]
     close = 0
-    for a in actions:
-        outs = []
-        for i, env in enumerate(envs):
-            tds[i]["action"] = EYE[a]
-            out, tds[i] = env.step_and_maybe_reset(tds[i])
-            outs.append(out["next"])
+    for outs in _lockstep(envs, actions):
         found = colors._apply_transform(outs[0]["pixels"])
         close += int((found - outs[1]["blobs"]).abs().max() < 0.05)
     assert close >= 0.97 * len(actions), close
