@@ -1,7 +1,9 @@
 """The thesis's Crafter tables: Dreamer + AIL against DreamerV3, BC and random, sampled evaluation.
 
-For ``--task wood`` (the default) it runs ``dreamer_ail_wood``, ``dreamer_crafter`` (on the
-env's reward, with the Wood metrics), ``bc_wood`` and a uniform random policy; for ``circle``
+For ``--task wood`` (the default) it runs ``dreamer_ail_wood``, ``dreamer_crafter`` (on
+crafter's reward, with the Wood metrics; method ``dreamer``), ``dreamer_wood`` (on the Wood
+task's reward, +1 per wood; method ``dreamer_task_reward``), ``bc_wood`` and a uniform random
+policy; for ``circle``
 and ``survival``, Dreamer + AIL, BC and random. Each method plays the same seeded evaluation
 worlds (``seed + 1_000_003``) by sampling its policy, as DreamerV3 evaluates and the random
 policy acts; the learners' greedy figures are reported beside, under names ending in
@@ -53,6 +55,7 @@ def recipes(task: str) -> dict[str, str]:
     out = {"dreamer_ail": f"dreamer_ail_{task}", "bc": f"bc_{task}"}
     if task == "wood":
         out["dreamer"] = "dreamer_crafter"
+        out["dreamer_task_reward"] = "dreamer_wood"
     return out
 
 
@@ -132,7 +135,7 @@ def plot(curves: dict[str, dict[int, list[dict]]], finals: dict, task: str, path
 
     metric = next(iter(METRICS[task]))
     fig, ax = plt.subplots(figsize=(6, 3.5))
-    colours = {"dreamer_ail": "tab:blue", "dreamer": "tab:orange"}
+    colours = {"dreamer_ail": "tab:blue", "dreamer": "tab:orange", "dreamer_task_reward": "tab:red"}
     for method, seeds in curves.items():
         for seed, rows in sorted(seeds.items()):
             ax.plot(

@@ -100,6 +100,8 @@ class CrafterEnv(EnvBase):
 
     - ``pixels``: uint8 ``(size, size, 3)``, crafter's own render;
     - ``reward``: float ``(1,)``, crafter's reward (health change / 10, +1 per new achievement);
+      or, with ``reward`` set to an achievement's name, a task's reward: +1 every time that
+      achievement's count rises (``"collect_wood"``: one per wood collected), nothing else;
     - ``terminated``: the player died; ``truncated``: the time limit ``length`` was reached
       alive; ``done``: either;
     - ``achievements``: bool ``(22,)`` in :data:`~reverie.envs.metrics.ACHIEVEMENTS` order, the
@@ -124,6 +126,11 @@ class CrafterEnv(EnvBase):
         seed: seed of the first world; world ``i`` of a batch uses ``seed + i``. ``None``
             draws one.
         num_envs: ``None`` for an unbatched env, or the number of worlds to batch.
+        reward: ``"crafter"`` for crafter's reward, or the name of an achievement in
+            :data:`~reverie.envs.metrics.ACHIEVEMENTS` whose every repetition scores 1.
+            Crafter's own reward pays each achievement once per episode, which a frame does
+            not show; a task's reward pays every repetition, so it depends on the frame and
+            the action only.
         device: where the output tensors live.
 
     Example:
@@ -140,8 +147,12 @@ class CrafterEnv(EnvBase):
         length: int | None = 10000,
         seed: int | None = None,
         num_envs: int | None = None,
+        reward: str = "crafter",
         device: torch.device | str = "cpu",
     ):
+        if reward != "crafter" and reward not in ACHIEVEMENTS:
+            allowed = ", ".join(("crafter", *ACHIEVEMENTS))
+            raise ValueError(f"Unknown Crafter reward {reward!r}. Allowed: {allowed}.")
         if size < 18:
             raise ValueError(f"Crafter cannot render frames smaller than 18 pixels, got {size}.")
         if num_envs is not None and num_envs < 1:
@@ -150,6 +161,7 @@ class CrafterEnv(EnvBase):
             device=device, batch_size=torch.Size([] if num_envs is None else [num_envs])
         )
         self.size, self.length, self.num_envs = size, length, num_envs
+        self.reward = reward
         self._n = 1 if num_envs is None else num_envs
         self._worlds = [
             _FastCrafter(crafter.Env(size=size, length=length, seed=0)) for _ in range(self._n)
@@ -220,7 +232,12 @@ class CrafterEnv(EnvBase):
             if active is not None and not active[i]:
                 pixels[i] = self._pixels[i]
                 continue
-            reward[i, 0], dead[i, 0], over[i, 0], names = world.step(action, pixels[i])
+            if self.reward == "crafter":
+                reward[i, 0], dead[i, 0], over[i, 0], names = world.step(action, pixels[i])
+            else:
+                before = world.env._player.achievements[self.reward]
+                _, dead[i, 0], over[i, 0], names = world.step(action, pixels[i])
+                reward[i, 0] = world.env._player.achievements[self.reward] - before
             for name in names:
                 unlocked[i, _ACHIEVEMENT_INDEX[name]] = True
         self._pixels = pixels

@@ -44,6 +44,7 @@ class CrafterEnvConfig:
     size: int = 64
     length: int = 10000
     num_envs: Optional[int] = None
+    reward: str = "crafter"
 
 
 @dataclass

@@ -218,6 +218,32 @@ def test_collector_resets_finished_worlds():
     assert batches[0]["next", "pixels"].dtype == torch.uint8
 
 
+def test_a_task_reward_pays_every_repetition_and_nothing_else():
+    env = CrafterEnv(size=32, seed=0, reward="collect_wood")
+    env.reset()
+    world, player = env.crafter_envs[0]._world, env.crafter_envs[0]._player
+    target = player.pos + np.array(player.facing)
+    player.health -= 1  # crafter's reward would pay the health regained: the task's does not
+    for _ in range(2):  # crafter's reward pays the first wood only, the task's each one
+        world[target] = "tree"
+        assert step(env, DO)["reward"].item() == pytest.approx(1.0)
+    assert step(env, NOOP)["reward"].item() == 0.0  # the tree is gone: nothing to collect
+    # the reward changes nothing else: frames and achievements are crafter's
+    actions = torch.randint(len(ACTIONS), (60,), generator=torch.Generator().manual_seed(0))
+    rollouts = []
+    for reward in ("crafter", "collect_wood"):
+        env = CrafterEnv(size=32, seed=3, reward=reward)
+        env.reset()
+        rollouts.append([step(env, a) for a in actions.tolist()])
+    wood, held = INVENTORY.index("wood"), 0
+    for ours, theirs in zip(*rollouts):
+        assert torch.equal(ours["pixels"], theirs["pixels"])
+        assert torch.equal(ours["achievements"], theirs["achievements"])
+        gained = max(theirs["inventory"][wood].item() - held, 0)  # wood arrives only collected
+        assert theirs["reward"].item() == gained
+        held = theirs["inventory"][wood].item()
+
+
 def test_make_env_and_bad_arguments():
     assert {"size", "length", "seed", "num_envs", "device"} <= set(env_kwargs("crafter"))
     env = make_env("crafter", size=32, length=10, seed=0, num_envs=2)
@@ -228,3 +254,5 @@ def test_make_env_and_bad_arguments():
         CrafterEnv(num_envs=0)
     with pytest.raises(TypeError):
         CrafterEnv(32)  # keyword-only, as the registry expects
+    with pytest.raises(ValueError, match="'wood'.*collect_wood"):
+        CrafterEnv(reward="wood")

@@ -61,6 +61,7 @@ def test_unknown_recipe_fails():
         ("collector.frames_per_batch=-1", "collector.frames_per_batch"),
         ("eval_every=-5", "eval_every"),
         ("resume=/nonexistent/run", "resume"),
+        ("env.reward=wood", "env.reward='wood'.*collect_wood"),
     ],
 )
 def test_validate_names_the_key(override, key):
