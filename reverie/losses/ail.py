@@ -67,44 +67,45 @@ class DiscriminatorLoss(LossModule):
     def _forward_value_estimator_keys(self, **kwargs) -> None:
         pass
 
-    def _logit(self, td: TensorDictBase) -> torch.Tensor:
-        td = td.select(*self.discriminator.in_keys).clone(False)
-        return self.discriminator(td).get(self.tensor_keys.logit)
-
     @property
     def in_keys(self) -> list:
         """The expert and policy sub-tensordicts."""
         return [self.tensor_keys.expert, self.tensor_keys.policy]
 
-    def _penalty(self, expert: TensorDictBase, policy: TensorDictBase) -> torch.Tensor:
-        keys = self.discriminator.in_keys
-        e = [expert.get(k).float() for k in keys]
-        p = [policy.get(k).float() for k in keys]
-        n = min(e[0].shape[0], p[0].shape[0])
-        alpha = torch.rand(n, device=e[0].device)
-        mixed = []
-        for ek, pk in zip(e, p):
-            a = alpha.reshape(n, *([1] * (ek.dim() - 1)))
-            mixed.append((a * ek[:n] + (1 - a) * pk[:n]).detach().requires_grad_(True))
-        xhat = TensorDict(dict(zip(keys, mixed)), batch_size=[n])
-        logit = self.discriminator(xhat).get(self.tensor_keys.logit)
-        grads = torch.autograd.grad(logit.sum(), mixed, create_graph=True)
-        norm = torch.cat([g.reshape(n, -1) for g in grads], -1).norm(dim=-1)
-        return (norm - 1.0).pow(2).mean()
-
     def forward(self, tensordict: TensorDictBase) -> TensorDict:
-        """Compute the loss from the expert and policy samples of ``tensordict``."""
-        expert = tensordict.get(self.tensor_keys.expert)
-        policy = tensordict.get(self.tensor_keys.policy)
-        expert_logit, policy_logit = self._logit(expert), self._logit(policy)
+        """Compute the loss from the expert and policy samples of ``tensordict``.
+
+        Expert rows, policy rows and the penalty's mixed rows go through the discriminator as
+        one batch: its layers treat rows alone, so one pass gives each part's logits, and a
+        small network's cost is mostly per call, not per row.
+        """
+        keys = self.discriminator.in_keys
+        expert = [tensordict.get(self.tensor_keys.expert).get(k).float() for k in keys]
+        policy = [tensordict.get(self.tensor_keys.policy).get(k).float() for k in keys]
+        n_e, n_p = expert[0].shape[0], policy[0].shape[0]
+        rows = [torch.cat(pair) for pair in zip(expert, policy)]
+        penalise = bool(self.gradient_penalty > 0)
+        if penalise:
+            # xhat uniformly on the segments between paired expert and policy samples
+            n = min(n_e, n_p)
+            alpha = torch.rand(n, device=rows[0].device)
+            mixed = []
+            for e, p in zip(expert, policy):
+                a = alpha.reshape(n, *([1] * (e.dim() - 1)))
+                mixed.append((a * e[:n] + (1 - a) * p[:n]).detach().requires_grad_(True))
+            rows = [torch.cat([r, m]) for r, m in zip(rows, mixed)]
+        batch = TensorDict(dict(zip(keys, rows)), batch_size=[rows[0].shape[0]])
+        logit = self.discriminator(batch).get(self.tensor_keys.logit)
+        expert_logit, policy_logit = logit[:n_e], logit[n_e : n_e + n_p]
         bce = F.binary_cross_entropy_with_logits(
             expert_logit, torch.ones_like(expert_logit)
         ) + F.binary_cross_entropy_with_logits(policy_logit, torch.zeros_like(policy_logit))
-        penalty = (
-            self._penalty(expert, policy)
-            if self.gradient_penalty > 0
-            else torch.zeros((), device=bce.device)
-        )
+        if penalise:
+            grads = torch.autograd.grad(logit[n_e + n_p :].sum(), mixed, create_graph=True)
+            norm = torch.cat([g.reshape(n, -1) for g in grads], -1).norm(dim=-1)
+            penalty = (norm - 1.0).pow(2).mean()
+        else:
+            penalty = torch.zeros((), device=bce.device)
         return TensorDict(
             {
                 "loss_discriminator": bce + self.gradient_penalty * penalty,

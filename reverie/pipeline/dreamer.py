@@ -116,7 +116,9 @@ class DreamerParts:
 
     def to(self, device: torch.device) -> DreamerParts:
         """Move every network in place (the optimisers keep their parameters)."""
-        for module in (self.world_model, self.behaviour, self.discriminator, self.reward_fn):
+        # the losses hold the networks and their own buffers (the AIL loss its penalty weight);
+        # a network two of them share is moved once, later moves find it in place
+        for module in (self.model_loss, self.behaviour, self.reward_fn, self.disc_loss):
             if module is not None:
                 module.to(device)
         return self
@@ -179,7 +181,7 @@ def build_dreamer(algo: DictConfig, action_spec, image_size: int = 64) -> Dreame
         behaviour=behaviour,
         model_loss=model_loss,
         policy=WorldModelPolicy(wm, actor),
-        reward_fn=WorldModelReward(wm),
+        reward_fn=None if ail else WorldModelReward(wm),
         optims=optims,
     )
     if ail:

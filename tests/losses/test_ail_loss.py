@@ -66,3 +66,33 @@ def test_spectral_norm_and_set_keys():
     assert torch.linalg.matrix_norm(weight.detach(), ord=2).item() == pytest.approx(1.0, rel=0.2)
     with pytest.raises(ValueError, match="gradient_penalty"):
         DiscriminatorLoss(disc, gradient_penalty=-1)
+
+
+def test_one_pass_equals_the_loss_written_out_with_unequal_counts():
+    torch.manual_seed(1)
+    disc = make_discriminator(["deter", "stoch"], 5, hidden=16)
+    data = _data(n=12)
+    policy = data.get("policy")
+    data.set("policy", policy.apply(lambda x: x[:7], batch_size=[]))  # the penalty pairs 7
+    torch.manual_seed(3)
+    out = DiscriminatorLoss(disc, gradient_penalty=10.0)(data)
+
+    def logit(td):
+        return disc(td.clone()).get("discriminator_logit")
+
+    torch.manual_seed(3)
+    alpha = torch.rand(7, 1)
+    keys = ("deter", "stoch")
+    mixed = [
+        (alpha * data["expert", k][:7] + (1 - alpha) * data["policy", k]).requires_grad_()
+        for k in keys
+    ]
+    grads = torch.autograd.grad(logit(TensorDict(dict(zip(keys, mixed)), [7])).sum(), mixed)
+    penalty = (torch.cat(grads, -1).norm(dim=-1) - 1).pow(2).mean()
+    bce = nn.functional.softplus(-logit(data["expert"])).mean()
+    bce = bce + nn.functional.softplus(logit(data["policy"])).mean()
+    assert out["loss_gradient_penalty"].item() == pytest.approx(10 * penalty.item(), rel=1e-5)
+    assert out["loss_discriminator"].item() == pytest.approx((bce + 10 * penalty).item(), rel=1e-5)
+    assert out["policy_probability"].item() == pytest.approx(
+        logit(data["policy"]).sigmoid().mean().item(), rel=1e-5
+    )
