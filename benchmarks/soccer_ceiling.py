@@ -11,8 +11,10 @@ learning:
   later ones the current majority policy); the round whose own rollouts scored most is kept.
   ``agreement`` is the share of the controller's labels that equal their state's majority:
   low agreement means the state aliases situations that need opposite moves;
-- ``handwritten``: a controller written by hand that reads only the discrete state's bins
-  (:func:`handwritten_table`);
+- ``handwritten``: a controller written by hand that reads only the discrete state's bins:
+  ``--hand geometric`` (the default, :func:`geometric_table`) rebuilds the scene each state's
+  bins describe and asks the true-state controller; ``--hand swing`` (:func:`swing_table`,
+  the first measurements' controller) swings round the ball by the alignment;
 - ``planning``: value iteration on a transition model estimated from the env at the action
   level (a primitive repeated until the state changes), from LEM-style starts (the mission
   drawn from 0 to 1 per trial, so that goals are seen), played by the hand-written policy with
@@ -22,13 +24,16 @@ learning:
 Each policy is then played from arbitrary starts (mission 1), ``--trials`` trials per seed on
 the same starts, each ending at a goal, off the field or at the env's 500-step limit; the
 report counts how they end. The true-state controller plays the same starts (``oracle``).
-The default design, ``grid``, is the recipes' 319 states; other designs are recorded under
-method names of their own (``<design>_dagger``, ...), so that one results file holds several.
+The designs (:data:`DESIGNS`) are a lens and a ball-goal design of
+``reverie.pipeline.tabular.DESIGNS``: ``grid`` (the paper's 319 states), ``wide`` and
+``wide_near`` (the tabular recipes' design). ``grid``'s methods are recorded under their own
+names, other designs' under method names of their own (``<design>_dagger``, ...), so that one
+results file holds several.
 
 Usage::
 
     nice .venv/bin/python benchmarks/soccer_ceiling.py --design grid --seeds 0 1 2
-    nice .venv/bin/python benchmarks/soccer_ceiling.py --design wide --state lost=single
+    nice .venv/bin/python benchmarks/soccer_ceiling.py --design wide_near --env keep_ball_in=true
 """
 
 from __future__ import annotations
@@ -49,12 +54,17 @@ import torch
 from tensordict import TensorDict
 
 from reverie.envs.soccer import (
+    BALL_RADIUS,
+    CAMERA_AHEAD,
+    CAMERA_HEIGHT,
     FIELD_HALF_LENGTH,
     FIELD_HALF_WIDTH,
+    GOAL_HEIGHT,
+    GOAL_X,
     PRIMITIVES,
     camera_fov,
 )
-from reverie.pipeline import builders
+from reverie.pipeline import builders, tabular
 from reverie.pipeline.config import SoccerEnvConfig
 from reverie.pipeline.tabular import BALL_GOAL, make_soccer_env
 from reverie.transforms.vision import ALIGNMENT, ColorBlobs, DiscretizeState
@@ -65,45 +75,38 @@ EYE = torch.eye(len(PRIMITIVES), dtype=torch.bool)
 FORWARD, ARC_RIGHT, SPIN_RIGHT, ARC_LEFT, SPIN_LEFT = 0, 1, 2, 3, 6  # PRIMITIVES indices
 GAMMA = 0.9  # per primitive, for planning
 METHODS = ("dagger", "handwritten", "planning")
-#: State designs: the env's keywords and the ball-goal DiscretizeState's. With ``degrees``,
-#: the state's bins are angles and its ``fov`` is the env's camera.
+#: The wide lens: 150 degrees across at 128 x 96 pixels (so that the far ball still covers a
+#: pixel), the camera 0.25 m up, above the ball's top (it looks down on a ball it pushes).
+WIDE_LENS = {"fovy": 140.0, "width": 128, "height": 96, "camera_height": 0.25}
+#: State designs: the env's keywords and a ball-goal design of ``tabular.DESIGNS`` (its bins).
 DESIGNS: dict[str, dict] = {
-    # the paper's grid as the recipes use it: 3 x 3 bins in image fractions, 319 states
-    "grid": {"env": {}, "state": {}, "degrees": False},
-    # a wide lens (150 degrees across) above the ball's top, finer ball bearings in degrees,
-    # the goal's orientation from its shape, and the alignment
-    "wide": {
-        "env": {"fovy": 140.0, "width": 128, "height": 96, "camera_height": 0.25},
-        "state": {
-            "objects": ("ball", "goal", ALIGNMENT),
-            "position_bounds": {"ball": (-40.0, -20.0, -6.0, 6.0, 20.0, 40.0)},
-            "orientation": "shape",
-            "alignment_bounds": (-40.0, -15.0, -5.0, 5.0, 15.0, 40.0),
-        },
-        "degrees": True,
-    },
+    "grid": {"env": {}, "state": "grid"},
+    "wide": {"env": WIDE_LENS, "state": "wide"},
+    "wide_near": {"env": WIDE_LENS, "state": "wide_near"},
 }
+#: The hand-written controllers (``--hand``).
+HANDS = ("geometric", "swing")
 
 
 def design_of(name: str, env_sets: list[str], state_sets: list[str]) -> dict:
     """The named design with ``key=value`` overrides (values are JSON, else strings)."""
     if name not in DESIGNS:
         raise SystemExit(f"--design must be one of {sorted(DESIGNS)}, got {name!r}.")
-    design = {k: dict(v) if isinstance(v, dict) else v for k, v in DESIGNS[name].items()}
+    env = {**vars(SoccerEnvConfig()), "render": False, **DESIGNS[name]["env"]}
+    state = dict(tabular.DESIGNS[DESIGNS[name]["state"]])
     for group, sets in (("env", env_sets), ("state", state_sets)):
         for item in sets:
             key, sep, value = item.partition("=")
             if not sep:
                 raise SystemExit(f"--{group} takes key=value, got {item!r}.")
             try:
-                design[group][key] = json.loads(value)
+                parsed = json.loads(value)
             except json.JSONDecodeError:
-                design[group][key] = value
-    env = {**vars(SoccerEnvConfig()), "render": False, **design["env"]}
+                parsed = value
+            (env if group == "env" else state)[key] = parsed
     env["reward_mode"] = getattr(env["reward_mode"], "value", env["reward_mode"])
-    state = dict(design["state"])
-    if design["degrees"]:
-        state["fov"] = camera_fov(env.get("fovy", 45.0), env["width"], env["height"])
+    if state.get("fov") == "env":
+        state["fov"] = camera_fov(env["fovy"], env["width"], env["height"])
     return {"env": env, "state": state}
 
 
@@ -206,6 +209,9 @@ def dagger(design: dict, *, seed: int, rounds: int, trials: int, default: np.nda
 
 # ------------------------------------------------------------------ hand-written
 HAND_GAIN = 3.0  # desired ball bearing per unit of misalignment (chosen on starts of seed 20000)
+#: Where the geometric controller places a goal out of view: at this bearing (degrees) beyond
+#: the side where it was last seen, this far (m). Set once, by reasoning, not tuned.
+HIDDEN_GOAL = (110.0, 2.0)
 
 
 def _centres(bounds: torch.Tensor, spread: float) -> np.ndarray:
@@ -214,7 +220,97 @@ def _centres(bounds: torch.Tensor, spread: float) -> np.ndarray:
     return np.concatenate([[b[0] - spread], (b[1:] + b[:-1]) / 2, [b[-1] + spread]])
 
 
-def handwritten_table(states: DiscretizeState, gain: float = HAND_GAIN) -> np.ndarray:
+def _middles(bounds, low: float, high: float) -> np.ndarray:
+    """The middle of each bin of ``bounds``, the outer bins closed at ``low`` and ``high``."""
+    edges = np.concatenate([[low], np.asarray(bounds, float), [high]])
+    return (edges[1:] + edges[:-1]) / 2
+
+
+def camera_act(ball, goal, side: float, camera_height: float) -> int:
+    """The true-state controller's primitive for a scene seen by the camera.
+
+    Args:
+        ball: ``(bearing, apparent height)`` of the ball in radians, the bearing positive to
+            the right (as the image's ``x``).
+        goal: the same for the goal, or ``None`` out of view.
+        side: +1 or -1, the side of the ball (right, left) where the goal was last seen; a
+            goal out of view is placed at :data:`HIDDEN_GOAL` on that side.
+        camera_height: the camera's height (m), for the goal's distance from its height.
+
+    The distances follow from the apparent heights (the ball's diameter, the goal's height
+    seen from ``camera_height``); with the robot's pose relative to the ball and the goal's
+    mouth rebuilt from them, the scripted controller of ``soccer_oracle.py`` chooses, which
+    depends only on those relative positions.
+    """
+    bearing, height = ball
+    r = BALL_RADIUS / math.tan(max(height, 1e-3) / 2)
+    ball_at = np.array([r * math.cos(bearing), -r * math.sin(bearing)])  # x ahead, y left
+    if goal is not None:
+        # the goal spans camera_height below the lens to GOAL_HEIGHT - camera_height above:
+        # tan(apparent height) = GOAL_HEIGHT r / (r^2 - h (GOAL_HEIGHT - h)), solved for r
+        t = math.tan(min(max(goal[1], 1e-3), math.pi / 2 - 1e-3))
+        h = camera_height * (GOAL_HEIGHT - camera_height)
+        r = (GOAL_HEIGHT + math.sqrt(GOAL_HEIGHT**2 + 4 * t * t * h)) / (2 * t)
+        goal_bearing = goal[0]
+    else:
+        goal_bearing, r = side * math.radians(HIDDEN_GOAL[0]), HIDDEN_GOAL[1]
+    mouth = np.array([math.cos(goal_bearing), -math.sin(goal_bearing)]) * (
+        r + soccer_oracle.AIM[0] - GOAL_X
+    )
+    shift = soccer_oracle.AIM - mouth  # the controller aims at AIM: move the scene onto it
+    robot, ball_at = np.array([-CAMERA_AHEAD, 0.0]) + shift, ball_at + shift
+    return soccer_oracle.act(np.array([*robot, 0.0, *ball_at]))
+
+
+def geometric_table(states: DiscretizeState, env: dict) -> np.ndarray:
+    """A controller on the discrete state's bins only: the scene of each state, then push.
+
+    Each state's primitive is the true-state controller's for the scene that its bins' middles
+    describe (:func:`camera_act`). Bearings and apparent heights are taken at the middle of
+    their bins in degrees (the outer bearing bins closed at the lens's edge, the outer heights
+    at 0.6 times the lowest boundary and 1.5 times the highest); with the alignment in view,
+    the goal's bearing is the ball's plus the alignment's middle, else its own bin's. The ball
+    out of view: turn on the spot towards where it was last seen.
+    """
+    fov_x, fov_y = camera_fov(env.get("fovy", 45.0), env["width"], env["height"])
+    half_x, half_y = math.tan(math.radians(fov_x) / 2), math.tan(math.radians(fov_y) / 2)
+
+    def bearings(name):  # image x -> degrees
+        b = np.degrees(np.arctan(getattr(states, f"_position_{name}").numpy() * half_x))
+        return _middles(b, -fov_x / 2, fov_x / 2)
+
+    def heights(name):  # height fraction -> degrees
+        b = np.degrees(2 * np.arctan(getattr(states, f"_size_{name}").numpy() * half_y))
+        return _middles(b, 0.6 * b[0], 1.5 * b[-1])
+
+    ball_at, ball_size = bearings("ball"), heights("ball")
+    goal_at, goal_size = bearings("goal"), heights("goal")
+    aligned = states.alignment_bounds.numpy().astype(float)
+    if states.fov is None:  # half the difference of x, as degrees about the centre
+        aligned = np.degrees(np.arctan(2 * aligned * half_x))
+    aligned = _middles(aligned, 1.5 * aligned[0], 1.5 * aligned[-1])
+    camera_height = env.get("camera_height", CAMERA_HEIGHT)
+    table = np.zeros(states.num_states, np.int64)
+    for s in range(states.num_states):
+        names, bins = states.decode(s), states.digits(s)
+        if bins["ball"] is None:
+            table[s] = SPIN_LEFT if names["ball"][-1] == "left" else SPIN_RIGHT
+            continue
+        ball = ball_at[bins["ball"][0]]
+        goal, side = None, 1.0
+        if bins["goal"] is not None:
+            bearing = goal_at[bins["goal"][0]]
+            if ALIGNMENT in states.objects and bins[ALIGNMENT] is not None:
+                bearing = ball + aligned[bins[ALIGNMENT][0]]
+            goal = (math.radians(bearing), math.radians(goal_size[bins["goal"][1]]))
+        elif ALIGNMENT in states.objects and bins[ALIGNMENT] is None:
+            side = 1.0 if names[ALIGNMENT][-1] == "right" else -1.0
+        seen = (math.radians(ball), math.radians(ball_size[bins["ball"][1]]))
+        table[s] = camera_act(seen, goal, side, camera_height)
+    return table
+
+
+def swing_table(states: DiscretizeState, gain: float = HAND_GAIN) -> np.ndarray:
     """A controller on the discrete state's bins only: swing round the ball onto the line, push.
 
     - ball out of view: turn on the spot towards the side where it was last seen;
@@ -376,6 +472,7 @@ def main() -> None:
     parser.add_argument(
         "--methods", nargs="+", choices=METHODS, default=list(METHODS), help="searches to run"
     )
+    parser.add_argument("--hand", choices=HANDS, default="geometric", help="hand-written")
     parser.add_argument("--agreement", type=int, default=0, help="pixel-path steps (0: none)")
     parser.add_argument("--out", type=Path, default=RESULTS)
     args = parser.parse_args()
@@ -388,7 +485,10 @@ def main() -> None:
         t = time.perf_counter()
         eval_seed = 10_000 + seed
         states = Player(design, 0).states
-        hand = handwritten_table(states)
+        if args.hand == "geometric":
+            hand = geometric_table(states, design["env"])
+        else:
+            hand = swing_table(states)
         found = {"handwritten": {"table": hand}}
         if "dagger" in args.methods:
             found["dagger"] = dagger(
@@ -436,6 +536,7 @@ def main() -> None:
         "planning_actions": args.plan_actions,
         "planning_epsilon": args.epsilon,
         "methods": args.methods,
+        "hand": args.hand,
         "seconds": time.perf_counter() - t0,
     }
     summary = out.setdefault("summary", {})

@@ -20,9 +20,10 @@ as ``soccer_qlearn.by_mission`` measures them:
   Does seeing ball and goal together more often help?
 - ``gamma_095``: gamma 0.95 instead of the paper's 0.8, so that far states differ more in value.
 
-``action_memory`` and ``wide_camera`` change the library from inside their worker process (a
-transform appended by a wrapped ``make_soccer_env``, in training and in evaluation; the camera
-constant of the env module); they are probes, not options of the recipes.
+``action_memory`` changes the library from inside its worker process (a transform appended by
+a wrapped ``make_soccer_env``, in training and in evaluation), a probe, not an option of the
+recipes; ``wide_camera`` sets ``env.fovy``. All run the grid's reference recipe,
+``qlearn_shoot_grid`` (``qlearn_shoot_lem`` before it moved to the ``wide_near`` design).
 
 Writes ``benchmarks/results/soccer_probes.json``.
 
@@ -51,8 +52,13 @@ import reverie.pipeline.tabular as tabular
 from reverie.pipeline.checkpoint import load_checkpoint
 
 RESULTS = Path(__file__).parent / "results"
-RECIPE = "qlearn_shoot_lem"
-TRAINED = {"base": [], "action_memory": [], "wide_camera": [], "gamma_095": ["algo.gamma=0.95"]}
+RECIPE = "qlearn_shoot_grid"  # the probes were of the grid (qlearn_shoot_lem before issue 12)
+TRAINED = {
+    "base": [],
+    "action_memory": [],
+    "wide_camera": ["env.fovy=75.0"],
+    "gamma_095": ["algo.gamma=0.95"],
+}
 TEMPERATURES = (0.02, 0.05)
 
 
@@ -104,8 +110,8 @@ def _with_action_memory() -> None:
             env.append_transform(lem)
         return env
 
-    def sizes_with_memory(keys, occluded=False):
-        out = sizes(keys, occluded)
+    def sizes_with_memory(keys, occluded=False, design=None):
+        out = sizes(keys, occluded, design)
         memory = len(soccer.PRIMITIVES) + 1  # the last primitive, or none yet
         return [n * memory if k == tabular.BALL_GOAL else n for k, n in zip(keys, out)]
 
@@ -119,8 +125,6 @@ def train_job(job: tuple[str, int, int, int, str]) -> dict:
     torch.set_num_threads(1)
     if name == "action_memory":
         _with_action_memory()
-    if name == "wide_camera":
-        soccer.FOVY = 75.0  # read by the scene and by the rendering-free camera geometry
     run = Path(root) / name
     t0 = time.perf_counter()
     overrides = _common(seed, run, episodes) + [

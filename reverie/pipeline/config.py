@@ -92,6 +92,9 @@ class SoccerEnvConfig:
     reward_mode: SoccerReward = SoccerReward.shoot
     time_limit: int = 500
     frame_skip: int = 5
+    fovy: float = 45.0
+    camera_height: float = 0.2
+    keep_ball_in: bool = False
 
 
 # ---------------------------------------------------------------- algo
@@ -332,6 +335,14 @@ class StateSpace(str, Enum):
     actions = "actions"  # grid cells merged by their greedy action (action-based states)
 
 
+class StateDesign(str, Enum):
+    """The bins of the ball-goal state (:data:`reverie.pipeline.tabular.DESIGNS`)."""
+
+    grid = "grid"  # the paper's 3 x 3 bins in image fractions: 243 in view, 319 states
+    wide = "wide"  # bins in degrees for a 150-degree lens, finer ball bearings, the alignment
+    wide_near = "wide_near"  # wide, and the ball's apparent height in 6 bins: 11484 states
+
+
 class SwitchRule(str, Enum):
     """When the switching coordination hands over to the keeper-avoiding table."""
 
@@ -351,6 +362,7 @@ class QLearnConfig:
     temperature_frames: Optional[int] = None
     max_repeats: int = 30
     states: StateSpace = StateSpace.grid
+    design: StateDesign = StateDesign.grid
     construct_frames: int = 100_000
     lem: bool = False
     lem_start: float = 0.0

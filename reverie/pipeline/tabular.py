@@ -36,6 +36,7 @@ from tensordict.nn import TensorDictSequential
 from torchrl.data import LazyTensorStorage, ReplayBuffer
 from torchrl.envs import EnvBase, ExplorationType, Transform, set_exploration_type
 
+from reverie.envs.soccer import FOVY, camera_fov
 from reverie.losses.tabular_q import TabularQLoss, multi_step
 from reverie.modules.qtable import (
     BoltzmannPolicy,
@@ -53,12 +54,47 @@ from reverie.pipeline.runs import Schedule, open_run, run_summary, start_run
 from reverie.pipeline.statespace import construct_states
 from reverie.transforms.curriculum import EasyMissions, mission_stages
 from reverie.transforms.primitives import MergeStates, RepeatUntilStateChange
-from reverie.transforms.vision import ColorBlobs, DiscretizeState
+from reverie.transforms.vision import ALIGNMENT, ColorBlobs, DiscretizeState
 
-__all__ = ["train_qlearn", "Stage", "plan_stages", "make_soccer_env", "evaluate_soccer"]
+__all__ = [
+    "DESIGNS",
+    "train_qlearn",
+    "Stage",
+    "design_state",
+    "plan_stages",
+    "make_soccer_env",
+    "evaluate_soccer",
+]
 
 BALL_GOAL, KEEPER = "discrete_state", "keeper_state"
-GRID_SHAPE = (3, 3, 3, 3, 3)  # ball position, ball size, goal position, goal size, orientation
+_BALL_BEARINGS = (-40.0, -20.0, -6.0, 6.0, 20.0, 40.0)  # degrees, finer near the centre
+_ALIGNMENTS = (-40.0, -15.0, -5.0, 5.0, 15.0, 40.0)  # goal bearing minus ball bearing, degrees
+#: The ball-goal state designs (``algo.design``), as :class:`DiscretizeState` keywords; those
+#: with ``fov="env"`` have their bins in degrees and take the env's camera (``env.fovy``), and
+#: expect the wide lens (``env.fovy=140``, 128 x 96 pixels, ``env.camera_height=0.25``).
+#: BENCHMARKS.md (issue 12) gives each one's ceiling.
+DESIGNS: dict[str, dict[str, Any]] = {
+    # the paper's grid: 3 x 3 bins in image fractions, 243 states in view, 319 in all
+    "grid": {},
+    # bins in degrees, 7 ball bearings, the goal's orientation from its shape, the alignment
+    "wide": {
+        "objects": ("ball", "goal", ALIGNMENT),
+        "position_bounds": {"ball": _BALL_BEARINGS},
+        "orientation": "shape",
+        "alignment_bounds": _ALIGNMENTS,
+        "fov": "env",
+    },
+    # wide, with the ball's apparent height in 6 bins (degrees): today's two (about 1.6 and
+    # 0.8 m away), then 25, 40 and 60 (about 0.45, 0.27 and 0.17 m from the lens)
+    "wide_near": {
+        "objects": ("ball", "goal", ALIGNMENT),
+        "position_bounds": {"ball": _BALL_BEARINGS},
+        "size_bounds": {"ball": (7.1, 14.2, 25.0, 40.0, 60.0)},
+        "orientation": "shape",
+        "alignment_bounds": _ALIGNMENTS,
+        "fov": "env",
+    },
+}
 
 
 def _str(value: Any) -> str:
@@ -110,6 +146,30 @@ def plan_stages(cfg: DictConfig) -> list[Stage]:
     return [*stages, Stage(coordination, rest, learns=coordination == "learn")]
 
 
+def design_state(name: str, env_cfg: Any) -> dict[str, Any]:
+    """The ball-goal :class:`DiscretizeState` keywords of design ``name`` on ``env_cfg``'s camera.
+
+    Args:
+        name: a key of :data:`DESIGNS`.
+        env_cfg: ``cfg.env`` (its ``fovy``, ``width`` and ``height`` give the lens).
+
+    Example:
+        >>> design_state("grid", {})
+        {}
+        >>> wide = design_state("wide", {"fovy": 140.0, "width": 128, "height": 96})
+        >>> tuple(round(f) for f in wide["fov"])
+        (149, 140)
+    """
+    if name not in DESIGNS:
+        raise ValueError(f"design must be one of {sorted(DESIGNS)}, got {name!r}.")
+    state = dict(DESIGNS[name])
+    if state.get("fov") == "env":
+        env = builders._as_dict(env_cfg)
+        fovy = float(env.get("fovy", FOVY))
+        state["fov"] = camera_fov(fovy, int(env.get("width", 64)), int(env.get("height", 48)))
+    return state
+
+
 def _discretizer(
     keys: tuple[str, ...], *, occluded: bool = False, design: dict | None = None
 ) -> list[Transform]:
@@ -118,8 +178,16 @@ def _discretizer(
         kwargs = {"objects": ("ball", "goal"), **(design or {})}
         out.append(DiscretizeState(occluded=occluded, **kwargs))
     if KEEPER in keys:
-        out.append(DiscretizeState(objects=("keeper",), out_keys=[KEEPER]))
+        # a design in degrees keeps the keeper's default bins at the same angles
+        fov = (design or {}).get("fov")
+        out.append(DiscretizeState(objects=("keeper",), out_keys=[KEEPER], fov=fov))
     return out
+
+
+def _grid_shape(design: dict | None) -> tuple[int, ...]:
+    """The bins on each axis of the ball-goal grid in view, in the state index's order."""
+    states = _discretizer((BALL_GOAL,), design=design)[0]
+    return tuple(len(d) for o in states.objects for d in states.dims[o])
 
 
 def make_soccer_env(
@@ -209,13 +277,14 @@ def evaluate_soccer(
     }
 
 
-def _sizes(keys: tuple[str, ...], occluded: bool = False) -> list[int]:
-    return [t.num_states for t in _discretizer(keys, occluded=occluded)]
+def _sizes(keys: tuple[str, ...], occluded: bool = False, design: dict | None = None) -> list[int]:
+    return [t.num_states for t in _discretizer(keys, occluded=occluded, design=design)]
 
 
-def _occluded_rows() -> torch.Tensor:
+def _occluded_rows(design: dict | None = None) -> torch.Tensor:
     """The row of the plain ball-goal table of each state with the "occluded" sub-state."""
-    plain, rich = DiscretizeState(), DiscretizeState(occluded=True)
+    plain = _discretizer((BALL_GOAL,), design=design)[0]
+    rich = _discretizer((BALL_GOAL,), occluded=True, design=design)[0]
     rows = [
         -1 if rich.decode(i)["ball"] == ("occluded",) else plain.encode(rich.decode(i))
         for i in range(rich.num_states)
@@ -223,8 +292,8 @@ def _occluded_rows() -> torch.Tensor:
     return torch.tensor(rows)
 
 
-def _switch_masks(rule: str) -> tuple[torch.Tensor, torch.Tensor]:
-    keeper, ball_goal = DiscretizeState(objects=("keeper",)), DiscretizeState()
+def _switch_masks(rule: str, design: dict | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+    ball_goal, keeper = _discretizer((BALL_GOAL, KEEPER), design=design)
     avoid = [keeper.decode(i)["keeper"][-1] == "large" for i in range(keeper.num_states)]
     alone = [
         all(v[0] in ("lost", "occluded") for v in ball_goal.decode(i).values())
@@ -242,9 +311,9 @@ def _loaded_table(run: str, names: tuple[str, ...]) -> torch.Tensor:
     raise ValueError(f"The run {run} has no table among {names}; it has {sorted(tables)}.")
 
 
-def _behaviour(stage: Stage, tables: dict, num_actions: int, algo, partition):
+def _behaviour(stage: Stage, tables: dict, num_actions: int, algo, partition, design=None):
     """The value module of a stage, the table it learns (or None) and its temperature scale."""
-    sizes = {k: n for k, n in zip((BALL_GOAL, KEEPER), _sizes((BALL_GOAL, KEEPER)))}
+    sizes = dict(zip((BALL_GOAL, KEEPER), _sizes((BALL_GOAL, KEEPER), design=design)))
     if partition is not None:
         sizes[BALL_GOAL] = int(partition.max()) + 1
 
@@ -264,9 +333,9 @@ def _behaviour(stage: Stage, tables: dict, num_actions: int, algo, partition):
     if stage.name == "sum":
         return SumQ(q_goal, q_keeper), None, None
     if stage.name == "switch":
-        avoid, avoid_goal = _switch_masks(_str(algo.switch_rule))
+        avoid, avoid_goal = _switch_masks(_str(algo.switch_rule), design)
         return SwitchQ(q_goal, q_keeper, avoid=avoid, avoid_goal=avoid_goal), None, None
-    q, new = combine_tables(q_goal, q_keeper, goal_rows=_occluded_rows())
+    q, new = combine_tables(q_goal, q_keeper, goal_rows=_occluded_rows(design))
     if "learn" in tables:
         q.table.data.copy_(tables["learn"])
     temps = StateTemperature(q, new, hot=float(algo.new_state_temperature))
@@ -326,6 +395,7 @@ def train_qlearn(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
     partition = ckpt.get("partition") if ckpt else None
     saved = ckpt.get("stage_state", {}) if ckpt else {}
     max_repeats, n_steps = int(algo.max_repeats), int(algo.n_steps)
+    design = design_state(_str(algo.get("design", "grid")), cfg.env)
     final = stages[-1]
 
     def final_env():
@@ -337,6 +407,7 @@ def train_qlearn(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
             max_repeats=max_repeats,
             occluded=final.name == "learn",
             partition=partition if final.name == "constructed" else None,
+            design=design,
         )
 
     eval_env = final_env()
@@ -369,9 +440,13 @@ def train_qlearn(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
             if "goal" not in tables or final.keys == ("keeper",):
                 return {}
             env = make_soccer_env(
-                cfg.env, (BALL_GOAL,), seed=cfg.seed + 1_000_003, max_repeats=max_repeats
+                cfg.env,
+                (BALL_GOAL,),
+                seed=cfg.seed + 1_000_003,
+                max_repeats=max_repeats,
+                design=design,
             )
-            value = _behaviour(Stage("goal", 0), tables, num_actions, algo, None)[0]
+            value = _behaviour(Stage("goal", 0), tables, num_actions, algo, None, design)[0]
             policy = TensorDictSequential(value, BoltzmannPolicy(num_actions))
         else:
             env, policy = eval_env, current["policy"]
@@ -390,7 +465,7 @@ def train_qlearn(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
                     continue
                 if stage.name == "constructed" and partition is None:
                     cells, init = construct_states(
-                        tables["grid"], tables["grid_visits"], GRID_SHAPE
+                        tables["grid"], tables["grid_visits"], _grid_shape(design)
                     )
                     partition, tables["constructed"] = cells.mapping, init
                     recorder.log(frames, {"train/constructed_states": float(cells.num_states)})
@@ -400,6 +475,7 @@ def train_qlearn(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
                     num_actions,
                     algo,
                     partition if stage.name == "constructed" else None,
+                    design,
                 )
                 boltzmann = BoltzmannPolicy(
                     num_actions,
@@ -455,6 +531,7 @@ def train_qlearn(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
                     occluded=stage.name == "learn",
                     partition=partition if stage.name == "constructed" else None,
                     lem=lem,
+                    design=design,
                     **overrides,
                 )
                 if learned is not None:
@@ -522,7 +599,7 @@ def train_qlearn(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
                 start = end
             if not stop.requested and current["stage"] != final.name:
                 # a sum/switch stage without frames of its own: only its evaluation remains
-                value = _behaviour(final, tables, num_actions, algo, None)[0]
+                value = _behaviour(final, tables, num_actions, algo, None, design)[0]
                 current.update(
                     stage=final.name,
                     policy=TensorDictSequential(value, BoltzmannPolicy(num_actions)),

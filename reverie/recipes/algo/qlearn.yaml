@@ -10,6 +10,7 @@ temperature_init: 0.2  # Boltzmann temperature at the start; values lie in [0, 3
 temperature_end: 0.02  # Boltzmann temperature after annealing (near greedy)
 temperature_frames: null  # actions over which the temperature falls geometrically; null: the stage's
 max_repeats: 30  # cap on the primitives of one action (an action lasts until the state changes)
+design: grid  # ball-goal bins (tabular.DESIGNS): grid (the paper's), wide or wide_near
 states: grid  # grid: the hand-designed states; actions: grid cells merged by greedy action
 construct_frames: 7500  # states=actions: actions learned on the grid before merging
 lem: false  # Learning from Easy Missions: start near the goal, move away as success comes
