@@ -6,8 +6,10 @@ world-model loss, backward, step; imagination of ``horizon`` steps from every po
 actor and critic losses, backward, steps; slow-critic update. Both run on the same random
 replay-shaped batch (uint8 64x64 pixels, 17 one-hot actions), with the same allocator settings.
 
-- ``reverie``: :mod:`reverie.pipeline.dreamer`'s pieces (``build_dreamer``, plain DreamerV3).
-- ``reverie_ail``: the same plus Dreamer + AIL's discriminator step on expert posterior states.
+- ``reverie``: :mod:`reverie.pipeline.dreamer`'s pieces (``build_dreamer``, plain DreamerV3),
+  with the ``dreamer_crafter`` recipe's settings.
+- ``reverie_ail``: the same plus Dreamer + AIL's discriminator step on expert posterior states,
+  with the ``dreamer_ail_wood`` recipe's settings (a state-action discriminator).
 - ``torchrl``: torchrl 0.14.1's DreamerV3 blocks and losses (benchmarks/_torchrl_dreamer.py).
 
 torchrl's image blocks accept odd kernels only, so the like-for-like comparison uses kernel 5 for
@@ -42,16 +44,20 @@ ALLOC = {
 
 
 def _reverie_update(args: argparse.Namespace, kernel: int, ail: bool):
-    from omegaconf import OmegaConf
+    from hydra import compose, initialize_config_module
     from torchrl.data import OneHot
 
-    from reverie.pipeline.config import DreamerConfig
+    from reverie.pipeline.cli import _register
     from reverie.pipeline.dreamer import build_dreamer, dreamer_update, expert_chunks
 
     sys.path.insert(0, str(HERE))
     from _torchrl_dreamer import _random_batch
 
-    algo = OmegaConf.structured(DreamerConfig)
+    # the recipe's own settings (AIL's discriminator sees the action), then the sizes timed
+    recipe = "dreamer_ail_wood" if ail else "dreamer_crafter"
+    _register()
+    with initialize_config_module("reverie.recipes", version_base="1.3"):
+        algo = compose("config", overrides=[f"recipe={recipe}"]).algo
     algo.size, algo.kernel, algo.horizon = args.size, kernel, args.horizon
     algo.imagine_starts = args.imagine_starts or None
     algo.reward = "ail" if ail else "env"
