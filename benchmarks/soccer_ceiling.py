@@ -26,9 +26,9 @@ the same starts, each ending at a goal, off the field or at the env's 500-step l
 report counts how they end. The true-state controller plays the same starts (``oracle``).
 The designs (:data:`DESIGNS`) are a lens and a ball-goal design of
 ``reverie.pipeline.tabular.DESIGNS``: ``grid`` (the paper's 319 states), ``wide`` and
-``wide_near`` (the tabular recipes' design). ``grid``'s methods are recorded under their own
-names, other designs' under method names of their own (``<design>_dagger``, ...), so that one
-results file holds several.
+``wide_near`` (the tabular recipes' design, :data:`RECIPE_DESIGN`). Its methods are recorded
+under their own names, other designs' under method names of their own (``grid_dagger``, ...),
+so that one results file holds several.
 
 Usage::
 
@@ -84,6 +84,8 @@ DESIGNS: dict[str, dict] = {
     "wide": {"env": WIDE_LENS, "state": "wide"},
     "wide_near": {"env": WIDE_LENS, "state": "wide_near"},
 }
+#: The tabular recipes' design: its methods go into the results under their plain names.
+RECIPE_DESIGN = "wide_near"
 #: The hand-written controllers (``--hand``).
 HANDS = ("geometric", "swing")
 
@@ -516,7 +518,7 @@ def main() -> None:
             + f" ({row['seconds']:.0f} s)",
             flush=True,
         )
-    names = {m: m if prefix == "grid" else f"{prefix}_{m}" for m in
+    names = {m: m if prefix == RECIPE_DESIGN else f"{prefix}_{m}" for m in
              (*args.methods, "ceiling", "oracle")}  # fmt: skip
     out = json.loads(args.out.read_text()) if args.out.exists() else {}
     out.update(

@@ -84,8 +84,9 @@ DESIGNS: dict[str, dict[str, Any]] = {
         "alignment_bounds": _ALIGNMENTS,
         "fov": "env",
     },
-    # wide, with the ball's apparent height in 6 bins (degrees): today's two (about 1.6 and
-    # 0.8 m away), then 25, 40 and 60 (about 0.45, 0.27 and 0.17 m from the lens)
+    # wide, with the ball's apparent height in 6 bins (degrees): today's two, then 25, 40 and
+    # 60; straight ahead on the wide lens they fall about 1.45, 0.95, 0.7, 0.48 and 0.39 m
+    # from the robot's centre (the ball touches its front at 0.25 m)
     "wide_near": {
         "objects": ("ball", "goal", ALIGNMENT),
         "position_bounds": {"ball": _BALL_BEARINGS},
