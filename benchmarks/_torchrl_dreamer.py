@@ -61,6 +61,7 @@ SIZES: dict[str, dict[str, int]] = {
     "tiny": dict(depth=8, deter=64, stoch=8, classes=8, hidden=64, layers=1),
     "cpu": dict(depth=16, deter=256, stoch=16, classes=16, hidden=256, layers=2),
     "small": dict(depth=32, deter=512, stoch=32, classes=32, hidden=512, layers=2),
+    "medium": dict(depth=48, deter=1024, stoch=32, classes=32, hidden=640, layers=3),
 }
 
 IMAGE = (64, 64, 3)
@@ -129,6 +130,7 @@ def build_torchrl_update(
     seed: int = 0,
     *,
     fused: bool = False,
+    device: str | torch.device = "cpu",
 ) -> tuple[Callable[[], dict], dict]:
     """Build one DreamerV3 world-model plus behaviour update from torchrl's blocks only.
 
@@ -143,6 +145,7 @@ def build_torchrl_update(
         seed: seed of the weights and of the fixed random batch.
         fused: use torchrl's ``DreamerV3Loss`` + ``DreamerV3OptimizationStepper`` (one backward,
             one optimiser, replay-value term 0.3) instead of three sequential updates.
+        device: where the networks, the imagination env and the batch live.
 
     Returns:
         ``(update, info)``: ``update()`` runs one full update on the fixed batch and returns its
@@ -243,12 +246,17 @@ def build_torchrl_update(
         TensorDictModule(continue_net, in_keys=["belief", "state"], out_keys=["continue_logits"]),
         TensorDictModule(torch.sigmoid, in_keys=["continue_logits"], out_keys=["continuation"]),
     )
-    mb_env = DreamerEnv(imagination, prior_shape=(stoch_dim,), belief_shape=(deter,))
+    device = torch.device(device)
+    mb_env = DreamerEnv(imagination, prior_shape=(stoch_dim,), belief_shape=(deter,), device=device)
     # DreamerEnv has no spec of its own: set them by hand, as torchrl's DreamerV3Loss example does
-    mb_env.observation_spec = Composite(state=Unbounded(stoch_dim), belief=Unbounded(deter))
+    mb_env.observation_spec = Composite(
+        state=Unbounded(stoch_dim, device=device),
+        belief=Unbounded(deter, device=device),
+        device=device,
+    )
     mb_env.state_spec = mb_env.observation_spec.clone()
-    mb_env.action_spec = OneHot(num_actions)
-    mb_env.reward_spec = Unbounded((1,))
+    mb_env.action_spec = OneHot(num_actions, device=device)
+    mb_env.reward_spec = Unbounded((1,), device=device)
 
     actor = DreamerV3DiscreteActor(feat, num_actions, depth=layers, num_cells=hidden, unimix=UNIMIX)
     value = TensorDictSequential(
@@ -288,11 +296,14 @@ def build_torchrl_update(
         actor_loss=actor_loss,
         slow_critic_regularization=1.0,
     )
+    for module in (model_loss, actor_loss, value_loss):
+        module.to(device)
     slow_critic = SoftUpdate(value_loss, tau=SLOW_CRITIC_TAU)
 
     data = _random_batch(batch, length, num_actions, generator)
     data.set("state", torch.zeros(batch, length, stoch_dim))
     data.set("belief", torch.zeros(batch, length, deter))
+    data = data.to(device)
 
     parts = {
         "encoder": encoder_net,
@@ -377,6 +388,7 @@ def build_torchrl_update(
             state=posterior.get((nxt, "state")).reshape(-1, stoch_dim),
             belief=posterior.get((nxt, "belief")).reshape(-1, deter),
             batch_size=[batch * length],
+            device=device,
         )
         actor_losses, imagined = actor_loss(start)
         opt_actor.zero_grad(set_to_none=False)

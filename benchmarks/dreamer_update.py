@@ -84,12 +84,20 @@ def _reverie_update(args: argparse.Namespace, kernel: int, ail: bool):
     return update, {"params": params}
 
 
-def _torchrl_update(size: str, batch: int, length: int, horizon: int, kernel: int):
+def _torchrl_update(args: argparse.Namespace, kernel: int):
     sys.path.insert(0, str(HERE))
     from _torchrl_dreamer import SIZES, build_torchrl_update
 
-    spec = dict(SIZES[size], kernel=kernel)
-    update, info = build_torchrl_update(spec, batch, length, horizon)
+    spec = dict(SIZES[args.size], kernel=kernel)
+    built, info = build_torchrl_update(
+        spec, args.batch, args.length, args.horizon, device=args.device
+    )
+
+    def update():
+        built()
+        if args.device.startswith("cuda"):
+            torch.cuda.synchronize()
+
     return update, {"params": info["params"]["total"]}
 
 
@@ -99,9 +107,7 @@ def measure(args: argparse.Namespace) -> dict:
     if args.threads:
         torch.set_num_threads(args.threads)
     if args.impl == "torchrl":
-        update, info = _torchrl_update(
-            args.size, args.batch, args.length, args.horizon, args.kernel
-        )
+        update, info = _torchrl_update(args, args.kernel)
     else:
         ail = args.impl == "reverie_ail"
         update, info = _reverie_update(args, args.kernel, ail)
