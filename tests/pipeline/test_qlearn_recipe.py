@@ -40,7 +40,8 @@ def test_qlearn_shoot_trains_evaluates_and_resumes(tmp_path):
     out = _train(*common, "total_frames=40", f"run_dir={run}")
     assert "eval/success_rate" in out.stdout
     first = _ckpt(run)
-    assert first["frames"] == 40 and first["tables"]["main"].shape == (319, 9)
+    # the wide_near design: 11484 ball-goal states (see tabular.DESIGNS)
+    assert first["frames"] == 40 and first["tables"]["main"].shape == (11484, 9)
     assert first["tables"]["main_visits"].sum() == 40
     # n-step windows: the last n - 1 = 7 transitions wait, in the checkpoint, for their window
     assert first["stage_state"]["replay"]["_storage"]["_len"] == 40 - 7
@@ -73,9 +74,9 @@ def test_qlearn_keeper_learn_runs_its_three_stages(tmp_path):
         f"run_dir={run}",
     )
     tables = _ckpt(run)["tables"]
-    assert tables["goal"].shape == (319, 9) and tables["keeper"].shape == (11, 9)
-    # the combined state: ball-goal states with "occluded" (348) x keeper states (11)
-    assert tables["learn"].shape == (348 * 11, 9)
+    assert tables["goal"].shape == (11484, 9) and tables["keeper"].shape == (11, 9)
+    # the combined state: ball-goal states with "occluded" (11745) x keeper states (11)
+    assert tables["learn"].shape == (11745 * 11, 9)
     assert tables["learn_visits"].sum() == 20
     rows = MetricsCSV(run / "metrics.csv").rows
     assert {r["train/stage"] for r in rows if r.get("train/stage")} == {"0.0", "1.0", "2.0"}
@@ -97,6 +98,15 @@ def test_qlearn_keeper_sum_reuses_earlier_runs(tmp_path):
     assert torch.equal(_ckpt(run)["tables"]["goal"], _ckpt(goal)["tables"]["main"])
 
 
+def test_qlearn_shoot_grid_keeps_the_papers_grid(tmp_path):
+    # the reference recipe: 319 states on the 64 x 48, 58-degree camera
+    run = tmp_path / "run"
+    _train("recipe=qlearn_shoot_grid", "total_frames=20", "eval_every=0", f"run_dir={run}")
+    ckpt = _ckpt(run)
+    assert ckpt["tables"]["main"].shape == (319, 9)
+    assert ckpt["config"]["env"]["width"] == 64 and ckpt["config"]["algo"]["design"] == "grid"
+
+
 def test_qlearn_checks_its_config_before_running(tmp_path):
     out = _train("recipe=qlearn_keeper_sum", "env.keeper=false", f"run_dir={tmp_path}", ok=False)
     assert out.returncode != 0 and "env.keeper" in out.stderr
@@ -104,6 +114,8 @@ def test_qlearn_checks_its_config_before_running(tmp_path):
     assert out.returncode != 0 and "algo.alpha" in out.stderr
     out = _train("recipe=qlearn_shoot", "algo.replay_batch=0", f"run_dir={tmp_path}", ok=False)
     assert out.returncode != 0 and "algo.replay_batch" in out.stderr
+    out = _train("recipe=qlearn_shoot", "algo.design=fine", f"run_dir={tmp_path}", ok=False)
+    assert out.returncode != 0 and "algo.design" in out.stderr
     bad = ("algo.lem_start=0.5", "algo.lem_end=0.2")
     out = _train("recipe=qlearn_shoot_lem", *bad, f"run_dir={tmp_path}", ok=False)
     assert out.returncode != 0 and "lem_end=0.2" in out.stderr

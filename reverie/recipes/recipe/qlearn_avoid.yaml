@@ -1,7 +1,7 @@
 # @package _global_
 # The reflexive behaviour alone: avoid the keeper (-1 per collision, gamma 0.1) on keeper states.
 defaults:
-  - override /env: soccer_keeper
+  - override /env: soccer_keeper_wide
   - override /algo: qlearn
 
 total_frames: 3000  # actions in all
@@ -17,4 +17,5 @@ logger:
   log_every: 500  # actions between log rows
   video: false  # rendering-free: no frames to film
 algo:
+  design: wide_near  # the keeper recipes' design: on the wide lens, keeper bins in degrees
   gamma: 0.1  # a reflex looks one or two actions ahead (the paper's gamma_r)

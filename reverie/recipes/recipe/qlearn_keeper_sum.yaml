@@ -1,7 +1,7 @@
 # @package _global_
 # Shoot past the keeper with the summed tables: Q_g(s_g, a) + Q_k(s_k, a).
 defaults:
-  - override /env: soccer_keeper
+  - override /env: soccer_keeper_wide
   - override /algo: qlearn
 
 total_frames: 18000  # actions in all: Q_g, then Q_k, then the coordinated stage
@@ -15,6 +15,7 @@ logger:
   log_every: 1000  # actions between log rows
   video: false  # rendering-free: no frames to film
 algo:
+  design: wide_near  # the ball-goal bins of the wide lens with near-ball sizes (ceiling 90-92 %)
   coordination: sum  # how Q_g and Q_k are combined
   goal_frames: 15000  # actions to learn Q_g (shooting, no keeper, gamma 0.8)
   keeper_frames: 3000  # actions to learn Q_k (avoiding, gamma 0.1)

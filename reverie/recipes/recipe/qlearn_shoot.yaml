@@ -1,7 +1,7 @@
 # @package _global_
 # Tabular Q-learning to shoot from arbitrary starts on the hand-designed ball-goal states.
 defaults:
-  - override /env: soccer_shoot
+  - override /env: soccer_shoot_wide
   - override /algo: qlearn
 
 total_frames: 15000  # actions (each a run of one primitive until the state changes)
@@ -14,3 +14,5 @@ collector:
 logger:
   log_every: 750  # actions between log rows
   video: false  # rendering-free: no frames to film
+algo:
+  design: wide_near  # the ball-goal bins of the wide lens with near-ball sizes (ceiling 90-92 %)

@@ -1,7 +1,7 @@
 # @package _global_
 # Tabular shooting with Learning from Easy Missions: the start moves from the goal mouth outwards.
 defaults:
-  - override /env: soccer_shoot
+  - override /env: soccer_shoot_wide
   - override /algo: qlearn
 
 total_frames: 15000  # actions in all
@@ -15,6 +15,7 @@ logger:
   log_every: 750  # actions between log rows
   video: false  # rendering-free: no frames to film
 algo:
+  design: wide_near  # the ball-goal bins of the wide lens with near-ball sizes (ceiling 90-92 %)
   lem: true  # start easy, harder as the success rate rises
   lem_step: 0.1  # mission levels 0, 0.1, ..., 1: a jump of 0.25 stalls the learner
   lem_window: 20  # trials per success-rate window
