@@ -292,12 +292,8 @@ def geometric_table(states: DiscretizeState, env: dict) -> np.ndarray:
         aligned = np.degrees(np.arctan(2 * aligned * half_x))
     aligned = _middles(aligned, 1.5 * aligned[0], 1.5 * aligned[-1])
     camera_height = env.get("camera_height", CAMERA_HEIGHT)
-    table = np.zeros(states.num_states, np.int64)
-    for s in range(states.num_states):
-        names, bins = states.decode(s), states.digits(s)
-        if bins["ball"] is None:
-            table[s] = SPIN_LEFT if names["ball"][-1] == "left" else SPIN_RIGHT
-            continue
+
+    def act(names: dict, bins: dict) -> int:
         ball = ball_at[bins["ball"][0]]
         goal, side = None, 1.0
         if bins["goal"] is not None:
@@ -308,7 +304,24 @@ def geometric_table(states: DiscretizeState, env: dict) -> np.ndarray:
         elif ALIGNMENT in states.objects and bins[ALIGNMENT] is None:
             side = 1.0 if names[ALIGNMENT][-1] == "right" else -1.0
         seen = (math.radians(ball), math.radians(ball_size[bins["ball"][1]]))
-        table[s] = camera_act(seen, goal, side, camera_height)
+        return camera_act(seen, goal, side, camera_height)
+
+    return _policy_table(states, act)
+
+
+def _policy_table(states: DiscretizeState, act) -> np.ndarray:
+    """One primitive per state of ``states``.
+
+    Where the ball is in view, ``act(names, bins)`` chooses it; elsewhere the robot turns on the
+    spot towards the side where the ball was last seen.
+    """
+    table = np.zeros(states.num_states, np.int64)
+    for s in range(states.num_states):
+        names, bins = states.decode(s), states.digits(s)
+        if bins["ball"] is None:
+            table[s] = SPIN_LEFT if names["ball"][-1] == "left" else SPIN_RIGHT
+        else:
+            table[s] = act(names, bins)
     return table
 
 
@@ -334,12 +347,8 @@ def swing_table(states: DiscretizeState, gain: float = HAND_GAIN) -> np.ndarray:
         half = math.tan(math.radians(states.fov[0]) / 2)
         aligned_at = np.tan(np.radians(np.clip(aligned_at, -89.0, 89.0))) / half
     width = float(ball_x[1] - ball_x[0]) if len(ball_x) > 1 else 0.3
-    table = np.zeros(states.num_states, np.int64)
-    for s in range(states.num_states):
-        names, bins = states.decode(s), states.digits(s)
-        if bins["ball"] is None:
-            table[s] = SPIN_LEFT if names["ball"][-1] == "left" else SPIN_RIGHT
-            continue
+
+    def act(names: dict, bins: dict) -> int:
         ball = ball_at[bins["ball"][0]]
         if ALIGNMENT in states.objects:
             if bins[ALIGNMENT] is not None:
@@ -352,12 +361,12 @@ def swing_table(states: DiscretizeState, gain: float = HAND_GAIN) -> np.ndarray:
             offset = 0.0
         error = ball - float(np.clip(gain * offset, -reach, reach))
         if abs(error) <= width / 2:
-            table[s] = FORWARD
-        elif abs(error) > 3 * width:
-            table[s] = SPIN_RIGHT if error > 0 else SPIN_LEFT
-        else:
-            table[s] = ARC_RIGHT if error > 0 else ARC_LEFT
-    return table
+            return FORWARD
+        if abs(error) > 3 * width:
+            return SPIN_RIGHT if error > 0 else SPIN_LEFT
+        return ARC_RIGHT if error > 0 else ARC_LEFT
+
+    return _policy_table(states, act)
 
 
 # ------------------------------------------------------------------ pixels against geometry
