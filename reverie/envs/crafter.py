@@ -26,10 +26,12 @@ from torchrl.envs import EnvBase
 
 from reverie.envs.metrics import ACHIEVEMENTS
 
-__all__ = ["ACTIONS", "INVENTORY", "STATE_FIELDS", "CrafterEnv", "creation_order"]
+__all__ = ["ACTIONS", "INVENTORY", "REWARDS", "STATE_FIELDS", "CrafterEnv", "creation_order"]
 
 ACTIONS: tuple[str, ...] = tuple(constants.actions)
 INVENTORY: tuple[str, ...] = tuple(constants.items)
+# what ``reward`` may name: crafter's own reward, or a task's (one achievement, every repetition)
+REWARDS: tuple[str, ...] = ("crafter", *ACHIEVEMENTS)
 # layout of the ``state`` vector, one name per entry
 STATE_FIELDS: tuple[str, ...] = (
     "pos_x",
@@ -150,9 +152,8 @@ class CrafterEnv(EnvBase):
         reward: str = "crafter",
         device: torch.device | str = "cpu",
     ):
-        if reward != "crafter" and reward not in ACHIEVEMENTS:
-            allowed = ", ".join(("crafter", *ACHIEVEMENTS))
-            raise ValueError(f"Unknown Crafter reward {reward!r}. Allowed: {allowed}.")
+        if reward not in REWARDS:
+            raise ValueError(f"Unknown Crafter reward {reward!r}. Allowed: {', '.join(REWARDS)}.")
         if size < 18:
             raise ValueError(f"Crafter cannot render frames smaller than 18 pixels, got {size}.")
         if num_envs is not None and num_envs < 1:

@@ -102,13 +102,13 @@ def validate(cfg: DictConfig) -> None:
             f"env.{unknown[0]} is not a keyword of env {cfg.env.name!r}; "
             f"allowed: {env_kwargs(cfg.env.name)}."
         )
-    if cfg.env.name == "crafter" and cfg.env.get("reward", "crafter") != "crafter":
-        from reverie.envs.metrics import ACHIEVEMENTS
+    if cfg.env.name == "crafter":
+        from reverie.envs.crafter import REWARDS
 
-        if cfg.env.reward not in ACHIEVEMENTS:
+        if cfg.env.get("reward", "crafter") not in REWARDS:
             raise ValueError(
                 f"env.reward={cfg.env.reward!r} is unknown; allowed: crafter (crafter's "
-                f"reward) or an achievement, {', '.join(ACHIEVEMENTS)}."
+                f"reward) or an achievement, {', '.join(REWARDS[1:])}."
             )
     if cfg.algo.name == "rig" and cfg.collector.workers != 1:
         raise ValueError(

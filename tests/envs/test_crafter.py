@@ -223,7 +223,7 @@ def test_a_task_reward_pays_every_repetition_and_nothing_else():
     env.reset()
     world, player = env.crafter_envs[0]._world, env.crafter_envs[0]._player
     target = player.pos + np.array(player.facing)
-    player.health -= 1  # crafter's reward would pay the health regained: the task's does not
+    player.health -= 1  # crafter's reward would charge the health lost (-0.1): the task's not
     for _ in range(2):  # crafter's reward pays the first wood only, the task's each one
         world[target] = "tree"
         assert step(env, DO)["reward"].item() == pytest.approx(1.0)
