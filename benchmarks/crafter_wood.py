@@ -168,13 +168,21 @@ def main() -> None:
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--methods", nargs="+", default=None, help="a subset of the learners")
     parser.add_argument("--out", default=None)
+    parser.add_argument(
+        "--set",
+        nargs="+",
+        default=[],
+        metavar="KEY=VALUE",
+        help="extra CLI overrides for every learner run (e.g. algo.ail_reward=gail)",
+    )
+    parser.add_argument("--results", default=None, help="results-file stem (default: crafter_TASK)")
     args = parser.parse_args()
     task = args.task
     out = Path(args.out or f"runs/bench_crafter_{task}")
     learners = recipes(task)
     if args.methods:
         learners = {m: r for m, r in learners.items() if m in args.methods}
-    results = Path(f"benchmarks/results/crafter_{task}.json")
+    results = Path(f"benchmarks/results/{args.results or f'crafter_{task}'}.json")
     results.parent.mkdir(parents=True, exist_ok=True)
     finals: dict[str, dict[int, dict]] = {m: {} for m in learners}
     curves: dict[str, dict[int, list[dict]]] = {m: {} for m in learners if m != "bc"}
@@ -197,13 +205,14 @@ def main() -> None:
                 "bc": "the recipe's gradient steps on its recorded demonstrations",
             },
             "eval_policy": "sampled",
+            "overrides": args.set,
             "summary": summarise(finals),
             "curves": curves,
         }
         results.write_text(json.dumps(doc, indent=2))
 
     def job(method: str, seed: int) -> None:
-        extra = overrides(method, task, args.frames, args.eval_every)
+        extra = overrides(method, task, args.frames, args.eval_every) + args.set
         run = train(learners[method], seed, out, args.episodes, extra)
         rows = evaluations(run, task)
         with lock:
