@@ -173,6 +173,13 @@ def _validate_dreamer(cfg: DictConfig) -> None:
         raise ValueError(f"algo.imagine_starts must be >= 1 or null, got {algo.imagine_starts}.")
     if not 0 <= algo.expert_share < 1:
         raise ValueError(f"algo.expert_share must be in [0, 1), got {algo.expert_share}.")
+    if not 0 <= algo.reward_share < 1:
+        raise ValueError(f"algo.reward_share must be in [0, 1), got {algo.reward_share}.")
+    if algo.reward_share and algo.reward == "ail":
+        raise ValueError(
+            f"algo.reward_share={algo.reward_share} needs algo.reward=env: an imitation "
+            "learner stores no reward to sample around."
+        )
     from reverie.pipeline.dreamer import expert_chunks
 
     if algo.batch_size - expert_chunks(algo) < 1:

@@ -293,6 +293,7 @@ class DreamerConfig:
     disc_grad_clip: Optional[float] = 100.0
     disc_negatives: DiscNegatives = DiscNegatives.both
     expert_share: float = 0.25
+    reward_share: float = 0.0
     batch_size: int = 16
     batch_length: int = 64
     updates_per_batch: int = 1

@@ -414,7 +414,7 @@ def train_dreamer(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
         cfg.buffer,
         run_dir,
         batch_size=(algo.batch_size - n_expert) * seq,
-        sampler=SequenceSampler(seq, streams=streams),
+        sampler=SequenceSampler(seq, streams=streams, marked_share=algo.reward_share),
     )
     if ail:
         demos = expert_sequences(
@@ -497,7 +497,10 @@ def train_dreamer(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
                 if ail:
                     # the env's reward never reaches an imitation learner
                     data.set(("next", "reward"), torch.zeros_like(data.get(("next", "reward"))))
-                rb.extend(data)
+                index = rb.extend(data)
+                if algo.reward_share:  # the rare rewarded rows, for a share of each batch
+                    paid = data.get(("next", "reward")).reshape(-1) != 0
+                    rb.sampler.mark(torch.as_tensor(index).reshape(-1)[paid])
                 before, frames = frames, frames + data.numel()
                 recorder.advance(data.numel())
                 if frames >= algo.init_random_frames and len(rb) >= rb.sampler.span:

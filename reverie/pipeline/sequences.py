@@ -26,10 +26,16 @@ class SequenceSampler(Sampler):
     A batch of ``streams`` envs is stored time-major (step ``t`` of every env, then step
     ``t + 1``): a chunk then takes every ``streams``-th row, so it follows one env.
 
+    With ``marked_share > 0``, that share of each batch's chunks is drawn around rows marked
+    with :meth:`mark` (e.g. the rare rows that pay a reward), at a random place in the chunk;
+    the rest stay uniform. Until a row is marked, every chunk is uniform. A marked row that the
+    writer overwrites is forgotten.
+
     Args:
         length: rows per chunk.
         streams: envs whose steps are interleaved in the storage; the storage's capacity and
             every write must be multiples of it.
+        marked_share: share of the chunks that hold a marked row, in ``[0, 1)``.
 
     Example:
         >>> rb = ReplayBuffer(storage=LazyTensorStorage(1000), sampler=SequenceSampler(64),
@@ -38,22 +44,38 @@ class SequenceSampler(Sampler):
         >>> chunks = rb.sample().reshape(16, 64)
     """
 
-    def __init__(self, length: int, *, streams: int = 1):
+    def __init__(self, length: int, *, streams: int = 1, marked_share: float = 0.0):
         super().__init__()
         if length < 1 or streams < 1:
             raise ValueError(f"length and streams must be >= 1, got {length} and {streams}.")
+        if not 0 <= marked_share < 1:
+            raise ValueError(f"marked_share must be in [0, 1), got {marked_share}.")
         self.length, self.streams = int(length), int(streams)
+        self.marked_share = float(marked_share)
         self._cursor = 0
+        self._marked = torch.zeros(0, dtype=torch.long)
 
     def extend(self, index: torch.Tensor) -> None:
         """Follow the writer: the row after the last one written is the oldest."""
         index = torch.as_tensor(index).reshape(-1)
         if index.numel():
             self._cursor = int(index[-1]) + 1
+            if self._marked.numel():  # an overwritten row is no longer the one marked
+                self._marked = self._marked[~torch.isin(self._marked, index)]
 
     def add(self, index: int) -> None:
         """Follow the writer for a single row."""
-        self._cursor = int(index) + 1
+        self.extend(torch.tensor([int(index)]))
+
+    def mark(self, index: torch.Tensor) -> None:
+        """Mark rows already written, for the ``marked_share`` of chunks to hold."""
+        index = torch.as_tensor(index, dtype=torch.long).reshape(-1)
+        self._marked = torch.unique(torch.cat([self._marked, index]))
+
+    @property
+    def marked(self) -> torch.Tensor:
+        """The marked rows' indices, sorted."""
+        return self._marked
 
     @property
     def span(self) -> int:
@@ -82,25 +104,40 @@ class SequenceSampler(Sampler):
             )
         chunks = batch_size // self.length
         gen = self._rng
-        if size < capacity:
-            starts = torch.randint(size - self.span + 1, (chunks,), generator=gen)
-        else:
-            offset = torch.randint(capacity - self.span + 1, (chunks,), generator=gen)
-            starts = (self._cursor % capacity) + offset
+        # positions count from the oldest row, which the write cursor points at once full
+        oldest = 0 if size < capacity else self._cursor % capacity
+        around = round(self.marked_share * chunks) if self._marked.numel() else 0
+        offset = torch.randint(size - self.span + 1, (chunks - around,), generator=gen)
+        if around:
+            offset = torch.cat([offset, self._around_marked(around, size, oldest, capacity)])
         steps = torch.arange(self.length) * self.streams
-        index = (starts.unsqueeze(-1) + steps) % capacity
+        index = (oldest + offset.unsqueeze(-1) + steps) % capacity
         return index.reshape(-1), {}
 
+    def _around_marked(self, count: int, size: int, oldest: int, capacity: int) -> torch.Tensor:
+        """Start positions of ``count`` chunks, each holding a marked row at a random place."""
+        gen, s = self._rng, self.streams
+        pick = self._marked[torch.randint(self._marked.numel(), (count,), generator=gen)]
+        pos = (pick - oldest) % capacity  # the marked row's place in time order
+        step, rows = pos // s, size // s  # its step in its env's stream, the stream's length
+        # the marked row is step k of the chunk, k chosen so that the chunk fits in the stream
+        low = (step + self.length - rows).clamp(min=0)
+        high = step.clamp(max=self.length - 1)
+        k = low + (torch.rand(count, generator=gen) * (high - low + 1)).long()
+        return pos - k * s
+
     def state_dict(self) -> dict[str, Any]:
-        """The write cursor, for checkpoints."""
-        return {"cursor": self._cursor}
+        """The write cursor and the marked rows, for checkpoints."""
+        return {"cursor": self._cursor, "marked": self._marked.tolist()}
 
     def load_state_dict(self, state_dict: dict[str, Any]) -> None:
-        """Restore the write cursor."""
+        """Restore the write cursor and the marked rows (none in states saved before marks)."""
         self._cursor = int(state_dict["cursor"])
+        self._marked = torch.tensor(state_dict.get("marked", []), dtype=torch.long)
 
     def _empty(self) -> None:
         self._cursor = 0
+        self._marked = torch.zeros(0, dtype=torch.long)
 
     def dumps(self, path: str | os.PathLike) -> None:
         """Write the sampler state into folder ``path``."""

@@ -168,7 +168,7 @@ def test_sequence_sampler_never_crosses_the_write_cursor():
         seen_wrap |= (19, 100) in pairs
     assert seen_wrap  # chunks do run across the storage's end, where time goes on
     state = rb.sampler.state_dict()
-    assert state == {"cursor": 7}
+    assert state == {"cursor": 7, "marked": []}
 
 
 def test_sequence_sampler_follows_one_env_of_a_time_major_batch():
@@ -182,3 +182,56 @@ def test_sequence_sampler_follows_one_env_of_a_time_major_batch():
     chunks = rb.sample()["i"].reshape(10, 4)
     assert torch.all(chunks.diff(dim=1) == 1)  # consecutive steps
     assert torch.all(chunks // 100 == chunks[:, :1] // 100)  # of one env
+
+
+def _marked_buffer(capacity, streams=1, share=0.5):
+    sampler = SequenceSampler(4, streams=streams, marked_share=share)
+    return ReplayBuffer(storage=LazyTensorStorage(capacity), sampler=sampler, batch_size=4 * 8)
+
+
+def test_sequence_sampler_draws_its_share_of_chunks_around_marked_rows():
+    # 2 envs stored time-major: row = 2 * t + env, value = 100 * env + t
+    t, env = torch.meshgrid(torch.arange(30), torch.arange(2), indexing="ij")
+    rb = _marked_buffer(200, streams=2)
+    rb.extend(TensorDict({"i": (100 * env + t).reshape(-1)}, batch_size=[60]))
+    assert rb.sampler.marked.numel() == 0
+    rb.sample()  # nothing marked yet: every chunk is uniform
+    rb.sampler.mark(torch.tensor([0, 31, 59]))  # env 0 step 0, env 1 step 15, env 1 step 29
+    marked_values = {0, 115, 129}
+    places = {v: set() for v in marked_values}
+    for _ in range(300):
+        chunks = rb.sample()["i"].reshape(8, 4)
+        assert torch.all(chunks.diff(dim=1) == 1)  # consecutive steps of one env
+        assert torch.all(chunks // 100 == chunks[:, :1] // 100)
+        holding = 0
+        for chunk in chunks.tolist():
+            hit = marked_values.intersection(chunk)
+            holding += bool(hit)
+            for v in hit:
+                places[v].add(chunk.index(v))
+        assert holding >= 4  # half of the 8 chunks
+    # each marked row lands wherever the chunk fits it: the first and last steps only at the
+    # chunk's ends, the middle one at every place
+    assert places == {0: {0}, 115: {0, 1, 2, 3}, 129: {3}}
+
+
+def test_sequence_sampler_forgets_overwritten_marks_and_never_crosses_the_cursor():
+    rb = _marked_buffer(20)
+    rb.extend(TensorDict({"i": torch.arange(20)}, batch_size=[20]))
+    rb.sampler.mark(torch.tensor([2, 8]))
+    rb.extend(TensorDict({"i": torch.arange(100, 107)}, batch_size=[7]))  # rows 0..6 rewritten
+    assert rb.sampler.marked.tolist() == [8]
+    for _ in range(200):
+        chunks = rb.sample()["i"].reshape(8, 4)
+        # in time order the rows are 7..19 then 100..106: no chunk runs from 106 to 7
+        assert not torch.any((chunks[:, :-1] == 106) & (chunks[:, 1:] == 7))
+        assert sum(8 in c for c in chunks.tolist()) >= 4
+    state = rb.sampler.state_dict()
+    assert state == {"cursor": 7, "marked": [8]}
+    fresh = SequenceSampler(4, marked_share=0.5)
+    fresh.load_state_dict(state)
+    assert fresh.marked.tolist() == [8]
+    fresh.load_state_dict({"cursor": 7})  # a checkpoint from before marks
+    assert fresh.marked.numel() == 0
+    with pytest.raises(ValueError, match="marked_share must be in \\[0, 1\\), got 1.0"):
+        SequenceSampler(4, marked_share=1.0)

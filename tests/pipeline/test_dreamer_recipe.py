@@ -71,12 +71,12 @@ def test_dreamer_crafter_learns_the_reward_head(tmp_path):
     assert not any(r.get("loss/discriminator") for r in rows)
 
 
-def _cfg(run_dir, *overrides):
+def _cfg(run_dir, *overrides, recipe="dreamer_ail_wood"):
     _register()
     with initialize_config_module("reverie.recipes", version_base="1.3"):
         cfg = compose(
             "config",
-            overrides=["recipe=dreamer_ail_wood", *TINY, f"run_dir={run_dir}", *overrides],
+            overrides=[f"recipe={recipe}", *TINY, f"run_dir={run_dir}", *overrides],
         )
     validate(cfg)
     return cfg
@@ -119,6 +119,23 @@ def test_dreamer_ail_never_uses_the_env_reward(tmp_path, monkeypatch):
     assert returns and all(abs(ret) > 100 for ret in returns)
 
 
+def test_reward_share_marks_exactly_the_rewarded_rows(tmp_path):
+    run = tmp_path / "run"
+    # crafter's reward pays often enough (health, first achievements) to mark rows in 256 steps
+    cfg = _cfg(
+        run,
+        "total_frames=256",
+        "env.reward=crafter",
+        "algo.reward_share=0.5",
+        recipe="dreamer_wood",
+    )
+    dreamer.train_dreamer(cfg, run)
+    ckpt = torch.load(run / "checkpoints" / "last.pt", weights_only=False)
+    stored = TensorDict.load_memmap(run / "buffer")["next", "reward"][:256].reshape(-1)
+    paid = torch.nonzero(stored).reshape(-1).tolist()
+    assert paid and ckpt["sampler"]["marked"] == paid
+
+
 @pytest.mark.parametrize(
     "override, message",
     [
@@ -127,6 +144,7 @@ def test_dreamer_ail_never_uses_the_env_reward(tmp_path, monkeypatch):
         ("env.size=40", "multiple of 16"),
         ("algo.horizon=0", "algo.horizon must be >= 1"),
         ("algo.expert_share=1.0", "algo.expert_share must be in \\[0, 1\\), got 1.0"),
+        ("algo.reward_share=0.5", "algo.reward_share=0.5 needs algo.reward=env"),
     ],
 )
 def test_bad_dreamer_settings_stop_before_work(tmp_path, override, message):

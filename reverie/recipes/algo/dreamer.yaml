@@ -22,6 +22,7 @@ disc_lr: 0.0001  # discriminator Adam learning rate
 disc_grad_clip: 100.0  # discriminator gradient-norm clip; null: none
 disc_negatives: both  # the discriminator's policy samples: imagined (prior) states, replay (posterior) states, or both
 expert_share: 0.25  # share of each world-model batch drawn from the expert's chunks (AIL only; 0: agent replay only)
+reward_share: 0.0  # share of the replay chunks drawn around a row with a nonzero reward (reward env only; 0: uniform, as DreamerV3)
 batch_size: 16  # sequences per update
 batch_length: 64  # steps per sequence
 updates_per_batch: 1  # updates after each collector batch (with collector.frames_per_batch: the replay ratio)
