@@ -5,7 +5,7 @@ crafter's reward, with the Wood metrics; method ``dreamer``), ``dreamer_wood`` (
 task's reward, +1 per wood; method ``dreamer_task_reward``), ``bc_wood`` and a uniform random
 policy; for ``circle``
 and ``survival``, Dreamer + AIL, BC and random. Each method plays the same seeded evaluation
-worlds (``seed + 1_000_003``) by sampling its policy, as DreamerV3 evaluates and the random
+worlds (``eval_seed(seed)``) by sampling its policy, as DreamerV3 evaluates and the random
 policy acts; the learners' greedy figures are reported beside, under names ending in
 ``_greedy``. Runs go through the CLI, ``--workers`` at a time with one torch thread each;
 finished run folders in ``--out`` are reused, and the results file is rewritten after every
@@ -31,7 +31,7 @@ import torch
 from torchrl.envs.utils import RandomPolicy
 
 from reverie.envs.crafter import CrafterEnv
-from reverie.pipeline.evaluate import crafter_evaluation
+from reverie.pipeline.evaluate import crafter_evaluation, eval_seed
 from reverie.pipeline.recorder import MetricsCSV
 
 # the task's metrics: results-file name -> metrics.csv key
@@ -103,7 +103,7 @@ def evaluations(run: Path, task: str) -> list[dict[str, float]]:
 def random_policy(task: str, seed: int, episodes: int, size: int = 64) -> dict[str, float]:
     """A uniform random policy on the learners' evaluation worlds."""
     torch.manual_seed(seed)
-    env = CrafterEnv(size=size, length=LENGTH, seed=seed + 1_000_003)
+    env = CrafterEnv(size=size, length=LENGTH, seed=eval_seed(seed))
     metrics, _ = crafter_evaluation(
         env,
         RandomPolicy(env.action_spec),
@@ -111,7 +111,7 @@ def random_policy(task: str, seed: int, episodes: int, size: int = 64) -> dict[s
         episodes=episodes,
         max_steps=LENGTH,
         greedy=False,
-        seed=seed + 1_000_003,
+        seed=eval_seed(seed),
     )
     return {name: metrics[key] for name, key in METRICS[task].items()}
 

@@ -59,6 +59,7 @@ from torchrl.envs import ExplorationType
 from reverie.modules.qtable import BoltzmannPolicy, QTable
 from reverie.pipeline.checkpoint import load_checkpoint
 from reverie.pipeline.cli import _register, validate
+from reverie.pipeline.evaluate import eval_seed
 from reverie.pipeline.recorder import MetricsCSV
 from reverie.pipeline.tabular import BALL_GOAL, evaluate_soccer, make_soccer_env, train_qlearn
 
@@ -249,7 +250,7 @@ def run_job(job: tuple[int, str, str, int, float, str]) -> dict:
     if name == "only_q_g":
         cfg = _compose("qlearn_keeper_sum", overrides)
         env = make_soccer_env(
-            cfg.env, (BALL_GOAL,), seed=seed + 1_000_003, max_repeats=int(cfg.algo.max_repeats)
+            cfg.env, (BALL_GOAL,), seed=eval_seed(seed), max_repeats=int(cfg.algo.max_repeats)
         )
         policy = table_policy(load_checkpoint(base / "grid_lem")["tables"]["main"])
         torch.manual_seed(seed)

@@ -13,7 +13,11 @@ from reverie.modules.encoders import make_pixel_policy
 from reverie.pipeline import builders
 from reverie.pipeline.checkpoint import save_checkpoint
 from reverie.pipeline.demos import run_demonstrations
-from reverie.pipeline.evaluate import evaluate_crafter_run, write_achievement_table
+from reverie.pipeline.evaluate import (
+    eval_seed,
+    evaluate_crafter_run,
+    write_achievement_table,
+)
 from reverie.pipeline.offpolicy import StopFlag
 from reverie.pipeline.runs import crossed, open_run, run_summary, start_run
 
@@ -22,7 +26,7 @@ __all__ = ["train_bc"]
 
 @torch.no_grad()
 def _evaluate(cfg: DictConfig, policy) -> tuple[dict[str, float], Any]:
-    env = builders.make_env(cfg.env, seed=cfg.seed + 1_000_003)
+    env = builders.make_env(cfg.env, seed=eval_seed(cfg.seed))
     metrics, episodes = evaluate_crafter_run(cfg, env, policy)
     env.close()
     frames = torch.cat([episodes[0]["pixels"], episodes[0]["next", "pixels"][-1:]])

@@ -40,7 +40,11 @@ from reverie.modules.world_model import (
 from reverie.pipeline import builders
 from reverie.pipeline.checkpoint import save_checkpoint
 from reverie.pipeline.demos import run_demonstrations
-from reverie.pipeline.evaluate import evaluate_crafter_run, write_achievement_table
+from reverie.pipeline.evaluate import (
+    eval_seed,
+    evaluate_crafter_run,
+    write_achievement_table,
+)
 from reverie.pipeline.offpolicy import StopFlag
 from reverie.pipeline.recorder import EpisodeStats
 from reverie.pipeline.runs import Schedule, open_run, run_summary, start_run
@@ -401,7 +405,7 @@ def train_dreamer(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
     ckpt, frames = start_run(cfg)
 
     device = builders.learner_device(cfg.device)
-    eval_env = _env(cfg, cfg.seed + 1_000_003, single=True)
+    eval_env = _env(cfg, eval_seed(cfg.seed), single=True)
     parts = build_dreamer(algo, eval_env.action_spec, image_size=cfg.env.size)
     parts.to(device)
     wm, behaviour = parts.world_model, parts.behaviour

@@ -19,10 +19,23 @@ __all__ = [
     "crafter_task_metrics",
     "crafter_evaluation",
     "evaluate_crafter_run",
+    "eval_seed",
     "exploration_type",
     "TASKS",
     "write_achievement_table",
 ]
+
+EVAL_SEED_OFFSET = 1_000_003
+
+
+def eval_seed(seed: int) -> int:
+    """The seed of a run's evaluation envs, shared by every learner and baseline of ``seed``.
+
+    Training envs are seeded ``seed + frames`` at each (re)start; the offset keeps the
+    evaluation worlds apart from those of any run shorter than a million frames.
+    """
+    return seed + EVAL_SEED_OFFSET
+
 
 EXPLORATIONS = {"random": ExplorationType.RANDOM, "deterministic": ExplorationType.DETERMINISTIC}
 
@@ -248,7 +261,7 @@ def evaluate_crafter_run(cfg, env: EnvBase, policy, *, before_episode=None):
 
     Reads ``cfg.eval_episodes``, ``cfg.eval_max_steps``, ``cfg.algo.task``,
     ``cfg.algo.eval_exploration`` and ``cfg.algo.eval_greedy``, and plays the run's seeded
-    evaluation worlds (``cfg.seed + 1_000_003``), the same for every learner and baseline.
+    evaluation worlds (:func:`eval_seed`), the same for every learner and baseline.
     """
     algo = cfg.algo
     return crafter_evaluation(
@@ -259,6 +272,6 @@ def evaluate_crafter_run(cfg, env: EnvBase, policy, *, before_episode=None):
         max_steps=cfg.eval_max_steps,
         exploration=algo.eval_exploration,
         greedy=algo.eval_greedy,
-        seed=cfg.seed + 1_000_003,
+        seed=eval_seed(cfg.seed),
         before_episode=before_episode,
     )

@@ -15,7 +15,7 @@ from omegaconf import DictConfig
 from reverie._shim import buffer_state, reopen_buffer
 from reverie.pipeline import builders
 from reverie.pipeline.checkpoint import save_checkpoint
-from reverie.pipeline.evaluate import evaluate, write_achievement_table
+from reverie.pipeline.evaluate import eval_seed, evaluate, write_achievement_table
 from reverie.pipeline.recorder import EpisodeStats
 from reverie.pipeline.runs import Schedule, open_run, run_summary, start_run
 
@@ -61,7 +61,7 @@ def train_dqn(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
     # A resumed run seeds its envs afresh, so it does not replay the episodes it already saw.
     workers = int(cfg.collector.workers)
     env_fns = [builders.env_factory(cfg.env, seed=cfg.seed + frames + i) for i in range(workers)]
-    eval_env = builders.make_env(cfg.env, seed=cfg.seed + 1_000_003)
+    eval_env = builders.make_env(cfg.env, seed=eval_seed(cfg.seed))
     actor, policy, loss, target = builders.make_dqn(algo, eval_env)
     optim = builders.make_optimizer(algo.optim, loss.parameters())
     rb = builders.make_replay_buffer(cfg.buffer, run_dir, batch_size=algo.batch_size)

@@ -28,7 +28,7 @@ from reverie.modules.actor_critic import make_goal_actor, make_goal_critic
 from reverie.modules.vae import VAE
 from reverie.pipeline import builders
 from reverie.pipeline.checkpoint import load_checkpoint, save_checkpoint
-from reverie.pipeline.evaluate import evaluate_goals
+from reverie.pipeline.evaluate import eval_seed, evaluate_goals
 from reverie.pipeline.offpolicy import StopFlag
 from reverie.pipeline.recorder import EpisodeStats
 from reverie.pipeline.runs import Schedule, crossed, open_run, run_summary, start_run
@@ -133,7 +133,7 @@ def train_rig(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
     vae = None if oracle else VAE(size=size, latent_dim=algo.latent_dim, depth=algo.vae_depth)
 
     env, obs_keys, _ = build_rig_agent(cfg, vae, seed=cfg.seed + frames, eval_mode=False)
-    eval_env, _, _ = build_rig_agent(cfg, vae, seed=cfg.seed + 1_000_003, eval_mode=True)
+    eval_env, _, _ = build_rig_agent(cfg, vae, seed=eval_seed(cfg.seed), eval_mode=True)
     td3 = build_td3(algo, env, obs_keys)
     actor, loss, target = td3.actor, td3.loss, td3.target
     actor_optim, critic_optim = td3.actor_optim, td3.critic_optim

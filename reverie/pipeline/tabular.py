@@ -48,6 +48,7 @@ from reverie.modules.qtable import (
 )
 from reverie.pipeline import builders
 from reverie.pipeline.checkpoint import load_checkpoint, save_checkpoint
+from reverie.pipeline.evaluate import eval_seed
 from reverie.pipeline.offpolicy import StopFlag
 from reverie.pipeline.recorder import EpisodeStats
 from reverie.pipeline.runs import Schedule, open_run, run_summary, start_run
@@ -404,7 +405,7 @@ def train_qlearn(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
         return make_soccer_env(
             cfg.env,
             final.keys,
-            seed=cfg.seed + 1_000_003,
+            seed=eval_seed(cfg.seed),
             max_repeats=max_repeats,
             occluded=final.name == "learn",
             partition=partition if final.name == "constructed" else None,
@@ -443,7 +444,7 @@ def train_qlearn(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
             env = make_soccer_env(
                 cfg.env,
                 (BALL_GOAL,),
-                seed=cfg.seed + 1_000_003,
+                seed=eval_seed(cfg.seed),
                 max_repeats=max_repeats,
                 design=design,
             )
