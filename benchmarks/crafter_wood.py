@@ -126,7 +126,7 @@ def summarise(finals: dict[str, dict[int, dict]]) -> dict[str, dict[str, list[fl
     return summary
 
 
-def plot(curves: dict[str, dict[int, list[dict]]], finals: dict, task: str, path: Path) -> None:
+def plot(curves: dict, summary: dict[str, dict[str, list[float]]], task: str, path: Path) -> None:
     """Each learner's evaluations against env steps, one line a seed; BC and random dashed."""
     import matplotlib
 
@@ -135,7 +135,13 @@ def plot(curves: dict[str, dict[int, list[dict]]], finals: dict, task: str, path
 
     metric = next(iter(METRICS[task]))
     fig, ax = plt.subplots(figsize=(6, 3.5))
-    colours = {"dreamer_ail": "tab:blue", "dreamer": "tab:orange", "dreamer_task_reward": "tab:red"}
+    colours = {
+        "dreamer_ail": "tab:blue",
+        "dreamer": "tab:orange",
+        "dreamer_task_reward": "tab:red",
+        "dreamer_task_reward_uniform": "tab:pink",
+        "dreamer_ail_airl": "tab:purple",
+    }
     for method, seeds in curves.items():
         for seed, rows in sorted(seeds.items()):
             ax.plot(
@@ -144,11 +150,11 @@ def plot(curves: dict[str, dict[int, list[dict]]], finals: dict, task: str, path
                 marker="o",
                 color=colours.get(method, "tab:green"),
                 alpha=0.8,
-                label=f"{method} (sampled)" if seed == min(seeds) else None,
+                label=f"{method} (sampled)" if seed == min(seeds, key=int) else None,
             )
     for method, style in (("bc", "--"), ("random", ":")):
-        if finals.get(method):
-            mean = statistics.mean(r[metric] for r in finals[method].values())
+        if summary.get(method, {}).get(metric):
+            mean = statistics.mean(summary[method][metric])
             ax.axhline(mean, color="gray", linestyle=style, label=f"{method} (mean, sampled)")
     ax.set_xlabel("env steps (thousands)")
     ax.set_ylabel(metric)
@@ -176,6 +182,9 @@ def main() -> None:
         help="extra CLI overrides for every learner run (e.g. algo.ail_reward=gail)",
     )
     parser.add_argument("--results", default=None, help="results-file stem (default: crafter_TASK)")
+    parser.add_argument(
+        "--replot", action="store_true", help="only redraw the results file's curves (merged runs)"
+    )
     args = parser.parse_args()
     task = args.task
     out = Path(args.out or f"runs/bench_crafter_{task}")
@@ -183,6 +192,10 @@ def main() -> None:
     if args.methods:
         learners = {m: r for m, r in learners.items() if m in args.methods}
     results = Path(f"benchmarks/results/{args.results or f'crafter_{task}'}.json")
+    if args.replot:
+        doc = json.loads(results.read_text())
+        plot(doc["curves"], doc["summary"], task, results.with_suffix(".png"))
+        return
     results.parent.mkdir(parents=True, exist_ok=True)
     finals: dict[str, dict[int, dict]] = {m: {} for m in learners}
     curves: dict[str, dict[int, list[dict]]] = {m: {} for m in learners if m != "bc"}
@@ -229,7 +242,7 @@ def main() -> None:
         for j in jobs:
             j.result()
     write()
-    plot(curves, finals, task, results.with_suffix(".png"))
+    plot(curves, summarise(finals), task, results.with_suffix(".png"))
     print(f"\n{date.today()} · Crafter {task} · seeds {args.seeds} · {args.frames} env steps")
     for method, metrics in summarise(finals).items():
         cells = [

@@ -10,6 +10,7 @@ env:
   size: 32  # frames of 32x32 pixels: a CPU budget (the thesis: 64)
 algo:
   reward: ail  # adversarial imitation; the env's reward is never used
+  ail_reward: gail  # -ln(1-D) >= 0 pays for staying alive; under AIRL's mostly negative reward Survival fell after 15k steps (BENCHMARKS)
   disc_action: true  # D(s, a), as V-MAIL and AIRL score pairs: the expert's actions are rewarded where it takes them
   task: survival  # the expert and the metrics
   size: tiny  # a CPU world model (the thesis: medium, on a GPU)

@@ -16,6 +16,7 @@ algo:
   batch_size: 8  # chunks per update
   batch_length: 32  # steps per chunk
   imagine_starts: 64  # posterior states imagination starts from
+  reward_share: 0.5  # half of each batch's chunks hold a wood row: at 0.23% of uniform replay, the reward head fits 1% of the gap (BENCHMARKS)
 collector:
   frames_per_batch: 8  # env steps between updates: replay ratio 8 x 32 / 8 = 32
 total_frames: 100000  # env steps
