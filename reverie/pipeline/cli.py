@@ -173,6 +173,15 @@ def _validate_dreamer(cfg: DictConfig) -> None:
         raise ValueError(f"algo.imagine_starts must be >= 1 or null, got {algo.imagine_starts}.")
     if not 0 <= algo.expert_share < 1:
         raise ValueError(f"algo.expert_share must be in [0, 1), got {algo.expert_share}.")
+    if not 0 <= algo.disc_action_negatives <= 1:
+        raise ValueError(
+            f"algo.disc_action_negatives must be in [0, 1], got {algo.disc_action_negatives}."
+        )
+    if algo.disc_action_negatives and not algo.disc_action:
+        raise ValueError(
+            f"algo.disc_action_negatives={algo.disc_action_negatives} needs algo.disc_action=true: "
+            "a discriminator that sees no action cannot be shown another one."
+        )
     if not 0 <= algo.reward_share < 1:
         raise ValueError(f"algo.reward_share must be in [0, 1), got {algo.reward_share}.")
     if algo.reward_share and algo.reward == "ail":

@@ -292,6 +292,7 @@ class DreamerConfig:
     disc_lr: float = 1e-4
     disc_grad_clip: Optional[float] = 100.0
     disc_negatives: DiscNegatives = DiscNegatives.both
+    disc_action_negatives: float = 0.0
     expert_share: float = 0.25
     reward_share: float = 0.0
     batch_size: int = 16

@@ -299,6 +299,27 @@ def discriminator_negatives(
     raise ValueError(f"Unknown disc_negatives {kind!r}; allowed: imagined, replay, both.")
 
 
+def other_action_negatives(expert: TensorDict, count: int) -> TensorDict:
+    """``count`` expert states, each paired with a one-hot action the expert did not take there.
+
+    A state-action discriminator can tell the expert from the agent by the state alone, and then
+    scores every action from a state alike: no reward for the move, only for where it leads.
+    These negatives differ from expert samples only in the action, so they pay only a
+    discriminator that judges the action.
+
+    Args:
+        expert: the discriminator's expert samples, with a one-hot ``action``.
+        count: how many negatives.
+    """
+    drawn = _draw(expert, count).clone()
+    taken = drawn.get("action").argmax(-1)
+    n = drawn.get("action").shape[-1]
+    # a uniform draw among the n - 1 other actions: shift past the expert's own
+    other = (taken + torch.randint(1, n, taken.shape, device=taken.device)) % n
+    drawn.set("action", torch.nn.functional.one_hot(other, n).to(drawn.get("action").dtype))
+    return drawn
+
+
 def _step(optim: torch.optim.Optimizer, loss: torch.Tensor, clip: float | None) -> None:
     optim.zero_grad(set_to_none=False)
     loss.backward()
@@ -367,13 +388,14 @@ def dreamer_update(
         else:
             expert_states = _expert_states(wm, expert_batch, with_action)
         replay = _posterior_states(states[:n], agent.get("action"), with_action)
-        sample = TensorDict(
-            expert=expert_states,
-            policy=discriminator_negatives(
-                algo.disc_negatives, imagined, replay, expert_states.shape[0], with_action
-            ),
-            batch_size=[],
+        count = expert_states.shape[0]
+        others = round(algo.disc_action_negatives * count) if with_action else 0
+        policy = discriminator_negatives(
+            algo.disc_negatives, imagined, replay, count - others, with_action
         )
+        if others:
+            policy = torch.cat([policy, other_action_negatives(expert_states, others)])
+        sample = TensorDict(expert=expert_states, policy=policy, batch_size=[])
         d = parts.disc_loss(sample)
         _step(optims["discriminator"], d["loss_discriminator"], algo.disc_grad_clip)
         logs["loss/discriminator"] = d["loss_discriminator"].item()

@@ -145,11 +145,16 @@ def test_reward_share_marks_exactly_the_rewarded_rows(tmp_path):
         ("algo.horizon=0", "algo.horizon must be >= 1"),
         ("algo.expert_share=1.0", "algo.expert_share must be in \\[0, 1\\), got 1.0"),
         ("algo.reward_share=0.5", "algo.reward_share=0.5 needs algo.reward=env"),
+        ("algo.disc_action_negatives=2", "algo.disc_action_negatives must be in \\[0, 1\\]"),
+        (
+            "algo.disc_action=false algo.disc_action_negatives=0.5",
+            "disc_action_negatives=0.5 needs algo.disc_action=true",
+        ),
     ],
 )
 def test_bad_dreamer_settings_stop_before_work(tmp_path, override, message):
     with pytest.raises(ValueError, match=message):
-        _cfg(tmp_path, override)
+        _cfg(tmp_path, *override.split())
 
 
 def test_expert_first_step_flag_marks_or_hides_episode_starts():
@@ -246,6 +251,51 @@ def test_each_negatives_option_feeds_the_discriminator_what_it_names(kind, imagi
     assert (tags == 1.0).float().mean().item() == imagined_share
     with pytest.raises(ValueError, match="disc_negatives 'prior'.*imagined, replay, both"):
         discriminator_negatives("prior", imagined, replay, 4, with_action=True)
+
+
+def test_other_action_negatives_keep_the_expert_state_and_change_its_action():
+    from reverie.pipeline.dreamer import other_action_negatives
+
+    expert = _tagged((12,), 0.0)
+    expert["deter"][:, 0] = torch.arange(12.0)  # a tag per expert row
+    taken = torch.arange(12) % 17
+    expert["action"] = torch.nn.functional.one_hot(taken, 17).float()
+    drawn = other_action_negatives(expert, 600)
+    rows = drawn["deter"][:, 0].long()
+    actions = drawn["action"]
+    assert torch.all(actions.sum(-1) == 1) and set(actions.unique().tolist()) == {0.0, 1.0}
+    assert torch.equal(drawn["stoch"], expert["stoch"][rows])  # the expert's own state
+    assert torch.all(actions.argmax(-1) != taken[rows])  # never the expert's action there
+    assert actions.argmax(-1).unique().numel() == 17  # every other action is drawn
+
+
+def test_disc_action_negatives_join_the_discriminator_policy_samples(monkeypatch):
+    from reverie.losses.ail import DiscriminatorLoss
+    from reverie.pipeline.dreamer import dreamer_update
+
+    seen = {}
+    forward = DiscriminatorLoss.forward
+
+    def spy(self, td):
+        seen["sample"] = td.clone()
+        return forward(self, td)
+
+    monkeypatch.setattr(DiscriminatorLoss, "forward", spy)
+    torch.manual_seed(0)
+    parts, algo = _ail_parts(0.5, disc_action=True)
+    algo.disc_action_negatives = 0.5
+    dreamer_update(parts, algo, _crafter_chunks(seed=0), _crafter_chunks(seed=1))
+    expert, policy = seen["sample"]["expert"], seen["sample"]["policy"]
+    assert policy.shape == expert.shape
+    # the last half of the policy samples are expert states, each with another action
+    half = expert.shape[0] - expert.shape[0] // 2
+    tail = policy[policy.shape[0] - half :]
+    match = (tail["deter"].unsqueeze(1) == expert["deter"].unsqueeze(0)).all(-1)
+    assert torch.all(match.any(1))
+    row = match.float().argmax(1)
+    assert torch.all(tail["action"].argmax(-1) != expert["action"][row].argmax(-1))
+    head = policy[: policy.shape[0] - half]
+    assert not (head["deter"].unsqueeze(1) == expert["deter"].unsqueeze(0)).all(-1).any()
 
 
 def _ail_parts(share, negatives="imagined", disc_action=False):

@@ -21,6 +21,7 @@ spectral_norm: false  # spectral normalisation of the discriminator's layers
 disc_lr: 0.0001  # discriminator Adam learning rate
 disc_grad_clip: 100.0  # discriminator gradient-norm clip; null: none
 disc_negatives: both  # the discriminator's policy samples: imagined (prior) states, replay (posterior) states, or both
+disc_action_negatives: 0.0  # share of the negatives that are expert states paired with another action (disc_action only): D must judge the move
 expert_share: 0.25  # share of each world-model batch drawn from the expert's chunks (AIL only; 0: agent replay only)
 reward_share: 0.0  # share of the replay chunks drawn around a row with a nonzero reward (reward env only; 0: uniform, as DreamerV3)
 batch_size: 16  # sequences per update
