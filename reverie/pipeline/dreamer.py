@@ -299,23 +299,33 @@ def discriminator_negatives(
     raise ValueError(f"Unknown disc_negatives {kind!r}; allowed: imagined, replay, both.")
 
 
-def other_action_negatives(expert: TensorDict, count: int) -> TensorDict:
-    """``count`` expert states, each paired with a one-hot action the expert did not take there.
+def other_action_negatives(expert: TensorDict, count: int, tries: int = 8) -> TensorDict:
+    """``count`` expert states, each paired with an action the expert did not take there.
 
     A state-action discriminator can tell the expert from the agent by the state alone, and then
     scores every action from a state alike: no reward for the move, only for where it leads.
     These negatives differ from expert samples only in the action, so they pay only a
-    discriminator that judges the action.
+    discriminator that judges the action. The action is another expert row's (the expert's own
+    mix of actions, so that D must learn which one fits the state, not which ones the expert
+    uses); a row that keeps drawing its own action ``tries`` times takes a uniform other one.
 
     Args:
         expert: the discriminator's expert samples, with a one-hot ``action``.
         count: how many negatives.
+        tries: draws of another row's action before the uniform fallback.
     """
     drawn = _draw(expert, count).clone()
-    taken = drawn.get("action").argmax(-1)
+    own = drawn.get("action").argmax(-1)
+    pool = expert.get("action").argmax(-1)
     n = drawn.get("action").shape[-1]
-    # a uniform draw among the n - 1 other actions: shift past the expert's own
-    other = (taken + torch.randint(1, n, taken.shape, device=taken.device)) % n
+    other = own.clone()
+    for _ in range(tries):
+        same = other == own
+        if not same.any():
+            break
+        other[same] = pool[torch.randint(pool.shape[0], (int(same.sum()),), device=pool.device)]
+    same = other == own  # a uniform draw among the n - 1 other actions: shift past its own
+    other[same] = (own[same] + torch.randint(1, n, own[same].shape, device=own.device)) % n
     drawn.set("action", torch.nn.functional.one_hot(other, n).to(drawn.get("action").dtype))
     return drawn
 

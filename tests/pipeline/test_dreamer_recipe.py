@@ -258,7 +258,7 @@ def test_other_action_negatives_keep_the_expert_state_and_change_its_action():
 
     expert = _tagged((12,), 0.0)
     expert["deter"][:, 0] = torch.arange(12.0)  # a tag per expert row
-    taken = torch.arange(12) % 17
+    taken = torch.tensor([1, 2, 3, 4] * 3)  # the expert only moves
     expert["action"] = torch.nn.functional.one_hot(taken, 17).float()
     drawn = other_action_negatives(expert, 600)
     rows = drawn["deter"][:, 0].long()
@@ -266,7 +266,13 @@ def test_other_action_negatives_keep_the_expert_state_and_change_its_action():
     assert torch.all(actions.sum(-1) == 1) and set(actions.unique().tolist()) == {0.0, 1.0}
     assert torch.equal(drawn["stoch"], expert["stoch"][rows])  # the expert's own state
     assert torch.all(actions.argmax(-1) != taken[rows])  # never the expert's action there
-    assert actions.argmax(-1).unique().numel() == 17  # every other action is drawn
+    # the expert's own mix of actions: the other three moves, never an action it never takes
+    assert set(actions.argmax(-1).unique().tolist()) == {1, 2, 3, 4}
+    # an expert with one action has no other row to borrow from: a uniform other action
+    single = expert.clone()
+    single["action"] = torch.nn.functional.one_hot(torch.full((12,), 5), 17).float()
+    fallback = other_action_negatives(single, 300)["action"].argmax(-1)
+    assert torch.all(fallback != 5) and fallback.unique().numel() == 16
 
 
 def test_disc_action_negatives_join_the_discriminator_policy_samples(monkeypatch):
