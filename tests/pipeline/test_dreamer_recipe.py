@@ -275,23 +275,31 @@ def test_other_action_negatives_keep_the_expert_state_and_change_its_action():
     assert torch.all(fallback != 5) and fallback.unique().numel() == 16
 
 
-def test_disc_action_negatives_join_the_discriminator_policy_samples(monkeypatch):
-    from reverie.losses.ail import DiscriminatorLoss
+def _loss_input(monkeypatch, loss_class, **algo_keys):
+    """What ``loss_class`` receives in one state-action AIL update (expert share 0.5)."""
     from reverie.pipeline.dreamer import dreamer_update
 
     seen = {}
-    forward = DiscriminatorLoss.forward
+    forward = loss_class.forward
 
     def spy(self, td):
-        seen["sample"] = td.clone()
+        seen["input"] = td.clone()
         return forward(self, td)
 
-    monkeypatch.setattr(DiscriminatorLoss, "forward", spy)
+    monkeypatch.setattr(loss_class, "forward", spy)
     torch.manual_seed(0)
     parts, algo = _ail_parts(0.5, disc_action=True)
-    algo.disc_action_negatives = 0.5
+    for key, value in algo_keys.items():
+        algo[key] = value
     dreamer_update(parts, algo, _crafter_chunks(seed=0), _crafter_chunks(seed=1))
-    expert, policy = seen["sample"]["expert"], seen["sample"]["policy"]
+    return seen["input"], parts
+
+
+def test_disc_action_negatives_join_the_discriminator_policy_samples(monkeypatch):
+    from reverie.losses.ail import DiscriminatorLoss
+
+    sample, _ = _loss_input(monkeypatch, DiscriminatorLoss, disc_action_negatives=0.5)
+    expert, policy = sample["expert"], sample["policy"]
     assert policy.shape == expert.shape
     # the last half of the policy samples are expert states, each with another action
     half = expert.shape[0] - expert.shape[0] // 2
@@ -339,20 +347,8 @@ def test_expert_frames_reach_the_world_model_loss():
 def test_a_state_action_score_rewards_the_action_it_judges(monkeypatch):
     """With ``disc_action``, the reward of reaching step t + 1 is D(s_t, a_t), a_t's own score."""
     from reverie.losses.dreamer import DreamerBehaviourLoss
-    from reverie.pipeline.dreamer import dreamer_update
 
-    seen = {}
-    forward = DreamerBehaviourLoss.forward
-
-    def spy(self, td):
-        seen["rollout"] = td.clone()
-        return forward(self, td)
-
-    monkeypatch.setattr(DreamerBehaviourLoss, "forward", spy)
-    torch.manual_seed(0)
-    parts, algo = _ail_parts(0.5, disc_action=True)
-    dreamer_update(parts, algo, _crafter_chunks(seed=0), _crafter_chunks(seed=1))
-    rollout = seen["rollout"]
+    rollout, parts = _loss_input(monkeypatch, DreamerBehaviourLoss)
     with torch.no_grad():
         pairs = rollout[:, :-1].select("deter", "stoch", "action").clone(False)
         own = parts.reward_fn(pairs).get("reward")
