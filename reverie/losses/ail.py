@@ -78,12 +78,19 @@ class DiscriminatorLoss(LossModule):
         Expert rows, policy rows and the penalty's mixed rows go through the discriminator as
         one batch: its layers treat rows alone, so one pass gives each part's logits, and a
         small network's cost is mostly per call, not per row.
+
+        A :class:`~reverie.modules.discriminator.Discriminator` first gets the expert and
+        policy rows in its ``observe`` (its running input statistics, when it standardises), and
+        measures the penalty's gradient norm by its own ``penalty_norm``.
         """
         keys = self.discriminator.in_keys
         expert = [tensordict.get(self.tensor_keys.expert).get(k).float() for k in keys]
         policy = [tensordict.get(self.tensor_keys.policy).get(k).float() for k in keys]
         n_e, n_p = expert[0].shape[0], policy[0].shape[0]
         rows = [torch.cat(pair) for pair in zip(expert, policy)]
+        net = getattr(self.discriminator, "module", self.discriminator)
+        if hasattr(net, "observe"):  # running input statistics, from expert and policy rows
+            net.observe(*rows)
         penalise = bool(self.gradient_penalty > 0)
         if penalise:
             # xhat uniformly on the segments between paired expert and policy samples
@@ -102,7 +109,10 @@ class DiscriminatorLoss(LossModule):
         ) + F.binary_cross_entropy_with_logits(policy_logit, torch.zeros_like(policy_logit))
         if penalise:
             grads = torch.autograd.grad(logit[n_e + n_p :].sum(), mixed, create_graph=True)
-            norm = torch.cat([g.reshape(n, -1) for g in grads], -1).norm(dim=-1)
+            if hasattr(net, "penalty_norm"):  # in the units the network sees
+                norm = net.penalty_norm(grads)
+            else:
+                norm = torch.cat([g.reshape(n, -1) for g in grads], -1).norm(dim=-1)
             penalty = (norm - 1.0).pow(2).mean()
         else:
             penalty = torch.zeros((), device=bce.device)

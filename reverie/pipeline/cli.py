@@ -182,6 +182,11 @@ def _validate_dreamer(cfg: DictConfig) -> None:
             f"algo.disc_action_negatives={algo.disc_action_negatives} needs algo.disc_action=true: "
             "a discriminator that sees no action cannot be shown another one."
         )
+    if algo.disc_head == "per_action" and not algo.disc_action:
+        raise ValueError(
+            "algo.disc_head=per_action needs algo.disc_action=true: it scores the action taken; "
+            "allowed without it: concat."
+        )
     if not 0 <= algo.reward_share < 1:
         raise ValueError(f"algo.reward_share must be in [0, 1), got {algo.reward_share}.")
     if algo.reward_share and algo.reward == "ail":

@@ -262,6 +262,13 @@ class DiscNegatives(str, Enum):
     both = "both"  # half of each
 
 
+class DiscHead(str, Enum):
+    """How a state-action discriminator combines the action with the state."""
+
+    concat = "concat"  # one MLP on [s, a]
+    per_action = "per_action"  # an MLP on s with one logit per action; the action picks its logit
+
+
 class AILFormula(str, Enum):
     """The reward a discriminator gives (see ``DiscriminatorReward``)."""
 
@@ -285,6 +292,8 @@ class DreamerConfig:
     expert_first_step: bool = True
     ail_reward: AILFormula = AILFormula.airl
     disc_action: bool = False
+    disc_head: DiscHead = DiscHead.concat
+    disc_normalize: bool = False
     disc_hidden: int = 256
     disc_layers: int = 2
     gradient_penalty: float = 10.0

@@ -190,13 +190,16 @@ def build_dreamer(algo: DictConfig, action_spec, image_size: int = 64) -> Dreame
     )
     if ail:
         keys = ["deter", "stoch"] + (["action"] if algo.disc_action else [])
-        features = wm.rssm.feature_size + (action_spec.shape[-1] if algo.disc_action else 0)
+        n_actions = action_spec.shape[-1] if algo.disc_action else 0
+        per_action = n_actions and _name(algo.get("disc_head", "concat")) == "per_action"
         disc = make_discriminator(
             keys,
-            features,
+            wm.rssm.feature_size + (0 if per_action else n_actions),
             hidden=algo.disc_hidden,
             depth=algo.disc_layers,
             spectral_norm=algo.spectral_norm,
+            actions=n_actions if per_action else 0,
+            normalize=bool(algo.get("disc_normalize", False)),
         )
         parts.discriminator = disc
         parts.disc_loss = DiscriminatorLoss(disc, gradient_penalty=algo.gradient_penalty)

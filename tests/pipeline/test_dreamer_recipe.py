@@ -150,6 +150,10 @@ def test_reward_share_marks_exactly_the_rewarded_rows(tmp_path):
             "algo.disc_action=false algo.disc_action_negatives=0.5",
             "disc_action_negatives=0.5 needs algo.disc_action=true",
         ),
+        (
+            "algo.disc_action=false algo.disc_head=per_action",
+            "disc_head=per_action needs algo.disc_action=true",
+        ),
     ],
 )
 def test_bad_dreamer_settings_stop_before_work(tmp_path, override, message):
@@ -288,9 +292,7 @@ def _loss_input(monkeypatch, loss_class, **algo_keys):
 
     monkeypatch.setattr(loss_class, "forward", spy)
     torch.manual_seed(0)
-    parts, algo = _ail_parts(0.5, disc_action=True)
-    for key, value in algo_keys.items():
-        algo[key] = value
+    parts, algo = _ail_parts(0.5, disc_action=True, **algo_keys)
     dreamer_update(parts, algo, _crafter_chunks(seed=0), _crafter_chunks(seed=1))
     return seen["input"], parts
 
@@ -312,7 +314,44 @@ def test_disc_action_negatives_join_the_discriminator_policy_samples(monkeypatch
     assert not (head["deter"].unsqueeze(1) == expert["deter"].unsqueeze(0)).all(-1).any()
 
 
-def _ail_parts(share, negatives="imagined", disc_action=False):
+def test_a_per_action_standardising_discriminator_trains_in_the_update(monkeypatch):
+    """The recipe keys build the per-action head on standardised inputs, and one update on
+    real Crafter chunks feeds it its statistics and scores the actions apart."""
+    from reverie.losses.ail import DiscriminatorLoss
+    from reverie.modules.discriminator import Discriminator
+
+    sample, parts = _loss_input(
+        monkeypatch,
+        DiscriminatorLoss,
+        disc_head="per_action",
+        disc_normalize=True,
+        disc_action_negatives=0.5,
+    )
+    net = parts.discriminator.module
+    assert isinstance(net, Discriminator) and net.actions == 17 and net.normalize
+    assert net.layers[0].in_features == parts.world_model.rssm.feature_size  # the state only
+    assert int(net.observed) == 1
+    expert = sample["expert"]
+    rows = torch.cat([expert, sample["policy"]])
+    state = torch.cat([rows["deter"], rows["stoch"].flatten(1)], -1)
+    assert torch.allclose(net.input_mean, state.mean(0), atol=1e-5)  # the first batch's
+    with torch.no_grad():
+        scores = torch.stack(
+            [
+                parts.discriminator(
+                    expert.clone().set(
+                        "action",
+                        torch.nn.functional.one_hot(torch.full(expert.shape, a), 17).float(),
+                    )
+                )["discriminator_logit"].squeeze(-1)
+                for a in range(17)
+            ],
+            -1,
+        )
+    assert scores.std(-1).min() > 0  # each state's actions score apart
+
+
+def _ail_parts(share, negatives="imagined", disc_action=False, **algo_keys):
     from omegaconf import OmegaConf
 
     from reverie.envs.crafter import CrafterEnv
@@ -322,6 +361,8 @@ def _ail_parts(share, negatives="imagined", disc_action=False):
     algo = OmegaConf.structured(DreamerConfig)
     algo.size, algo.expert_share, algo.disc_negatives = "tiny", share, negatives
     algo.reward, algo.horizon, algo.disc_action = "ail", 3, disc_action
+    for key, value in algo_keys.items():
+        algo[key] = value
     env = CrafterEnv(size=32, length=50, seed=0)
     return build_dreamer(algo, env.action_spec, image_size=32), algo
 

@@ -14,6 +14,8 @@ demo_length: 500  # step cap of a recorded episode
 expert_first_step: true  # mark expert episodes' first steps as starts in the RSSM, as Dreamer's own
 ail_reward: airl  # airl: ln D - ln(1-D); gail: -ln(1-D); logd: ln D
 disc_action: false  # the discriminator also sees the action
+disc_head: concat  # with disc_action: concat (one MLP on [s, a]) or per_action (a logit per action from s)
+disc_normalize: false  # standardise the discriminator's state inputs by running statistics (the penalty in those units)
 disc_hidden: 256  # discriminator width
 disc_layers: 2  # discriminator hidden layers
 gradient_penalty: 10.0  # lambda of the discriminator's gradient penalty
