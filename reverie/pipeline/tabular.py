@@ -32,6 +32,7 @@ from typing import Any
 
 import torch
 from omegaconf import DictConfig, OmegaConf
+from tensordict import TensorDict
 from tensordict.nn import TensorDictSequential
 from torchrl.data import LazyTensorStorage, ReplayBuffer
 from torchrl.envs import EnvBase, ExplorationType, Transform, set_exploration_type
@@ -356,6 +357,20 @@ def _replay_buffer(algo) -> ReplayBuffer | None:
     return ReplayBuffer(storage=storage, batch_size=int(algo.replay_batch))
 
 
+def _plain(held: TensorDict | None) -> dict | None:
+    """Held transitions as plain data, for a weights-only checkpoint."""
+    if held is None:
+        return None
+    return {"batch_size": list(held.batch_size), "entries": held.to_dict()}
+
+
+def _unplain(saved: dict | None) -> TensorDict | None:
+    """The held transitions :func:`_plain` stored."""
+    if saved is None:
+        return None
+    return TensorDict.from_dict(saved["entries"], batch_size=saved["batch_size"])
+
+
 def _windows(data, held, *, gamma: float, n: int):
     """The batch's n-step transitions, and the last ``n - 1`` held back for the next batch.
 
@@ -429,7 +444,11 @@ def train_qlearn(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
                 "tables": {k: v.detach().clone() for k, v in tables.items()},
                 "partition": partition,
                 "primitive_steps": train_logs["train/primitive_steps"],
-                "stage_state": {"stage": current["stage"], "held": current.get("held"), **state},
+                "stage_state": {
+                    "stage": current["stage"],
+                    "held": _plain(current.get("held")),
+                    **state,
+                },
                 "config": config,
             },
             run_dir,
@@ -543,7 +562,7 @@ def train_qlearn(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
                     visits = tables.get(f"{stage.name}_visits", torch.zeros(learned.num_states))
                     tables[f"{stage.name}_visits"] = visits
                 # the last n_steps - 1 transitions, until their windows fill (kept on resume)
-                held = saved.get("held") if saved.get("stage") == stage.name else None
+                held = _unplain(saved.get("held")) if saved.get("stage") == stage.name else None
                 collector = builders.make_collector(
                     cfg.collector,
                     [env],

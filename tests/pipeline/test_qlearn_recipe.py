@@ -45,7 +45,7 @@ def test_qlearn_shoot_trains_evaluates_and_resumes(tmp_path):
     assert first["tables"]["main_visits"].sum() == 40
     # n-step windows: the last n - 1 = 7 transitions wait, in the checkpoint, for their window
     assert first["stage_state"]["replay"]["_storage"]["_len"] == 40 - 7
-    assert first["stage_state"]["held"].shape == (7,)
+    assert first["stage_state"]["held"]["batch_size"] == [7]  # plain data, no TensorDict
     _train(*common, "total_frames=80", f"resume={run}")
     ckpt = _ckpt(run)
     assert ckpt["frames"] == 80
@@ -148,4 +148,4 @@ def test_qlearn_with_windows_longer_than_a_batch(tmp_path):
     _train("recipe=qlearn_shoot", "algo.n_steps=16", "total_frames=30", f"run_dir={run}")
     ckpt = _ckpt(run)
     assert ckpt["stage_state"]["replay"]["_storage"]["_len"] == 30 - 15
-    assert ckpt["stage_state"]["held"].shape == (15,)
+    assert ckpt["stage_state"]["held"]["batch_size"] == [15]
