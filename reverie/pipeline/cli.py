@@ -121,10 +121,11 @@ def validate(cfg: DictConfig) -> None:
         _validate_dreamer(cfg)
     if cfg.algo.name == "qlearn":
         _validate_qlearn(cfg)
-    if cfg.resume is not None:
+    from reverie.pipeline.checkpoint import has_checkpoint
+
+    if cfg.resume is not None and not has_checkpoint(cfg.resume):
         ckpt = Path(cfg.resume) / "checkpoints" / "last.pt"
-        if not ckpt.exists():
-            raise ValueError(f"resume={cfg.resume!r} has no checkpoint ({ckpt} is missing).")
+        raise ValueError(f"resume={cfg.resume!r} has no checkpoint ({ckpt} is missing).")
 
 
 def _validate_rig(cfg: DictConfig) -> None:
@@ -257,9 +258,11 @@ def _validate_qlearn(cfg: DictConfig) -> None:
                 f"total_frames ({cfg.total_frames}) must cover algo.goal_frames and "
                 f"algo.keeper_frames ({needed}) when their tables are learned in the run."
             )
+        from reverie.pipeline.checkpoint import has_checkpoint
+
         for key in ("goal_run", "keeper_run"):
             run = algo[key]
-            if run is not None and not (Path(run) / "checkpoints" / "last.pt").exists():
+            if run is not None and not has_checkpoint(run):
                 raise ValueError(f"algo.{key}={run!r} has no checkpoint.")
 
 

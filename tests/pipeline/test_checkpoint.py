@@ -44,9 +44,49 @@ def test_a_checkpoint_carrying_code_is_refused_and_its_code_never_runs(tmp_path)
     folder = tmp_path / "run" / "checkpoints"
     folder.mkdir(parents=True)
     torch.save({"frames": 3, "w": torch.ones(2), "x": _Payload(marker)}, folder / "last.pt")
-    with pytest.raises(UnsafeCheckpointError, match="Refusing to load .*last.pt.*could run code"):
+    with pytest.raises(
+        UnsafeCheckpointError, match="Refusing to load .*last.pt: it holds io.open.*could run code"
+    ):
         load_checkpoint(tmp_path / "run")
     assert not marker.exists()
     # the payload is real: an unsafe load runs it
     torch.load(folder / "last.pt", weights_only=False)
     assert marker.exists()
+
+
+def test_the_replaced_checkpoint_is_kept_and_a_damaged_last_falls_back_to_it(tmp_path):
+    from reverie.pipeline.checkpoint import has_checkpoint
+
+    save_checkpoint({"frames": 100, "w": torch.zeros(3)}, tmp_path)
+    save_checkpoint({"frames": 200, "w": torch.ones(3)}, tmp_path)
+    folder = tmp_path / "checkpoints"
+    assert sorted(p.name for p in folder.iterdir()) == ["last.pt", "previous.pt"]
+    assert load_checkpoint(tmp_path)["frames"] == 200
+    # a truncated last.pt (a broken copy): the previous one, with a warning naming its frames
+    data = (folder / "last.pt").read_bytes()
+    (folder / "last.pt").write_bytes(data[: len(data) // 2])
+    with pytest.warns(UserWarning, match="last.pt cannot be read.*at 100 frames"):
+        ckpt = load_checkpoint(tmp_path)
+    assert ckpt["frames"] == 100 and torch.equal(ckpt["w"], torch.zeros(3))
+    # a crash between the two renames of a save leaves only previous.pt
+    (folder / "last.pt").unlink()
+    assert has_checkpoint(tmp_path)
+    with pytest.warns(UserWarning, match="last.pt is missing.*at 100 frames"):
+        assert load_checkpoint(tmp_path)["frames"] == 100
+    # both damaged: a clear error, not torch's zip message
+    (folder / "last.pt").write_bytes(b"not a checkpoint")
+    (folder / "previous.pt").write_bytes(b"nor this")
+    with pytest.raises(ValueError, match="last.pt cannot be read.*previous.pt cannot be read"):
+        load_checkpoint(tmp_path)
+
+
+def test_a_payload_in_last_is_refused_not_passed_over_for_previous(tmp_path):
+    from reverie.pipeline.checkpoint import UnsafeCheckpointError
+
+    save_checkpoint({"frames": 1}, tmp_path)
+    save_checkpoint({"frames": 2}, tmp_path)
+    marker = tmp_path / "payload_ran"
+    torch.save({"frames": 3, "x": _Payload(marker)}, tmp_path / "checkpoints" / "last.pt")
+    with pytest.raises(UnsafeCheckpointError):
+        load_checkpoint(tmp_path)
+    assert not marker.exists()
