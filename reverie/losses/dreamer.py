@@ -212,6 +212,9 @@ class DreamerBehaviourLoss(LossModule):
             A ``(N, horizon + 1)`` TensorDict of ``deter``, ``stoch``, ``action`` (the action
             taken at each step; the last is never used) and ``continue`` (the predicted
             probability of going on; 1 at the start).
+
+        Raises:
+            FloatingPointError: an imagined state is NaN or infinite.
         """
         keys = self.tensor_keys
         h = start.get(keys.deter).reshape(-1, self.world_model.size.deter).detach()
@@ -225,6 +228,9 @@ class DreamerBehaviourLoss(LossModule):
                 if len(hs) > self.horizon:
                     break
                 h, z = self.world_model.rssm.imagine_step(h, z, action)
+                if not (bool(torch.isfinite(h).all()) and bool(torch.isfinite(z).all())):
+                    # the actor would sample from NaN logits next: say what went wrong instead
+                    raise FloatingPointError("an imagined model state (the model's weights)")
                 hs.append(h)
                 zs.append(z)
         h, z = torch.stack(hs, 1), torch.stack(zs, 1)

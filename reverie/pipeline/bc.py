@@ -19,7 +19,7 @@ from reverie.pipeline.evaluate import (
     write_achievement_table,
 )
 from reverie.pipeline.offpolicy import StopFlag
-from reverie.pipeline.runs import crossed, open_run, run_summary, start_run
+from reverie.pipeline.runs import check_finite, crossed, open_run, run_summary, start_run
 
 __all__ = ["train_bc"]
 
@@ -61,7 +61,7 @@ def train_bc(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
         state = {"frames": step, "policy": policy.state_dict(), "optim": optim.state_dict()}
         save_checkpoint({**state, "config": config}, run_dir)
 
-    last_eval, finished = {}, False
+    last_eval, finished, saved = {}, False, step or None
     try:
         with StopFlag() as stop:
             while step < algo.steps and not stop.requested:
@@ -72,10 +72,13 @@ def train_bc(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
                 optim.step()
                 step += 1
                 recorder.advance(1)
+                logs = {"loss/bc": out["loss_bc"].item()}
+                check_finite(logs, step, run_dir, saved)  # a NaN stops the run before a checkpoint
                 if crossed(step - 1, step, cfg.logger.log_every):
-                    recorder.log(step, {"loss/bc": out["loss_bc"].item()})
+                    recorder.log(step, logs)
                 if crossed(step - 1, step, cfg.checkpoint_every):
                     checkpoint()
+                    saved = step
             finished = step >= algo.steps
             if finished:
                 last_eval, frames = _evaluate(cfg, policy)

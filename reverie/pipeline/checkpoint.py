@@ -24,10 +24,15 @@ __all__ = [
     "CHECKPOINT_NAME",
     "PREVIOUS_NAME",
     "UnsafeCheckpointError",
+    "NonFiniteLossError",
 ]
 
 CHECKPOINT_NAME = "last.pt"
 PREVIOUS_NAME = "previous.pt"  # the checkpoint before last.pt, kept to fall back on
+
+
+class NonFiniteLossError(FloatingPointError):
+    """A loss or a weight became NaN or infinite: the run stops, and no checkpoint takes it."""
 
 
 _PLAIN = (torch.Tensor, int, float, str, bytes, bool, type(None), torch.dtype, torch.device)
@@ -41,6 +46,12 @@ def _check_plain(value: Any, path: str) -> None:
     elif isinstance(value, (list, tuple)):  # torch.Size is a tuple
         for i, item in enumerate(value):
             _check_plain(item, f"{path}/{i}")
+    elif isinstance(value, torch.Tensor):
+        if value.is_floating_point() and not bool(torch.isfinite(value).all()):
+            raise NonFiniteLossError(
+                f"Checkpoint entry {path} holds NaN or inf: it is not written, and the previous "
+                "checkpoint is kept as it was."
+            )
     elif not isinstance(value, _PLAIN):
         raise TypeError(
             f"Checkpoint entry {path or '/'} is a {type(value).__module__}."
@@ -57,7 +68,8 @@ def save_checkpoint(state: dict[str, Any], run_dir: str | os.PathLike) -> Path:
     The one it replaces is kept as ``previous.pt``, for :func:`load_checkpoint` to fall back on
     when ``last.pt`` is damaged later (a disk fault, a broken copy).
     ``state`` must hold only what a weights-only load accepts (tensors, numbers, strings and
-    plain containers); anything else is refused before the file is touched.
+    plain containers), and finite floating-point tensors; anything else is refused
+    (``TypeError``, :class:`NonFiniteLossError`) before a file is touched.
     """
     _check_plain(state, "")
     folder = Path(run_dir) / "checkpoints"

@@ -384,6 +384,9 @@ def dreamer_update(
     losses, out = parts.model_loss(model_batch)
     model_total = sum(v for k, v in losses.items() if k.startswith("loss_")).squeeze()
     _step(optims["model"], model_total, algo.model_grad_clip)
+    # a step can leave NaN weights behind a finite loss; imagining with them fails in a sampler
+    if not all(bool(torch.isfinite(p).all()) for p in wm.parameters()):
+        raise FloatingPointError("a weight of the world model")
     states = out.get("next").select("deter", "stoch")
     starts = states.reshape(-1)
     if algo.imagine_starts and algo.imagine_starts < starts.shape[0]:
@@ -523,7 +526,8 @@ def train_dreamer(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
             expert_batch = builders.to_learner(expert_batch.reshape(-1, seq), device)
         return dreamer_update(parts, algo, builders.to_learner(batch, device), expert_batch)
 
-    schedule = Schedule(cfg, recorder, run_eval, checkpoint, frames)
+    schedule = Schedule(cfg, recorder, run_eval, checkpoint, frames, run_dir)
+    weights = {"world_model": parts.world_model, "behaviour": parts.behaviour}
     finished = False
     try:
         with StopFlag() as stop:
@@ -544,7 +548,12 @@ def train_dreamer(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
                 recorder.advance(data.numel())
                 if frames >= algo.init_random_frames and len(rb) >= rb.sampler.span:
                     for _ in range(algo.updates_per_batch):
-                        train_logs.update(update())
+                        try:
+                            train_logs.update(update())
+                        except FloatingPointError as err:  # NaN weights or imagined states
+                            raise schedule.fail(str(err), frames) from None
+                # a NaN stops the run before a checkpoint, or an action, takes it
+                schedule.check(train_logs, frames, weights)
                 schedule.after_batch(before, frames, lambda: {**train_logs, **stats.pop()})
                 if stop.requested:
                     break

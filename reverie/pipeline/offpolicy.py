@@ -110,7 +110,7 @@ def train_dqn(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
             recorder.video("eval/video", result["frames"], step=frames)
         return result["metrics"]
 
-    schedule = Schedule(cfg, recorder, run_eval, checkpoint, frames)
+    schedule = Schedule(cfg, recorder, run_eval, checkpoint, frames, run_dir)
     finished = False
     try:
         with StopFlag() as stop:
@@ -135,6 +135,7 @@ def train_dqn(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
                     train_logs["loss/dqn"] = out["loss"].item()
                 train_logs["train/epsilon"] = float(greedy.eps)
 
+                schedule.check(train_logs, frames)  # a NaN stops the run before a checkpoint
                 schedule.after_batch(before, frames, lambda: {**train_logs, **stats.pop()})
                 if stop.requested:
                     break

@@ -261,7 +261,7 @@ def train_rig(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
         return result["metrics"]
 
     stats, logs, updates, finished, owed = EpisodeStats(), {}, 0, False, 0.0
-    schedule = Schedule(cfg, recorder, run_eval, checkpoint, frames)
+    schedule = Schedule(cfg, recorder, run_eval, checkpoint, frames, run_dir)
     try:
         with StopFlag() as stop:
             for data in collector:
@@ -293,6 +293,7 @@ def train_rig(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
                             logs["loss/actor"] = act
                         logs["loss/qvalue"] = q
                     owed -= int(owed)
+                schedule.check(logs, frames)  # a NaN stops the run before a checkpoint
                 schedule.after_batch(before, frames, lambda: {**logs, **stats.pop()})
                 if stop.requested:
                     break

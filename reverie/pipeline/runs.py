@@ -2,8 +2,9 @@
 
 from __future__ import annotations
 
+import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -11,10 +12,68 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 
 from reverie.pipeline import builders
-from reverie.pipeline.checkpoint import load_checkpoint
+from reverie.pipeline.checkpoint import NonFiniteLossError, load_checkpoint
 from reverie.pipeline.recorder import RunRecorder
 
-__all__ = ["start_run", "open_run", "run_summary", "Schedule", "crossed"]
+__all__ = [
+    "start_run",
+    "open_run",
+    "run_summary",
+    "Schedule",
+    "crossed",
+    "check_finite",
+    "non_finite_error",
+    "NonFiniteLossError",
+]
+
+
+def check_finite(
+    values: Mapping[str, float],
+    frames: int,
+    run_dir: str | Path | None = None,
+    saved_frames: int | None = None,
+    weights: Mapping[str, torch.nn.Module] | None = None,
+) -> None:
+    """Stop the run when a loss (a ``loss/`` entry of ``values``) or a weight is NaN or infinite.
+
+    A step can leave non-finite weights behind a finite loss (the loss is computed before the
+    step), and the next action then fails deep in a sampler; ``weights`` names the modules to
+    look at after the updates.
+
+    Args:
+        values: the latest logs of the loop's updates.
+        frames: the frame (or step) counter now.
+        run_dir: the run folder, whose checkpoint the error names.
+        saved_frames: the frames of the last checkpoint written, when known.
+        weights: modules whose parameters must stay finite, by name.
+
+    Raises:
+        NonFiniteLossError: naming the loss (or module), the frame and the last good checkpoint.
+    """
+    bad = [(k, v) for k, v in values.items() if k.startswith("loss/") and not math.isfinite(v)]
+    for module_name, module in (weights or {}).items():
+        if not all(bool(torch.isfinite(p).all()) for p in module.parameters()):
+            bad.append((f"a weight of {module_name}", "NaN or inf"))
+    if not bad:
+        return
+    raise non_finite_error(*bad[0], frames, run_dir, saved_frames)
+
+
+def non_finite_error(
+    name: str, value, frames: int, run_dir: str | Path | None, saved_frames: int | None
+) -> NonFiniteLossError:
+    """The error that stops a run: what went non-finite, where, and what checkpoint is left."""
+    path = Path(run_dir) / "checkpoints" / "last.pt" if run_dir is not None else None
+    if path is not None and path.exists():
+        at = f" ({saved_frames} frames)" if saved_frames is not None else ""
+        last = f"its last good checkpoint, {path}{at}, is kept as it was"
+        then = "then resume= from that checkpoint or start again"
+    else:
+        last, then = "it has written no checkpoint", "then start again"
+    return NonFiniteLossError(
+        f"{name} is {value} at frame {frames}: the run stops, and {last}. Lower the learning "
+        f"rate or clip the gradients, {then}."
+    )
 
 
 def start_run(cfg: DictConfig) -> tuple[dict | None, int]:
@@ -77,6 +136,7 @@ class Schedule:
         evaluate: runs an evaluation and returns its ``eval/`` metrics.
         checkpoint: writes a checkpoint.
         start_frames: the frame counter when the loop starts (for frames/s).
+        run_dir: the run folder, named when :meth:`check` stops the run.
     """
 
     def __init__(
@@ -86,19 +146,48 @@ class Schedule:
         evaluate: Callable[[], dict[str, float]],
         checkpoint: Callable[[], None],
         start_frames: int,
+        run_dir: str | Path | None = None,
     ):
         self.cfg, self.recorder = cfg, recorder
-        self.evaluate, self.checkpoint = evaluate, checkpoint
+        self.evaluate, self._checkpoint = evaluate, checkpoint
         self.t0, self.start_frames = time.perf_counter(), start_frames
         self.last_eval: dict[str, float] = {}
         self.eval_frames = -1
+        self.run_dir = run_dir
+        self.saved_frames: int | None = start_frames or None
+        self.frames = start_frames
+
+    def checkpoint(self) -> None:
+        """Write a checkpoint now, and remember at which frame."""
+        try:
+            self._checkpoint()
+        except NonFiniteLossError as err:
+            raise NonFiniteLossError(f"At frame {self.frames}: {err}") from None
+        self.saved_frames = self.frames
+
+    def check(
+        self,
+        values: Mapping[str, float],
+        frames: int,
+        weights: Mapping[str, torch.nn.Module] | None = None,
+    ) -> None:
+        """Stop the run when a loss or a weight is NaN or infinite (:func:`check_finite`).
+
+        Call it after the updates of each batch, before :meth:`after_batch`, so that no
+        checkpoint is written after the weights went bad.
+        """
+        check_finite(values, frames, self.run_dir, self.saved_frames, weights)
+
+    def fail(self, what: str, frames: int) -> NonFiniteLossError:
+        """The error for ``what`` (e.g. "a weight of the world model") gone non-finite."""
+        return non_finite_error(what, "NaN or inf", frames, self.run_dir, self.saved_frames)
 
     def after_batch(self, before: int, frames: int, logs: Callable[[], dict[str, float]]) -> None:
         """Log, evaluate and checkpoint when ``before -> frames`` crosses their intervals.
 
         ``logs`` is called only when a row is due (it may pop per-episode statistics).
         """
-        cfg = self.cfg
+        cfg, self.frames = self.cfg, frames
         if crossed(before, frames, cfg.logger.log_every):
             fps = (frames - self.start_frames) / max(time.perf_counter() - self.t0, 1e-9)
             self.recorder.log(frames, {**logs(), "perf/fps": fps})
@@ -114,7 +203,7 @@ class Schedule:
         Returns:
             Whether the run reached ``total_frames``.
         """
-        finished = frames >= self.cfg.total_frames
+        finished, self.frames = frames >= self.cfg.total_frames, frames
         if finished and self.eval_frames != frames:
             self.last_eval = self.evaluate()
             self.recorder.log(frames, self.last_eval)

@@ -475,7 +475,7 @@ def train_qlearn(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
             env, policy, episodes=cfg.eval_episodes, max_steps=cfg.eval_max_steps
         )
 
-    schedule = Schedule(cfg, recorder, run_eval, checkpoint, frames)
+    schedule = Schedule(cfg, recorder, run_eval, checkpoint, frames, run_dir)
     start, finished = 0, False
     try:
         with StopFlag() as stop:
@@ -610,6 +610,9 @@ def train_qlearn(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
                         train_logs["train/stage"] = float(stages.index(stage))
                         if lem is not None:
                             train_logs.update(lem.metrics())
+                        # a NaN stops the run before a checkpoint, or the next action, takes it
+                        weights = {f"the {stage.name} table": learned} if learned else None
+                        schedule.check(train_logs, frames, weights)
                         schedule.after_batch(before, frames, lambda: {**train_logs, **stats.pop()})
                         if stop.requested:
                             break
