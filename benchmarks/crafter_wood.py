@@ -141,6 +141,8 @@ def plot(curves: dict, summary: dict[str, dict[str, list[float]]], task: str, pa
         "dreamer_task_reward": "tab:red",
         "dreamer_task_reward_uniform": "tab:pink",
         "dreamer_ail_airl": "tab:purple",
+        "dreamer_ail_per_action_airl": "tab:purple",
+        "dreamer_ail_concat_airl": "tab:brown",
     }
     for method, seeds in curves.items():
         for seed, rows in sorted(seeds.items()):

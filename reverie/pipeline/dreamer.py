@@ -384,9 +384,6 @@ def dreamer_update(
     losses, out = parts.model_loss(model_batch)
     model_total = sum(v for k, v in losses.items() if k.startswith("loss_")).squeeze()
     _step(optims["model"], model_total, algo.model_grad_clip)
-    # a step can leave NaN weights behind a finite loss; imagining with them fails in a sampler
-    if not all(bool(torch.isfinite(p).all()) for p in wm.parameters()):
-        raise FloatingPointError("a weight of the world model")
     states = out.get("next").select("deter", "stoch")
     starts = states.reshape(-1)
     if algo.imagine_starts and algo.imagine_starts < starts.shape[0]:
@@ -527,7 +524,6 @@ def train_dreamer(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
         return dreamer_update(parts, algo, builders.to_learner(batch, device), expert_batch)
 
     schedule = Schedule(cfg, recorder, run_eval, checkpoint, frames, run_dir)
-    weights = {"world_model": parts.world_model, "behaviour": parts.behaviour}
     finished = False
     try:
         with StopFlag() as stop:
@@ -550,10 +546,10 @@ def train_dreamer(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
                     for _ in range(algo.updates_per_batch):
                         try:
                             train_logs.update(update())
-                        except FloatingPointError as err:  # NaN weights or imagined states
+                        # a step can leave NaN weights behind a finite loss: imagination says so
+                        except FloatingPointError as err:
                             raise schedule.fail(str(err), frames) from None
-                # a NaN stops the run before a checkpoint, or an action, takes it
-                schedule.check(train_logs, frames, weights)
+                schedule.check(train_logs, frames)  # a NaN stops the run before a checkpoint
                 schedule.after_batch(before, frames, lambda: {**train_logs, **stats.pop()})
                 if stop.requested:
                     break

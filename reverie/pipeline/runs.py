@@ -52,7 +52,9 @@ def check_finite(
     """
     bad = [(k, v) for k, v in values.items() if k.startswith("loss/") and not math.isfinite(v)]
     for module_name, module in (weights or {}).items():
-        if not all(bool(torch.isfinite(p).all()) for p in module.parameters()):
+        # a NaN or inf weight makes its tensor's norm NaN or inf: one fused pass over them all
+        norms = torch._foreach_norm(list(module.parameters()))
+        if norms and not bool(torch.stack(norms).isfinite().all()):
             bad.append((f"a weight of {module_name}", "NaN or inf"))
     if not bad:
         return

@@ -11,6 +11,10 @@ env:
 algo:
   reward: ail  # adversarial imitation; the env's reward is never used
   disc_action: true  # D(s, a), as V-MAIL and AIRL score pairs: the expert's actions are rewarded where it takes them
+  disc_head: per_action  # a logit per action from the state: D judges the move (a concat MLP ranked it at chance)
+  disc_normalize: true  # standardised inputs: the gradient penalty in units where model states differ
+  disc_action_negatives: 0.5  # half of D's negatives: expert states with another of its moves
+  ail_reward: gail  # -ln(1 - D): above random at 30k (0.04 loops per episode against 0.01); AIRL's 0.02
   task: circle  # the expert and the metrics
   size: tiny  # a CPU world model (the thesis: medium, on a GPU)
   batch_size: 8  # chunks per update
