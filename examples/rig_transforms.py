@@ -18,12 +18,9 @@ from torchrl.modules import AdditiveGaussianModule
 from torchrl.objectives import SoftUpdate, TD3Loss
 
 from reverie.envs import make_env
-from reverie.losses.vae import VAELoss
-from reverie.modules.actor_critic import make_goal_actor, make_goal_critic
-from reverie.modules.vae import VAE
-from reverie.transforms.goals import GoalRelabel
-from reverie.transforms.latent import LatentGoalSampler, VAEEncode
-from reverie.transforms.rewards import LatentDistanceReward
+from reverie.losses import VAELoss
+from reverie.modules import VAE, make_goal_actor, make_goal_critic
+from reverie.transforms import GoalRelabel, LatentDistanceReward, LatentGoalSampler, VAEEncode
 
 
 def main(frames: int = 400) -> None:

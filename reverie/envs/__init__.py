@@ -15,6 +15,7 @@ from torchrl.envs import EnvBase
 from reverie.envs.metrics import achievement_table, crafter_score
 
 __all__ = ["ENVS", "make_env", "env_kwargs", "crafter_score", "achievement_table"]
+__all__ += ["CrafterEnv", "DMCEnv", "JacoEnv", "SoccerShootEnv"]  # imported on first use
 
 # name -> (module, class). Imported on demand so that Crafter users never load MuJoCo.
 ENVS: dict[str, tuple[str, str]] = {
@@ -23,6 +24,18 @@ ENVS: dict[str, tuple[str, str]] = {
     "jaco": ("reverie.envs.jaco", "JacoEnv"),
     "soccer_shoot": ("reverie.envs.soccer", "SoccerShootEnv"),
 }
+
+
+def __getattr__(name: str):
+    """The env classes, imported on first use: ``from reverie.envs import CrafterEnv``."""
+    for module, cls in ENVS.values():
+        if cls == name:
+            return getattr(importlib.import_module(module), cls)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(__all__))
 
 
 def _env_class(name: str) -> type[EnvBase]:
