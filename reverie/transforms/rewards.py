@@ -52,8 +52,27 @@ class _NextStateReward(Transform):
     def _reward(self, td: TensorDictBase) -> torch.Tensor:
         raise NotImplementedError
 
+    def transform_reward_spec(self, reward_spec):
+        """Keep the env's reward spec; the reward written takes its dtype.
+
+        TorchRL's ``DMControlWrapper`` declares float64 rewards and ours float32; either way
+        ``check_env_specs`` holds.
+        """
+        if self.reward_key in reward_spec.keys(True):
+            self._reward_dtype = reward_spec[self.reward_key].dtype
+        return reward_spec
+
+    def _env_dtype(self) -> torch.dtype | None:
+        dtype = getattr(self, "_reward_dtype", None)
+        if dtype is None and self.parent is not None:
+            spec = self.parent.full_reward_spec
+            if self.reward_key in spec.keys(True):
+                dtype = self._reward_dtype = spec[self.reward_key].dtype
+        return dtype
+
     def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase):
-        next_tensordict.set(self.reward_key, self._reward(next_tensordict))
+        reward, dtype = self._reward(next_tensordict), self._env_dtype()
+        next_tensordict.set(self.reward_key, reward if dtype is None else reward.to(dtype))
         return next_tensordict
 
     def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:

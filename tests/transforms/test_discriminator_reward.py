@@ -64,3 +64,29 @@ def test_live_discriminator_in_a_replay_buffer():
     assert not torch.allclose(first.sort(0).values, second.sort(0).values)
     td = DiscriminatorReward(disc)(TensorDict(state=torch.zeros(4, 22), batch_size=[4]))
     assert td["reward"].shape == (4, 1)
+
+
+@pytest.mark.parametrize("which", ["discriminator", "latent_distance"])
+def test_reward_transforms_keep_the_reward_spec_of_torchrl_dmcontrol_wrapper(which):
+    """TorchRL's own DMControlWrapper declares float64 rewards: the reward written keeps it."""
+    from dm_control import suite
+    from torchrl.envs import DMControlWrapper
+
+    from reverie.transforms import LatentDistanceReward
+
+    if which == "discriminator":
+        transform = DiscriminatorReward(make_discriminator(["position"], 2, hidden=8))
+    else:  # any two float64 vectors of the obs stand in for a latent and its goal
+        transform = LatentDistanceReward(latent_key="position", goal_key="to_target")
+    base = DMControlWrapper(suite.load("reacher", "easy", task_kwargs={"random": 0}))
+    assert base.full_reward_spec["reward"].dtype == torch.float64
+    env = TransformedEnv(base, transform)
+    check_env_specs(env)
+    fresh = TransformedEnv(
+        DMControlWrapper(suite.load("reacher", "easy", task_kwargs={"random": 1})),
+        DiscriminatorReward(make_discriminator(["position"], 2, hidden=8))
+        if which == "discriminator"
+        else LatentDistanceReward(latent_key="position", goal_key="to_target"),
+    )
+    reward = fresh.rollout(4)["next", "reward"]  # no spec asked for first
+    assert reward.dtype == torch.float64 and reward.shape == (4, 1)
