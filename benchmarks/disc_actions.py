@@ -135,6 +135,40 @@ def fresh(run: str, steps: int, updates: int, seed: int = 0) -> dict[str, float]
     return out
 
 
+def _linear_probe(x: torch.Tensor, y: torch.Tensor, split: int, steps: int = 1500) -> float:
+    """Held-out accuracy of softmax regression from ``x`` to the labels ``y``."""
+    x = (x - x[:split].mean(0)) / (x[:split].std(0) + 1e-6)
+    lin = torch.nn.Linear(x.shape[1], len(ACTIONS))
+    optim = torch.optim.Adam(lin.parameters(), lr=1e-2)
+    with torch.enable_grad():
+        for _ in range(steps):
+            loss = torch.nn.functional.cross_entropy(lin(x[:split]), y[:split])
+            optim.zero_grad()
+            (loss + 1e-4 * lin.weight.pow(2).sum()).backward()
+            optim.step()
+    return float((lin(x[split:]).argmax(-1) == y[split:]).float().mean())
+
+
+@torch.no_grad()
+def probe(run: str, steps: int, seed: int = 0) -> dict[str, float]:
+    """Does the model state hold the last and the next move? Linear probes, held-out accuracy."""
+    torch.manual_seed(seed)
+    ckpt, cfg, parts, states, taken = expert_states(run, steps, with_discriminator=False)
+    rows = expert_sequences(load_demos(f"{run}/demos"), first_step=cfg.algo.expert_first_step)
+    last = rows.get("action")[: states.shape[0]].float().argmax(-1).reshape(-1)
+    deter, stoch = states.get("deter"), states.get("stoch").flatten(1)
+    split = int(0.75 * states.shape[0])
+    one_hot = torch.nn.functional.one_hot(last, len(ACTIONS)).float()
+    return {
+        "frames": int(ckpt["frames"]),
+        "expert_steps": int(states.shape[0]),
+        "deter_to_last_move": _linear_probe(deter, last, split),
+        "stoch_to_last_move": _linear_probe(stoch, last, split),
+        "state_to_next_move": _linear_probe(torch.cat([deter, stoch], -1), taken, split),
+        "last_move_to_next_move": _linear_probe(one_hot, taken, split),
+    }
+
+
 # the loop's headings in clockwise order: a turn is the step from one to the next
 CLOCKWISE = [ACTIONS.index(n) for n in ("move_right", "move_down", "move_left", "move_up")]
 TURNS = ("same", "cw", "reverse", "ccw")
@@ -226,10 +260,13 @@ def main() -> None:
     parser.add_argument(
         "--turns", action="store_true", help="D's and the agent's moves relative to the last move"
     )
+    parser.add_argument("--probe", action="store_true", help="linear probes for the moves")
     args = parser.parse_args()
     torch.set_num_threads(1)
     for run in args.runs:
-        if args.turns:
+        if args.probe:
+            print(run, probe(run, args.steps), flush=True)
+        elif args.turns:
             print(run, turns(run, args.steps), flush=True)
         elif args.fresh:
             print(run, fresh(run, args.steps, args.fresh), flush=True)
