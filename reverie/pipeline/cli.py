@@ -5,10 +5,17 @@
   Hydra's own flags work: ``--config-dir DIR`` adds a folder of your recipes, ``-m`` sweeps,
   ``--cfg job`` prints the composed config.
 - ``reverie recipes [--config-dir DIR]`` lists the recipes, one line each.
+
+A user's error (a bad value, a missing file, a run folder with no checkpoint) prints one line
+to stderr and exits with code 2, and leaves no run folder behind; ``HYDRA_FULL_ERROR=1`` shows
+its traceback instead. Any other failure keeps Hydra's report, with its traceback, and code 1.
 """
 
 from __future__ import annotations
 
+import logging
+import os
+import shutil
 import sys
 from datetime import datetime
 from importlib import resources
@@ -16,7 +23,7 @@ from pathlib import Path
 
 from omegaconf import DictConfig, OmegaConf
 
-__all__ = ["main", "list_recipes", "validate"]
+__all__ = ["main", "list_recipes", "validate", "refuse", "USER_ERRORS"]
 
 USAGE = """usage: reverie COMMAND [ARGS]
 
@@ -39,12 +46,50 @@ FAMILIES = {
 }
 
 
+#: the errors a user's input raises: their messages name the bad value and what is allowed
+USER_ERRORS = (ValueError, FileNotFoundError, FileExistsError, NotADirectoryError)
+#: exit status of a refused command (argparse's and most CLIs' for a usage error)
+USAGE_ERROR = 2
+# the run folder and the topmost of its folders this command is about to create
+_NEW_FOLDERS: dict[str, Path | None] = {}
+_STARTED = {"task": False}
+
+
+def _first_missing(path: Path) -> Path | None:
+    """The topmost folder of ``path`` that does not exist yet (``None``: it exists)."""
+    path = path.absolute()
+    if path.exists():
+        return None
+    while not path.parent.exists():
+        path = path.parent
+    return path
+
+
 def _run_dir(resume: str | None, run_dir: str | None) -> str:
     if resume is not None:
-        return str(resume)
-    if run_dir is not None:
-        return str(run_dir)
-    return datetime.now().strftime("runs/%Y-%m-%d/%H-%M-%S")
+        chosen = str(resume)
+    elif run_dir is not None:
+        chosen = str(run_dir)
+    else:
+        chosen = datetime.now().strftime("runs/%Y-%m-%d/%H-%M-%S")
+    # Hydra creates the folder once this resolves; a refused run removes what it made
+    _NEW_FOLDERS.setdefault(chosen, _first_missing(Path(chosen)))
+    return chosen
+
+
+def refuse(command: str, error: Exception | str) -> None:
+    """End a command refused for a user's error: one line on stderr, exit status 2."""
+    print(f"reverie{' ' + command if command else ''}: {error}", file=sys.stderr)
+    sys.exit(USAGE_ERROR)
+
+
+def _discard(run_dir: Path) -> None:
+    """Remove the folders this command created for ``run_dir``, unless a checkpoint is in them."""
+    from reverie.pipeline.checkpoint import has_checkpoint
+
+    made = _NEW_FOLDERS.get(str(run_dir))
+    if made is not None and made.exists() and not has_checkpoint(run_dir):
+        shutil.rmtree(made, ignore_errors=True)
 
 
 def _register() -> None:
@@ -271,12 +316,19 @@ def _train(cfg: DictConfig) -> dict:
 
     from hydra.core.hydra_config import HydraConfig
 
-    validate(cfg)
+    _STARTED["task"] = True
     run_dir = Path(cfg.resume or cfg.run_dir or HydraConfig.get().runtime.output_dir)
-    run_dir.mkdir(parents=True, exist_ok=True)
-    OmegaConf.save(cfg, run_dir / "config.yaml", resolve=True)
-    module, fn = FAMILIES[cfg.algo.name].split(":")
-    summary = getattr(importlib.import_module(module), fn)(cfg, run_dir)
+    try:
+        validate(cfg)
+        run_dir.mkdir(parents=True, exist_ok=True)
+        OmegaConf.save(cfg, run_dir / "config.yaml", resolve=True)
+        module, fn = FAMILIES[cfg.algo.name].split(":")
+        summary = getattr(importlib.import_module(module), fn)(cfg, run_dir)
+    except USER_ERRORS as err:
+        if os.environ.get("HYDRA_FULL_ERROR") == "1":
+            raise
+        _discard(run_dir)
+        refuse("train", err)
     print(f"run folder: {summary['run_dir']}")
     print(f"learning curve: {summary['report']}")
     for video in summary["videos"][-1:]:
@@ -290,11 +342,20 @@ def _hydra_train(args: list[str]) -> None:
     import hydra
 
     _register()
+    # PyOpenGL announces at INFO that an optional module is missing, on every run
+    logging.getLogger("OpenGL.acceleratesupport").setLevel(logging.WARNING)
     task = hydra.main(config_path="pkg://reverie.recipes", config_name="config", version_base="1.3")
     argv = sys.argv
     sys.argv = ["reverie-train", *args]
+    _STARTED["task"] = False
     try:
         task(_train)()
+    except SystemExit as exit_:
+        # Hydra ends a config it cannot compose (an unknown recipe, a mistyped value) with 1,
+        # after its message; that is a user's error too
+        if exit_.code == 1 and not _STARTED["task"]:
+            sys.exit(USAGE_ERROR)
+        raise
     finally:
         sys.argv = argv
 
@@ -304,45 +365,47 @@ def _demos(args: list[str]) -> None:
     options = dict(a.split("=", 1) for a in args if "=" in a)
     unknown = sorted(set(options) - set(allowed))
     if unknown or "task" not in options or len(options) != len(args):
-        sys.exit(
-            f"reverie demos: allowed options are {', '.join(f'{k}=' for k in allowed)} "
-            f"(task required); got {unknown or args}."
+        refuse(
+            "demos",
+            f"allowed options are {', '.join(f'{k}=' for k in allowed)} "
+            f"(task required); got {unknown or args}.",
         )
     try:
         kw = {k: allowed[k](v) for k, v in options.items()}
     except ValueError as err:
-        sys.exit(f"reverie demos: {err}")
+        refuse("demos", err)
     from reverie.pipeline.demos import record_demos
 
     out = kw.pop("out", f"demos/{kw['task']}")
     task, episodes = kw.pop("task"), kw.pop("episodes", 16)
     try:
         data = record_demos(task, episodes, out, **kw)
-    except (ValueError, FileExistsError) as err:
-        sys.exit(f"reverie demos: {err}")
+    except USER_ERRORS as err:
+        refuse("demos", err)
     print(f"{episodes} {task} episodes, {data.shape[0]} transitions: {out}")
 
 
 def _eval(args: list[str]) -> None:
     if not args or "=" in args[0]:
-        sys.exit(f"reverie eval: give the run folder first.\n\n{USAGE}")
+        refuse("eval", "give the run folder first: reverie eval RUN_DIR goal_image=PATH.")
     run_dir, options = Path(args[0]), dict(a.split("=", 1) for a in args[1:] if "=" in a)
     unknown = sorted(set(options) - {"goal_image", "episodes"})
     if unknown or "goal_image" not in options:
-        sys.exit(
-            f"reverie eval: allowed options are goal_image=PATH (required) and episodes=N; "
-            f"got {unknown or 'no goal_image'}."
+        refuse(
+            "eval",
+            f"allowed options are goal_image=PATH (required) and episodes=N; "
+            f"got {unknown or 'no goal_image'}.",
         )
     if not (run_dir / "config.yaml").exists():
-        sys.exit(f"reverie eval: {run_dir} is not a run folder (no config.yaml).")
+        refuse("eval", f"{run_dir} is not a run folder (no config.yaml).")
     from reverie.pipeline.rig import reach_goal_image
 
     try:
         out = reach_goal_image(
             run_dir, options["goal_image"], episodes=int(options.get("episodes", 1))
         )
-    except ValueError as err:
-        sys.exit(f"reverie eval: {err}")
+    except USER_ERRORS as err:
+        refuse("eval", err)
     print(f"final latent distance: {out['final_latent_distance']:.3f}")
     for i, pos in enumerate(out["final_achieved_goal"]):
         print(f"episode {i}: final achieved position {[round(x, 4) for x in pos]}")
@@ -369,9 +432,8 @@ def main(argv: list[str] | None = None) -> None:
         for name, text in list_recipes(dirs).items():
             print(f"{name:28s} {text}")
     else:
-        sys.exit(
-            f"reverie: unknown command {command!r}; "
-            f"allowed: train, recipes, eval, demos.\n\n{USAGE}"
+        refuse(
+            "", f"unknown command {command!r}; allowed: train, recipes, eval, demos (reverie help)."
         )
 
 

@@ -28,11 +28,12 @@ def test_demonstrations_round_trip(tmp_path):
         record_demos("fly", 1, tmp_path / "x")
 
 
-def test_cli_records_demos(tmp_path):
+def test_cli_records_demos(tmp_path, capsys):
     main(["demos", "task=circle", "episodes=1", "length=30", "size=32", f"out={tmp_path / 'd'}"])
     assert load_demos(tmp_path / "d").shape[0] == 30
-    with pytest.raises(SystemExit, match="allowed"):
+    with pytest.raises(SystemExit):
         main(["demos", "task=circle", "episods=1"])
+    assert "allowed" in capsys.readouterr().err
 
 
 def test_loads_crafters_own_episode_format(tmp_path):

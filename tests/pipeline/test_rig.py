@@ -81,11 +81,12 @@ def test_eval_reaches_a_goal_image_file(rig_run, tmp_path):
     assert (rig_run / "videos" / "goal_image_eval.mp4").exists()
 
 
-def test_eval_rejects_bad_goal_images(rig_run, tmp_path):
+def test_eval_rejects_bad_goal_images(rig_run, tmp_path, capsys):
     def fails(path) -> str:
         with pytest.raises(SystemExit) as err:
             main(["eval", str(rig_run), f"goal_image={path}"])
-        return str(err.value.code)
+        assert err.value.code == 2
+        return capsys.readouterr().err
 
     wrong = tmp_path / "wrong.png"
     imageio.imwrite(wrong, np.zeros((32, 40, 3), np.uint8))
@@ -95,8 +96,9 @@ def test_eval_rejects_bad_goal_images(rig_run, tmp_path):
     junk.write_bytes(b"not an image")
     assert "could not be read" in fails(junk)
     assert "is not a file" in fails(tmp_path / "missing.png")
-    with pytest.raises(SystemExit, match="goal_image=PATH"):
+    with pytest.raises(SystemExit):
         main(["eval", str(rig_run), "goal=x"])
+    assert "goal_image=PATH" in capsys.readouterr().err
 
 
 def test_load_goal_image_drops_alpha(tmp_path):
