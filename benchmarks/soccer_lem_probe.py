@@ -1,0 +1,175 @@
+"""Why tabular Q-learning with LEM stalls on the ``wide_near`` soccer state: a probe per variant.
+
+Each variant trains ``qlearn_shoot_lem`` (the rendering-free shooting task, ``wide_near``
+states, Learning from Easy Missions) for ``--actions`` actions per seed through the CLI, with
+the variant's overrides. Then, from the final table:
+
+- ``mission_reached``: the LEM level training had opened at the end (1 is arbitrary starts);
+- ``success_mission_X``: greedy success (%) from the starts of mission X, on evaluation seeds;
+- ``success``: the same from arbitrary starts (mission 1), the issue's metric;
+- ``value_gap``: the median, over the states visited, of the gap between the best and the
+  second-best action's value; ``gap_over_temperature``: that gap over the final Boltzmann
+  temperature. Far below 1, the Boltzmann policy is near uniform whatever was learned.
+
+Writes ``benchmarks/results/NAME.json`` (``--name``) after every finished run, so a stopped
+probe keeps what it measured; a rerun skips the (variant, seed) pairs already there.
+
+Usage::
+
+    .venv/bin/python benchmarks/soccer_lem_probe.py --seeds 0 1 2 --actions 60000 --jobs 2
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import statistics
+import subprocess
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor
+from datetime import date
+from pathlib import Path
+
+import torch
+from omegaconf import OmegaConf
+
+RESULTS = Path(__file__).parent / "results"
+RECIPE = "qlearn_shoot_lem"
+#: variant -> Hydra overrides of the recipe
+VARIANTS = {
+    "recipe": [],
+    # a temperature on the scale of the values' gaps (0.001-0.01 at 20k actions)
+    "cold": ["algo.temperature_init=0.005", "algo.temperature_end=0.001"],
+    "cold_alpha_0.3": [
+        "algo.temperature_init=0.005",
+        "algo.temperature_end=0.001",
+        "algo.alpha=0.3",
+    ],
+}
+MISSIONS = (0.1, 0.2, 0.5, 1.0)
+
+
+def _train(variant: str, seed: int, actions: int, episodes: int, root: Path) -> Path:
+    run = root / f"{variant}_seed{seed}"
+    cmd = [sys.executable, "-m", "reverie.pipeline.cli", "train", f"recipe={RECIPE}"]
+    cmd += [f"seed={seed}", f"total_frames={actions}", f"eval_every={actions}"]
+    cmd += [f"checkpoint_every={actions}", f"eval_episodes={episodes}", "threads=1"]
+    cmd += ["logger.progress=false", f"run_dir={run}", *VARIANTS[variant]]
+    out = subprocess.run(cmd, capture_output=True, text=True, check=False)
+    if out.returncode != 0:
+        raise RuntimeError(f"{variant} seed {seed} failed:\n{out.stderr[-3000:]}")
+    return run
+
+
+def _probe(run: Path, seed: int, episodes: int) -> dict[str, float]:
+    """The final table's LEM level, value gaps and greedy success per mission."""
+    from tensordict.nn import TensorDictSequential
+    from torchrl.envs import ExplorationType
+
+    from reverie.modules.qtable import BoltzmannPolicy, QTable
+    from reverie.pipeline.checkpoint import load_checkpoint
+    from reverie.pipeline.evaluate import eval_seed
+    from reverie.pipeline.recorder import MetricsCSV
+    from reverie.pipeline.tabular import (
+        BALL_GOAL,
+        design_state,
+        evaluate_soccer,
+        make_soccer_env,
+    )
+
+    cfg = OmegaConf.load(run / "config.yaml")
+    ckpt = load_checkpoint(run)
+    table, visits = ckpt["tables"]["main"], ckpt["tables"]["main_visits"]
+    seen = table[visits > 0]
+    top = seen.topk(2, -1).values
+    gap = float((top[:, 0] - top[:, 1]).median())
+    temperature = float(cfg.algo.temperature_end)
+    rows = [r for r in MetricsCSV(run / "metrics.csv").rows if r.get("train/mission")]
+    out = {
+        "mission_reached": float(rows[-1]["train/mission"]) if rows else 0.0,
+        "states_visited": float((visits > 0).sum()),
+        "value_gap": gap,
+        "gap_over_temperature": gap / temperature,
+    }
+    q = QTable(table.shape[0], table.shape[1], in_keys=[BALL_GOAL])
+    q.table.data.copy_(table)
+    policy = TensorDictSequential(q, BoltzmannPolicy(table.shape[1]))
+    design = design_state(str(cfg.algo.design), cfg.env)
+    for level in MISSIONS:
+        env = make_soccer_env(
+            cfg.env,
+            (BALL_GOAL,),
+            seed=eval_seed(seed) + int(1000 * level),
+            max_repeats=int(cfg.algo.max_repeats),
+            design=design,
+            mission=level,
+        )
+        torch.manual_seed(seed)
+        result = evaluate_soccer(
+            env,
+            policy,
+            episodes=episodes,
+            max_steps=int(cfg.eval_max_steps),
+            exploration=ExplorationType.DETERMINISTIC,
+        )
+        env.close()
+        out[f"success_mission_{level}"] = 100.0 * result["eval/success_rate"]
+        out[f"timeouts_mission_{level}"] = 100.0 * result["eval/timeout_rate"]
+    out["success"] = out["success_mission_1.0"]
+    return out
+
+
+def _job(job: tuple[str, int, int, int, str]) -> tuple[str, int, dict, float]:
+    variant, seed, actions, episodes, root = job
+    t0 = time.perf_counter()
+    run = _train(variant, seed, actions, episodes, Path(root))
+    return variant, seed, _probe(run, seed, episodes), time.perf_counter() - t0
+
+
+def main() -> None:
+    """Train the variants' seeds, probe each final table, write the results file."""
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    parser.add_argument("--actions", type=int, default=60000, help="actions per run")
+    parser.add_argument("--episodes", type=int, default=40, help="trials per mission level")
+    parser.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=list(VARIANTS))
+    parser.add_argument("--jobs", type=int, default=2)
+    parser.add_argument("--out", default="runs/soccer_lem_probe", help="the runs' parent folder")
+    parser.add_argument("--name", default="soccer_lem_probe", help="results file stem")
+    args = parser.parse_args()
+    path = RESULTS / f"{args.name}.json"
+    kept = json.loads(path.read_text()) if path.exists() else {"runs": {}}
+    jobs = [
+        (v, s, args.actions, args.episodes, args.out)
+        for v in args.variants
+        for s in args.seeds
+        if f"{v}/{s}" not in kept["runs"]
+    ]
+    with ProcessPoolExecutor(args.jobs) as pool:
+        for variant, seed, result, seconds in pool.map(_job, jobs):
+            kept["runs"][f"{variant}/{seed}"] = {**result, "seconds": round(seconds)}
+            summary: dict = {}
+            for key, row in sorted(kept["runs"].items()):
+                name = key.split("/")[0]
+                for metric, value in row.items():
+                    summary.setdefault(name, {}).setdefault(metric, []).append(value)
+            kept.update(
+                command="python benchmarks/soccer_lem_probe.py " + " ".join(sys.argv[1:]),
+                date=date.today().isoformat(),
+                machine=f"{platform.machine()}, {torch.get_num_threads()} threads, "
+                f"{args.jobs} jobs",
+                budget={"actions": args.actions, "episodes_per_mission": args.episodes},
+                variants={v: VARIANTS[v] for v in args.variants},
+                summary=summary,
+            )
+            path.write_text(json.dumps(kept, indent=1))
+            print(variant, seed, json.dumps(result), flush=True)
+    for name, metrics in kept.get("summary", {}).items():
+        cells = [f"{m} {statistics.mean(v):.3g}" for m, v in metrics.items() if m != "seconds"]
+        print(name, "; ".join(cells))
+
+
+if __name__ == "__main__":
+    main()
