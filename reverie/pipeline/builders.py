@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import functools
 import os
+import shutil
 from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
 from typing import Any
@@ -29,6 +30,8 @@ __all__ = [
     "env_factory",
     "make_collector",
     "make_replay_buffer",
+    "buffer_cost",
+    "check_buffer_room",
     "make_logger",
     "make_optimizer",
     "make_dqn",
@@ -133,6 +136,67 @@ def make_replay_buffer(
         batch_size=batch_size,
         prefetch=buffer_cfg.prefetch or None,
     )
+
+
+def buffer_cost(template, size: int) -> int:
+    """Bytes that ``size`` rows like ``template`` (one transition's tensordict) take in storage.
+
+    Every leaf counts at its dtype's size, as a memory-mapped storage lays it out: pixels stay
+    uint8, and a next observation is stored beside the observation.
+    """
+    row = sum(t.numel() * t.element_size() for t in template.values(True, True))
+    return int(row) * int(size)
+
+
+def _gb(n: float) -> str:
+    return f"{n / 1e9:.2f} GB" if n >= 1e9 else f"{n / 1e6:.1f} MB"
+
+
+def _on_disk(directory: Path) -> int:
+    """Bytes the files under ``directory`` occupy on disk (sparse files count what is written)."""
+    if not directory.exists():
+        return 0
+    return sum(f.stat().st_blocks * 512 for f in directory.rglob("*") if f.is_file())
+
+
+def check_buffer_room(template, size: int, directory: str | os.PathLike) -> dict[str, int]:
+    """Say what the replay buffer will cost, and refuse when the disk cannot hold it.
+
+    Prints one line: the buffer's size on disk (``size`` rows like ``template``) and the memory
+    it may take (a memory-mapped file is paged in as it is sampled, up to its whole size).
+
+    Args:
+        template: one transition as the buffer stores it, e.g. ``env.fake_tensordict()``.
+        size: the buffer's capacity in rows (``cfg.buffer.size``).
+        directory: where its files go (``run_dir/buffer``); a resumed run's files count as
+            already written.
+
+    Returns:
+        ``bytes`` (the whole buffer), ``needed`` (what is not on disk yet) and ``free``.
+
+    Raises:
+        ValueError: the free space of ``directory``'s disk is below what is still needed.
+    """
+    directory = Path(directory)
+    total = buffer_cost(template, size)
+    needed = max(total - _on_disk(directory), 0)
+    existing = directory
+    while not existing.exists():
+        existing = existing.parent
+    free = shutil.disk_usage(existing).free
+    if needed > free:
+        raise ValueError(
+            f"buffer.size={size} needs {_gb(total)} on disk in {directory} "
+            f"({_gb(needed)} still to write), but only {_gb(free)} are free there; "
+            f"lower buffer.size or choose a run_dir on a larger disk."
+        )
+    print(
+        f"replay buffer: {size} transitions x {total // max(size, 1)} bytes = {_gb(total)} on "
+        f"disk in {directory} ({_gb(free)} free); memory-mapped, it takes up to {_gb(total)} "
+        f"of page cache as it is sampled",
+        flush=True,
+    )
+    return {"bytes": total, "needed": needed, "free": free}
 
 
 def make_logger(

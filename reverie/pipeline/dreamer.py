@@ -449,6 +449,7 @@ def train_dreamer(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
     seq, streams = algo.batch_length, int(cfg.env.get("num_envs") or 1)
     # the expert's share of a world-model batch; without one, a whole batch for the discriminator
     n_expert = expert_chunks(algo)
+    builders.check_buffer_room(eval_env.fake_tensordict(), cfg.buffer.size, run_dir / "buffer")
     rb = builders.make_replay_buffer(
         cfg.buffer,
         run_dir,

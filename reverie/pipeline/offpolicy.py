@@ -64,6 +64,7 @@ def train_dqn(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
     eval_env = builders.make_env(cfg.env, seed=eval_seed(cfg.seed))
     actor, policy, loss, target = builders.make_dqn(algo, eval_env)
     optim = builders.make_optimizer(algo.optim, loss.parameters())
+    builders.check_buffer_room(eval_env.fake_tensordict(), cfg.buffer.size, run_dir / "buffer")
     rb = builders.make_replay_buffer(cfg.buffer, run_dir, batch_size=algo.batch_size)
     if ckpt:
         loss.load_state_dict(ckpt["loss"])

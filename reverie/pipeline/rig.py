@@ -143,6 +143,7 @@ def train_rig(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
     )
     policy = RandomPolicy(spec) if algo.random_policy else TensorDictSequential(actor, noise)
 
+    builders.check_buffer_room(env.fake_tensordict(), cfg.buffer.size, run_dir / "buffer")
     rb = TensorDictReplayBuffer(
         storage=LazyMemmapStorage(cfg.buffer.size, scratch_dir=run_dir / "buffer", existsok=True),
         batch_size=algo.batch_size,

@@ -51,6 +51,8 @@ def test_tiny_run_writes_the_run_folder(tmp_path):
     out = _run("total_frames=600", "eval_every=600", "checkpoint_every=300", f"run_dir={run}")
     assert f"run folder: {run}" in out.stdout
     assert "eval/crafter_score" in out.stdout
+    # the buffer's cost is said before the work: the recipe's rows of 32 px Crafter frames
+    assert f"on disk in {run / 'buffer'}" in out.stdout
     for name in ["config.yaml", "metrics.csv", "report.png", "achievements.csv"]:
         assert (run / name).stat().st_size > 0, name
     assert list((run / "videos").glob("*.mp4"))
