@@ -27,6 +27,10 @@ class DiscriminatorLoss(LossModule):
         gradient_penalty: lambda; 0 turns the penalty off.
 
     Example:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from reverie.losses import DiscriminatorLoss
+        >>> from reverie.modules import make_discriminator
         >>> disc = make_discriminator(["latent"], 4, hidden=16)
         >>> loss = DiscriminatorLoss(disc, gradient_penalty=10.0)
         >>> td = TensorDict(expert={"latent": torch.randn(8, 4)},

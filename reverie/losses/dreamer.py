@@ -6,11 +6,12 @@ torchrl's ``DreamerV3ModelLoss`` trains the world model unchanged (see
 RSSM, run without gradients, since discrete actions learn by REINFORCE and need no gradient
 through the dynamics.
 
-The flow of one behaviour update:
+The flow of one behaviour update (a runnable version is :class:`DreamerBehaviourLoss`'s
+example)::
 
->>> imagined = loss.imagine(start)            # (N, H + 1) model states and actions
->>> imagined = reward_fn(imagined)             # writes "reward": the model's head, or AIL's D
->>> losses = loss(imagined)                    # loss_actor, loss_value
+    imagined = loss.imagine(start)  # (N, H + 1) model states and actions
+    imagined = reward_fn(imagined)  # writes "reward": the model's head, or AIL's D
+    losses = loss(imagined)  # loss_actor, loss_value
 """
 
 from __future__ import annotations
@@ -137,11 +138,22 @@ class DreamerBehaviourLoss(LossModule):
         return_decay: EMA decay of the return percentiles.
 
     Example:
-        >>> loss = DreamerBehaviourLoss(wm, actor, critic, horizon=15)
-        >>> imagined = loss.imagine(start)  # start: TensorDict of deter and stoch, shape (N,)
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from torchrl.data import OneHot
+        >>> from reverie.losses import DreamerBehaviourLoss, WorldModelReward
+        >>> from reverie.modules import WorldModel, make_dreamer_actor, make_dreamer_critic
+        >>> wm = WorldModel(num_actions=4, size="tiny", image_size=32)
+        >>> actor, critic = make_dreamer_actor(OneHot(4), "tiny"), make_dreamer_critic("tiny")
+        >>> loss = DreamerBehaviourLoss(wm, actor, critic, horizon=5)
+        >>> h, z = wm.rssm.initial((3,))  # start states, e.g. the posteriors of real frames
+        >>> imagined = loss.imagine(TensorDict(deter=h, stoch=z, batch_size=[3]))
+        >>> imagined.shape
+        torch.Size([3, 6])
         >>> imagined = WorldModelReward(wm)(imagined)
         >>> out = loss(imagined)
         >>> (out["loss_actor"] + out["loss_value"]).backward()
+        >>> loss.update_slow_critic()
     """
 
     @dataclass

@@ -69,8 +69,23 @@ class LeanTD3Loss(TD3Loss):
         **kwargs: as for TD3Loss.
 
     Example:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from torchrl.data import Bounded
+        >>> from reverie.losses import LeanTD3Loss
+        >>> from reverie.modules import make_goal_actor, make_goal_critic
+        >>> spec = Bounded(-1.0, 1.0, shape=(2,))
+        >>> actor = make_goal_actor(spec, ["latent", ("goal", "latent")], 8, hidden=16)
+        >>> critic = make_goal_critic(["latent", ("goal", "latent"), "action"], 10, hidden=16)
         >>> loss = LeanTD3Loss(actor, critic, action_spec=spec)
         >>> loss.make_value_estimator(gamma=0.99)
+        >>> batch = TensorDict({
+        ...     "latent": torch.randn(8, 4), "goal": {"latent": torch.randn(8, 4)},
+        ...     "action": torch.rand(8, 2) * 2 - 1,
+        ...     "next": {"latent": torch.randn(8, 4), "goal": {"latent": torch.randn(8, 4)},
+        ...              "reward": torch.randn(8, 1), "done": torch.zeros(8, 1, dtype=torch.bool),
+        ...              "terminated": torch.zeros(8, 1, dtype=torch.bool)},
+        ... }, [8])
         >>> loss_q, _ = loss.value_loss(batch)
         >>> loss_a, _ = loss.actor_loss(batch)
         >>> (loss_q + loss_a).backward()
@@ -195,8 +210,15 @@ class ForeachSoftUpdate(SoftUpdate):
     nested TensorDicts, which on CPU costs a fraction of the time.
 
     Example:
+        >>> from torchrl.data import Bounded
+        >>> from reverie.losses import ForeachSoftUpdate, LeanTD3Loss
+        >>> from reverie.modules import make_goal_actor, make_goal_critic
+        >>> spec = Bounded(-1.0, 1.0, shape=(2,))
+        >>> actor = make_goal_actor(spec, ["latent"], 4, hidden=16)
+        >>> loss = LeanTD3Loss(actor, make_goal_critic(["latent", "action"], 6, hidden=16),
+        ...                    action_spec=spec)
         >>> target = ForeachSoftUpdate(loss, tau=0.005)
-        >>> target.step()
+        >>> target.step()  # after each optimiser step
     """
 
     def step(self) -> None:

@@ -100,6 +100,9 @@ class VAE(nn.Module):
         reconstruction_key: where the decoder writes the image.
 
     Example:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from reverie.modules import VAE
         >>> vae = VAE(size=48, latent_dim=4)
         >>> td = TensorDict(pixels=torch.zeros(2, 48, 48, 3, dtype=torch.uint8), batch_size=[2])
         >>> td = vae.encoder(td)

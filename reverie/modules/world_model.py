@@ -385,9 +385,12 @@ class WorldModel(TensorDictModuleBase):
             :class:`RunningStandardize`; ``False`` feeds it raw, as DreamerV3 does.
 
     Example:
-        >>> wm = WorldModel(num_actions=17, size="tiny")
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from reverie.modules import WorldModel
+        >>> wm = WorldModel(num_actions=17, size="tiny", image_size=32)
         >>> td = TensorDict({"action": torch.zeros(2, 4, 17), "is_init": torch.zeros(2, 4, 1,
-        ...     dtype=torch.bool), "next": {"pixels": torch.zeros(2, 4, 64, 64, 3,
+        ...     dtype=torch.bool), "next": {"pixels": torch.zeros(2, 4, 32, 32, 3,
         ...     dtype=torch.uint8)}}, [2, 4])
         >>> wm(td)["next", "deter"].shape
         torch.Size([2, 4, 64])

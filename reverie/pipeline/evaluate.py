@@ -226,7 +226,10 @@ def crafter_evaluation(
         ``eval/return``) and the primary pass's episodes.
 
     Example:
-        >>> env = CrafterEnv(size=32, length=20, seed=0)
+        >>> from torchrl.envs.utils import RandomPolicy
+        >>> from reverie.envs import make_env
+        >>> from reverie.pipeline.evaluate import crafter_evaluation
+        >>> env = make_env("crafter", size=32, length=20, seed=0)
         >>> metrics, eps = crafter_evaluation(env, RandomPolicy(env.action_spec), "wood",
         ...                                   episodes=2, max_steps=20, greedy=False, seed=1)
         >>> len(eps), "eval/collect_wood_rate" in metrics

@@ -38,10 +38,16 @@ class SequenceSampler(Sampler):
         marked_share: share of the chunks that hold a marked row, in ``[0, 1)``.
 
     Example:
-        >>> rb = ReplayBuffer(storage=LazyTensorStorage(1000), sampler=SequenceSampler(64),
-        ...                   batch_size=16 * 64)
-        >>> rb.extend(data)
-        >>> chunks = rb.sample().reshape(16, 64)
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from torchrl.data import LazyTensorStorage, ReplayBuffer
+        >>> from reverie.pipeline.sequences import SequenceSampler
+        >>> rb = ReplayBuffer(storage=LazyTensorStorage(1000), sampler=SequenceSampler(16),
+        ...                   batch_size=4 * 16)
+        >>> _ = rb.extend(TensorDict(step=torch.arange(1000), batch_size=[1000]))
+        >>> chunks = rb.sample().reshape(4, 16)
+        >>> bool((chunks["step"].diff(dim=1) == 1).all())  # each chunk is consecutive rows
+        True
     """
 
     def __init__(self, length: int, *, streams: int = 1, marked_share: float = 0.0):

@@ -65,13 +65,30 @@ class GoalRelabel(Transform):
         generator: a torch generator for reproducible draws.
 
     Example:
-        >>> rb = TensorDictReplayBuffer(storage=LazyTensorStorage(1000), batch_size=64)
-        >>> relabel = GoalRelabel(vae, cache=True)
-        >>> rb.append_transform(relabel)
-        >>> relabel.attach(rb)
-        >>> rb.extend(rollout)  # collected with VAEEncode(vae, version_key="latent_version")
-        >>> batch = rb.sample()  # goals relabeled, rewards recomputed, no encoder pass
-        >>> vae_optim.step(); relabel.refresh()  # re-encode what the VAE update made stale
+        >>> import torch
+        >>> from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+        >>> from torchrl.envs import Compose, TransformedEnv
+        >>> from reverie.envs import make_env
+        >>> from reverie.modules import VAE
+        >>> from reverie.transforms import GoalRelabel, LatentGoalSampler, VAEEncode
+        >>> vae = VAE(size=48, latent_dim=4)
+        >>> encode = VAEEncode(vae, version_key="latent_version")
+        >>> env = TransformedEnv(make_env("dmc", size=48), Compose(encode, LatentGoalSampler(vae)))
+        >>> rollout = env.rollout(5)
+        >>> rollout["collector", "traj_ids"] = torch.zeros(5, dtype=torch.long)  # as a collector
+        >>> rb = TensorDictReplayBuffer(storage=LazyTensorStorage(1000), batch_size=4)
+        >>> relabel = GoalRelabel(vae, cache=True).attach(rb)
+        >>> rb = rb.append_transform(relabel)
+        >>> _ = rb.extend(rollout)
+        >>> batch = rb.sample()  # goals relabeled, rewards recomputed
+        >>> batch["next", "reward"].shape
+        torch.Size([4, 1])
+        >>> relabel.encoded  # the stored latents were fresh: no image went through the encoder
+        0
+        >>> vae.bump()  # a VAE update (``vae.track(optimizer)`` bumps it at every step)
+        1
+        >>> relabel.refresh()  # re-encode what the update made stale: 5 rows, and their next
+        10
     """
 
     def __init__(

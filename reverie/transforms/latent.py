@@ -38,6 +38,10 @@ class VAEEncode(Transform):
         version_key: where the VAE version that made the latents goes, or None.
 
     Example:
+        >>> from torchrl.envs import TransformedEnv
+        >>> from reverie.envs import make_env
+        >>> from reverie.modules import VAE
+        >>> from reverie.transforms import VAEEncode
         >>> vae = VAE(size=48, latent_dim=4)
         >>> env = TransformedEnv(make_env("dmc", size=48), VAEEncode(vae))
         >>> env.reset()["latent"].shape
@@ -139,6 +143,11 @@ class LatentGoalSampler(Transform):
         generator: a torch generator for reproducible prior goals.
 
     Example:
+        >>> from torchrl.envs import Compose, TransformedEnv
+        >>> from reverie.envs import make_env
+        >>> from reverie.modules import VAE
+        >>> from reverie.transforms import LatentGoalSampler, VAEEncode
+        >>> vae = VAE(size=48, latent_dim=4)
         >>> sampler = LatentGoalSampler(vae)
         >>> env = TransformedEnv(make_env("dmc", size=48), Compose(VAEEncode(vae), sampler))
         >>> td = env.rollout(5)

@@ -65,7 +65,7 @@ class RepeatUntilStateChange(Transform):
         >>> from reverie.envs import make_env
         >>> from reverie.transforms.vision import DiscretizeState
         >>> env = TransformedEnv(
-        ...     make_env("soccer_shoot", render=False),
+        ...     make_env("soccer_shoot", render=False, seed=0),
         ...     Compose(DiscretizeState(), RepeatUntilStateChange(max_repeats=20)),
         ... )
         >>> td = env.rollout(5)

@@ -99,6 +99,11 @@ class LatentDistanceReward(_NextStateReward):
         reward_key: where the reward goes.
 
     Example:
+        >>> from torchrl.envs import Compose, TransformedEnv
+        >>> from reverie.envs import make_env
+        >>> from reverie.modules import VAE
+        >>> from reverie.transforms import LatentDistanceReward, LatentGoalSampler, VAEEncode
+        >>> vae = VAE(size=48, latent_dim=4)
         >>> env = TransformedEnv(
         ...     make_env("dmc", size=48),
         ...     Compose(VAEEncode(vae), LatentGoalSampler(vae), LatentDistanceReward()),
@@ -167,9 +172,15 @@ class DiscriminatorReward(_NextStateReward):
         reward_key: where the reward goes.
 
     Example:
+        >>> from torchrl.envs import TransformedEnv
+        >>> from reverie.envs import make_env
+        >>> from reverie.modules import make_discriminator
+        >>> from reverie.transforms import DiscriminatorReward
         >>> disc = make_discriminator(["state"], 22, hidden=32)
-        >>> env = TransformedEnv(make_env("crafter", size=32), DiscriminatorReward(disc))
+        >>> env = TransformedEnv(make_env("crafter", size=32, seed=0), DiscriminatorReward(disc))
         >>> td = env.rollout(3)  # td["next", "reward"] is ln D - ln(1 - D)
+        >>> td["next", "reward"].shape
+        torch.Size([3, 1])
     """
 
     def __init__(

@@ -177,6 +177,9 @@ class ColorBlobs(ObservationTransform):
         min_pixels: fewest pixels for an object to count as present.
 
     Example:
+        >>> from torchrl.envs import TransformedEnv
+        >>> from reverie.envs import SoccerShootEnv
+        >>> from reverie.transforms import BLOB_INDEX, ColorBlobs
         >>> env = SoccerShootEnv(mission=0.0, seed=0)  # the ball right in front
         >>> env = TransformedEnv(env, ColorBlobs(out_keys=["pixel_blobs"]))
         >>> td = env.reset()
@@ -375,6 +378,9 @@ class DiscretizeState(Transform):
         memory_key: where the last-seen positions go; defaults to ``"<out_key>_last_x"``.
 
     Example:
+        >>> from torchrl.envs import TransformedEnv
+        >>> from reverie.envs import SoccerShootEnv
+        >>> from reverie.transforms import DiscretizeState
         >>> env = SoccerShootEnv(render=False, mission=0.0, seed=0)
         >>> env = TransformedEnv(env, DiscretizeState())
         >>> td = env.rollout(5)
