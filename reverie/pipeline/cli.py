@@ -17,6 +17,7 @@ import logging
 import os
 import shutil
 import sys
+import time
 from datetime import datetime
 from importlib import resources
 from pathlib import Path
@@ -318,6 +319,7 @@ def _train(cfg: DictConfig) -> dict:
 
     _STARTED["task"] = True
     run_dir = Path(cfg.resume or cfg.run_dir or HydraConfig.get().runtime.output_dir)
+    started = time.time()
     try:
         validate(cfg)
         run_dir.mkdir(parents=True, exist_ok=True)
@@ -325,7 +327,10 @@ def _train(cfg: DictConfig) -> dict:
         module, fn = FAMILIES[cfg.algo.name].split(":")
         summary = getattr(importlib.import_module(module), fn)(cfg, run_dir)
     except USER_ERRORS as err:
-        if os.environ.get("HYDRA_FULL_ERROR") == "1":
+        # once this command has written a checkpoint, an error is the run's, not the input's
+        last = run_dir / "checkpoints" / "last.pt"
+        trained = last.exists() and last.stat().st_mtime >= started
+        if trained or os.environ.get("HYDRA_FULL_ERROR") == "1":
             raise
         _discard(run_dir)
         refuse("train", err)

@@ -17,7 +17,14 @@ from reverie.pipeline import builders
 from reverie.pipeline.checkpoint import save_checkpoint
 from reverie.pipeline.evaluate import eval_seed, evaluate, write_achievement_table
 from reverie.pipeline.recorder import EpisodeStats
-from reverie.pipeline.runs import Schedule, open_run, run_summary, start_run
+from reverie.pipeline.runs import (
+    Schedule,
+    close_collector,
+    open_run,
+    run_summary,
+    start_run,
+    watch_workers,
+)
 
 __all__ = ["train_dqn", "StopFlag"]
 
@@ -115,7 +122,7 @@ def train_dqn(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
     finished = False
     try:
         with StopFlag() as stop:
-            for data in collector:
+            for data in watch_workers(collector, schedule.where):
                 stats.update(data)
                 rb.extend(data.reshape(-1))
                 before, frames = frames, frames + data.numel()
@@ -142,7 +149,7 @@ def train_dqn(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
                     break
             finished = schedule.finish(frames)
     finally:
-        collector.shutdown()
+        close_collector(collector)
         plot = recorder.close(title=f"{run_dir.name}")
     return run_summary(
         run_dir,

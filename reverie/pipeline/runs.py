@@ -24,7 +24,93 @@ __all__ = [
     "check_finite",
     "non_finite_error",
     "NonFiniteLossError",
+    "WorkerCrashError",
+    "watch_workers",
+    "close_collector",
 ]
+
+
+class WorkerCrashError(RuntimeError):
+    """An env worker process of the collector died: the run stops, and its checkpoint stays."""
+
+
+def _last_checkpoint(run_dir: str | Path | None, saved_frames: int | None) -> tuple[str, str]:
+    """What checkpoint a stopped run leaves, and what to do next."""
+    path = Path(run_dir) / "checkpoints" / "last.pt" if run_dir is not None else None
+    if path is not None and path.exists():
+        at = f" ({saved_frames} frames)" if saved_frames is not None else ""
+        return (
+            f"its last good checkpoint, {path}{at}, is kept as it was",
+            "then resume= from that checkpoint or start again",
+        )
+    return "it has written no checkpoint", "then start again"
+
+
+def _dead_workers(collector) -> list[str]:
+    """Each env worker process of ``collector`` that has died, with its pid and how it ended."""
+    dead = []
+    for i, proc in enumerate(getattr(collector, "procs", None) or []):
+        if getattr(proc, "_closed", False) or proc.exitcode in (None, 0):
+            continue
+        code = proc.exitcode
+        how = f"killed by signal {-code}" if code < 0 else f"exit code {code}"
+        dead.append(f"env worker {i} (pid {proc.pid}, {how})")
+    return dead
+
+
+def _stop_workers(collector) -> None:
+    """Stop the collector's worker processes that still run: terminate, then kill."""
+    for proc in getattr(collector, "procs", None) or []:
+        if getattr(proc, "_closed", False) or not proc.is_alive():
+            continue
+        proc.terminate()
+        proc.join(5)
+        if proc.is_alive():
+            proc.kill()
+            proc.join(5)
+
+
+def watch_workers(collector, where: Callable[[], str]):
+    """Iterate ``collector``; when one of its env workers has died, raise an error naming it.
+
+    torchrl's multiprocess collectors notice a dead worker while they wait for its batch, but
+    the error they raise can be lost to another one raised as they stop the other workers.
+    This stops the remaining workers itself and raises :class:`WorkerCrashError` naming the dead
+    one (index, pid, signal or exit code), followed by ``where()`` (e.g.
+    :meth:`Schedule.where`: the frame and the checkpoint left). A single-process collector
+    passes through unchanged.
+
+    Args:
+        collector: a torchrl collector.
+        where: a callable giving the run's state, for the message.
+    """
+    batches = iter(collector)
+    while True:
+        try:
+            data = next(batches)
+        except StopIteration:
+            return
+        except Exception as err:
+            dead = _dead_workers(collector)
+            if not dead:
+                raise
+            # torchrl terminates the others (SIGTERM) once it sees one dead: name that one
+            dead = [d for d in dead if "signal 15)" not in d] or dead
+            _stop_workers(collector)
+            raise WorkerCrashError(f"{', '.join(dead)} of the collector died; {where()}") from err
+        yield data
+
+
+def close_collector(collector) -> None:
+    """``collector.shutdown()``, which must not hide a dead worker's error with its own."""
+    if _dead_workers(collector):
+        _stop_workers(collector)
+        try:
+            collector.shutdown()
+        except Exception:  # the pipes of a dead worker are broken; the error is raised already
+            pass
+        return
+    collector.shutdown()
 
 
 def check_finite(
@@ -65,13 +151,7 @@ def non_finite_error(
     name: str, value, frames: int, run_dir: str | Path | None, saved_frames: int | None
 ) -> NonFiniteLossError:
     """The error that stops a run: what went non-finite, where, and what checkpoint is left."""
-    path = Path(run_dir) / "checkpoints" / "last.pt" if run_dir is not None else None
-    if path is not None and path.exists():
-        at = f" ({saved_frames} frames)" if saved_frames is not None else ""
-        last = f"its last good checkpoint, {path}{at}, is kept as it was"
-        then = "then resume= from that checkpoint or start again"
-    else:
-        last, then = "it has written no checkpoint", "then start again"
+    last, then = _last_checkpoint(run_dir, saved_frames)
     return NonFiniteLossError(
         f"{name} is {value} at frame {frames}: the run stops, and {last}. Lower the learning "
         f"rate or clip the gradients, {then}."
@@ -179,6 +259,11 @@ class Schedule:
         checkpoint is written after the weights went bad.
         """
         check_finite(values, frames, self.run_dir, self.saved_frames, weights)
+
+    def where(self) -> str:
+        """The run's state for an error that stops it: the frame and the checkpoint left."""
+        last, then = _last_checkpoint(self.run_dir, self.saved_frames)
+        return f"the run stops at frame {self.frames}, and {last}; {then}."
 
     def fail(self, what: str, frames: int) -> NonFiniteLossError:
         """The error for ``what`` (e.g. "a weight of the world model") gone non-finite."""

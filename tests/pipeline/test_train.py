@@ -143,3 +143,60 @@ def test_user_recipe_from_config_dir_and_sweep(tmp_path):
         ckpt = _ckpt(sweep / job)
         assert ckpt["frames"] == 300
         assert ckpt["config"]["seed"] == int(job)
+
+
+def _children(pid: int) -> list[int]:
+    """The pids whose parent is ``pid`` (from /proc)."""
+    out = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[1]) == pid:
+            out.append(int(stat.parent.name))
+    return out
+
+
+def _env_workers(pid: int) -> list[int]:
+    """The collector's env worker processes under ``pid`` (multiprocessing spawn children)."""
+    workers = []
+    for child in _children(pid):
+        try:
+            cmd = Path(f"/proc/{child}/cmdline").read_bytes()
+        except OSError:
+            continue
+        if b"spawn_main" in cmd:
+            workers.append(child)
+    return sorted(workers)
+
+
+def test_a_killed_env_worker_stops_the_run_naming_it_and_keeps_the_checkpoint(tmp_path):
+    run = tmp_path / "run"
+    args = ["collector.workers=2", "total_frames=100000", "eval_every=0", "checkpoint_every=200"]
+    proc = subprocess.Popen(
+        _cli(*args, f"run_dir={run}"), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+    )
+    try:
+        deadline = time.time() + 300
+        while not (run / "checkpoints" / "last.pt").exists() or len(_env_workers(proc.pid)) < 2:
+            assert proc.poll() is None, proc.stderr.read()[-3000:]
+            assert time.time() < deadline
+            time.sleep(0.2)
+        workers = _env_workers(proc.pid)
+        victim = workers[-1]
+        os.kill(victim, signal.SIGKILL)
+        _, err = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    # not a user's error (status 2), and not a hang: the run stops with a message naming it
+    assert proc.returncode not in (0, 2), err[-3000:]
+    assert f"pid {victim}, killed by signal 9" in err and "env worker" in err
+    assert "last good checkpoint" in err and "resume=" in err
+    ckpt = _ckpt(run)
+    assert ckpt["frames"] >= 200 and ckpt["frames"] % 200 == 0
+    # the other worker was stopped, not left running as an orphan
+    for pid in workers:
+        with pytest.raises(ProcessLookupError):
+            os.kill(pid, 0)
