@@ -14,8 +14,18 @@ from torchrl.envs import EnvBase
 
 from reverie.envs.metrics import achievement_table, crafter_score
 
+# name -> submodule, beside the env classes: Crafter's scripted experts and loop counter
+_EXPORTS = {
+    "CircleExpert": "crafter_experts",
+    "SurvivalExpert": "crafter_experts",
+    "WoodExpert": "crafter_experts",
+    "count_loops": "crafter_experts",
+    "LOOP_MOVES": "crafter_experts",
+}
+
 __all__ = ["ENVS", "make_env", "env_kwargs", "crafter_score", "achievement_table"]
 __all__ += ["CrafterEnv", "DMCEnv", "JacoEnv", "SoccerShootEnv"]  # imported on first use
+__all__ += sorted(_EXPORTS)
 
 # name -> (module, class). Imported on demand so that Crafter users never load MuJoCo.
 ENVS: dict[str, tuple[str, str]] = {
@@ -27,10 +37,12 @@ ENVS: dict[str, tuple[str, str]] = {
 
 
 def __getattr__(name: str):
-    """The env classes, imported on first use: ``from reverie.envs import CrafterEnv``."""
+    """The env classes and experts, on first use: ``from reverie.envs import CrafterEnv``."""
     for module, cls in ENVS.values():
         if cls == name:
             return getattr(importlib.import_module(module), cls)
+    if name in _EXPORTS:
+        return getattr(importlib.import_module(f"{__name__}.{_EXPORTS[name]}"), name)
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 

@@ -16,9 +16,9 @@ The scene is a MuJoCo model built from our own MJCF (:func:`scene_xml`):
 - the keeper (red box) slides along the goal line in front of the goal (see
   :class:`SoccerShootEnv` for its behaviour).
 
-Every object is drawn in one flat, unlit colour (:data:`~reverie.transforms.vision.SOCCER_COLORS`).
+Every object is drawn in one flat, unlit colour (:data:`~reverie.envs.soccer_blobs.SOCCER_COLORS`).
 
-The ``blobs`` features (:data:`~reverie.transforms.vision.BLOB_FIELDS`) are computed without
+The ``blobs`` features (:data:`~reverie.envs.soccer_blobs.BLOB_FIELDS`) are computed without
 rendering, by casting the camera's pixel rays at the objects' true shapes: since the camera
 neither pitches nor rolls, each image column is a vertical plane, which meets the boxes in a
 segment and the ball in a circle; a depth test per column orders the objects. The result is the
@@ -40,7 +40,7 @@ from torchrl.data import Bounded, Categorical, Composite, OneHot, Unbounded
 from torchrl.envs import EnvBase
 
 from reverie.envs._mujoco import FastRenderer
-from reverie.transforms.vision import (
+from reverie.envs.soccer_blobs import (
     BLOB_FIELDS,
     BLOB_INDEX,
     COLOR_CLASSES,
@@ -356,7 +356,7 @@ class SoccerShootEnv(EnvBase):
 
     - ``pixels``: uint8 ``(height, width, 3)``, the robot's camera (only with ``render=True``);
     - ``blobs``: float32, the colour-blob features of the camera view, laid out as
-      :data:`~reverie.transforms.vision.BLOB_FIELDS`, always present and computed from the
+      :data:`~reverie.envs.soccer_blobs.BLOB_FIELDS`, always present and computed from the
       scene's geometry (see the module docstring): the rendering-free learner's input, and the
       reference that :class:`~reverie.transforms.vision.ColorBlobs` reproduces from pixels;
     - ``state``: float32 ``(7,)`` true positions, :data:`STATE_FIELDS` (keeper zeros without a
@@ -558,7 +558,7 @@ class SoccerShootEnv(EnvBase):
         """What each pixel of the latest view shows, found without rendering, ``(H, W)`` int8.
 
         0 is nothing, then ``1 + k`` for class ``k`` of
-        :data:`~reverie.transforms.vision.COLOR_CLASSES` (ball, goal panel, left post, right
+        :data:`~reverie.envs.soccer_blobs.COLOR_CLASSES` (ball, goal panel, left post, right
         post, keeper). The ``blobs`` entry is computed from it.
         """
         return self._labels.copy()

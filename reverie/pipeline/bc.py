@@ -18,8 +18,14 @@ from reverie.pipeline.evaluate import (
     evaluate_crafter_run,
     write_achievement_table,
 )
-from reverie.pipeline.offpolicy import StopFlag
-from reverie.pipeline.runs import check_finite, crossed, open_run, run_summary, start_run
+from reverie.pipeline.runs import (
+    StopFlag,
+    check_finite,
+    crossed,
+    open_run,
+    run_summary,
+    start_run,
+)
 
 __all__ = ["train_bc"]
 

@@ -14,8 +14,8 @@ import torch
 from tensordict import TensorDict
 
 from reverie.envs.crafter import ACTIONS, CrafterEnv
+from reverie.envs.crafter_experts import CircleExpert, SurvivalExpert, WoodExpert
 from reverie.envs.metrics import ACHIEVEMENTS
-from reverie.modules.policies import CircleExpert, SurvivalExpert, WoodExpert
 
 __all__ = [
     "EXPERTS",

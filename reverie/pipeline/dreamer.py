@@ -45,9 +45,8 @@ from reverie.pipeline.evaluate import (
     evaluate_crafter_run,
     write_achievement_table,
 )
-from reverie.pipeline.offpolicy import StopFlag
 from reverie.pipeline.recorder import EpisodeStats
-from reverie.pipeline.runs import Schedule, open_run, run_summary, start_run
+from reverie.pipeline.runs import Schedule, StopFlag, open_run, run_summary, start_run
 from reverie.pipeline.sequences import SequenceSampler
 from reverie.transforms.rewards import DiscriminatorReward
 

@@ -162,7 +162,7 @@ def crafter_task_metrics(task: str, episodes: list) -> dict[str, float]:
     - ``survival``: the Crafter score is the metric.
     """
     from reverie.envs.crafter import INVENTORY, STATE_FIELDS
-    from reverie.modules.policies import count_loops
+    from reverie.envs.crafter_experts import count_loops
 
     if task not in TASKS:
         raise ValueError(f"Unknown Crafter task {task!r}; allowed: {TASKS}.")

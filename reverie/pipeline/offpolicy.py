@@ -5,7 +5,6 @@ collect -> store -> sample -> loss -> backward -> step -> target update -> log/e
 
 from __future__ import annotations
 
-import signal
 from pathlib import Path
 from typing import Any
 
@@ -19,6 +18,7 @@ from reverie.pipeline.evaluate import eval_seed, evaluate, write_achievement_tab
 from reverie.pipeline.recorder import EpisodeStats
 from reverie.pipeline.runs import (
     Schedule,
+    StopFlag,
     close_collector,
     open_run,
     run_summary,
@@ -26,30 +26,7 @@ from reverie.pipeline.runs import (
     watch_workers,
 )
 
-__all__ = ["train_dqn", "StopFlag"]
-
-
-class StopFlag:
-    """Turns the first Ctrl-C (SIGINT) into a request to checkpoint and stop after this batch.
-
-    A second Ctrl-C raises ``KeyboardInterrupt`` at once.
-    """
-
-    def __init__(self):
-        self.requested = False
-        self._previous = None
-
-    def __enter__(self) -> StopFlag:
-        self._previous = signal.signal(signal.SIGINT, self._handle)
-        return self
-
-    def _handle(self, signum, frame) -> None:
-        if self.requested:
-            raise KeyboardInterrupt
-        self.requested = True
-
-    def __exit__(self, *exc) -> None:
-        signal.signal(signal.SIGINT, self._previous)
+__all__ = ["train_dqn"]
 
 
 def train_dqn(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:

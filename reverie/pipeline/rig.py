@@ -29,9 +29,8 @@ from reverie.modules.vae import VAE
 from reverie.pipeline import builders
 from reverie.pipeline.checkpoint import load_checkpoint, save_checkpoint
 from reverie.pipeline.evaluate import eval_seed, evaluate_goals
-from reverie.pipeline.offpolicy import StopFlag
 from reverie.pipeline.recorder import EpisodeStats
-from reverie.pipeline.runs import Schedule, crossed, open_run, run_summary, start_run
+from reverie.pipeline.runs import Schedule, StopFlag, crossed, open_run, run_summary, start_run
 from reverie.transforms.goals import GoalRelabel, StateGoalSpace
 from reverie.transforms.latent import LatentGoalSampler, VAEEncode
 from reverie.transforms.rewards import LatentDistanceReward

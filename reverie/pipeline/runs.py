@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import signal
 import time
 from collections.abc import Callable, Mapping
 from pathlib import Path
@@ -25,9 +26,33 @@ __all__ = [
     "non_finite_error",
     "NonFiniteLossError",
     "WorkerCrashError",
+    "StopFlag",
     "watch_workers",
     "close_collector",
 ]
+
+
+class StopFlag:
+    """Turns the first Ctrl-C (SIGINT) into a request to checkpoint and stop after this batch.
+
+    A second Ctrl-C raises ``KeyboardInterrupt`` at once.
+    """
+
+    def __init__(self):
+        self.requested = False
+        self._previous = None
+
+    def __enter__(self) -> StopFlag:
+        self._previous = signal.signal(signal.SIGINT, self._handle)
+        return self
+
+    def _handle(self, signum, frame) -> None:
+        if self.requested:
+            raise KeyboardInterrupt
+        self.requested = True
+
+    def __exit__(self, *exc) -> None:
+        signal.signal(signal.SIGINT, self._previous)
 
 
 class WorkerCrashError(RuntimeError):

@@ -50,9 +50,8 @@ from reverie.modules.qtable import (
 from reverie.pipeline import builders
 from reverie.pipeline.checkpoint import load_checkpoint, save_checkpoint
 from reverie.pipeline.evaluate import eval_seed
-from reverie.pipeline.offpolicy import StopFlag
 from reverie.pipeline.recorder import EpisodeStats
-from reverie.pipeline.runs import Schedule, open_run, run_summary, start_run
+from reverie.pipeline.runs import Schedule, StopFlag, open_run, run_summary, start_run
 from reverie.pipeline.statespace import construct_states
 from reverie.transforms.curriculum import EasyMissions, mission_stages
 from reverie.transforms.primitives import MergeStates, RepeatUntilStateChange

@@ -4,7 +4,7 @@ import pytest
 from torchrl.envs.utils import RandomPolicy
 
 from reverie.envs.crafter import CrafterEnv
-from reverie.modules.policies import CircleExpert, WoodExpert
+from reverie.envs.crafter_experts import CircleExpert, WoodExpert
 from reverie.pipeline.evaluate import crafter_task_metrics
 
 

@@ -5,14 +5,14 @@ import pytest
 import torch
 
 from reverie.envs.crafter import ACTIONS, STATE_FIELDS, CrafterEnv
-from reverie.envs.metrics import ACHIEVEMENTS
-from reverie.modules.policies import (
+from reverie.envs.crafter_experts import (
     LOOP_MOVES,
     CircleExpert,
     SurvivalExpert,
     WoodExpert,
     count_loops,
 )
+from reverie.envs.metrics import ACHIEVEMENTS
 
 POS = [STATE_FIELDS.index("pos_x"), STATE_FIELDS.index("pos_y")]
 MOVES = {"move_left": (-1, 0), "move_right": (1, 0), "move_up": (0, -1), "move_down": (0, 1)}
