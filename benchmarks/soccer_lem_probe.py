@@ -47,6 +47,13 @@ VARIANTS = {
         "algo.temperature_end=0.001",
         "algo.alpha=0.3",
     ],
+    # 200 trials of the true-state controller in a replay of their own (algo.demo_trials)
+    "demos": ["algo.demo_trials=200"],
+    "cold_demos": [
+        "algo.temperature_init=0.005",
+        "algo.temperature_end=0.001",
+        "algo.demo_trials=200",
+    ],
 }
 MISSIONS = (0.1, 0.2, 0.5, 1.0)
 

@@ -16,38 +16,16 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 from collections import Counter
 
-import numpy as np
 import torch
 
-from reverie.envs.soccer import FIELD_HALF_LENGTH, FIELD_HALF_WIDTH, GOAL_X, SoccerShootEnv
+from reverie.envs.soccer import FIELD_HALF_LENGTH, FIELD_HALF_WIDTH, SoccerShootEnv
+from reverie.envs.soccer_controller import AIM, shoot_action
 
-AIM = np.array([GOAL_X + 0.2, 0.0])  # a point inside the goal's mouth
-SPIN_LEFT, SPIN_RIGHT, LEFT, RIGHT, FORWARD = 6, 2, 3, 1, 0  # PRIMITIVES indices
-
-
-def act(state: np.ndarray) -> int:
-    """The primitive that steers the robot behind the ball, then pushes it at the goal."""
-    rx, ry, heading, bx, by = state[:5]
-    robot, ball = np.array([rx, ry]), np.array([bx, by])
-    line = (AIM - ball) / np.linalg.norm(AIM - ball)
-    rel = robot - ball
-    along, side = rel @ line, rel[0] * line[1] - rel[1] * line[0]
-    if along < -0.15 and abs(side) < 0.12:  # behind the ball and in line: push through it
-        target = ball + 0.3 * line
-    elif along < 0 or abs(side) > 0.3:  # go to the spot behind the ball
-        target = ball - 0.35 * line
-    else:  # beside or in front of the ball: go round it on its own side first
-        target = ball - 0.35 * line - 0.3 * np.array([-line[1], line[0]]) * np.sign(side + 1e-9)
-    to = target - robot
-    error = (math.atan2(to[1], to[0]) - heading + math.pi) % (2 * math.pi) - math.pi
-    if abs(error) < 0.25:
-        return FORWARD
-    if abs(error) > 1.2:
-        return SPIN_LEFT if error > 0 else SPIN_RIGHT
-    return LEFT if error > 0 else RIGHT
+# the controller lives in the package, beside the env
+act = shoot_action
+__all__ = ["AIM", "act", "run"]
 
 
 def run(mission: float, trials: int, seed: int) -> dict[str, int]:

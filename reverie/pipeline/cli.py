@@ -278,7 +278,7 @@ def _validate_qlearn(cfg: DictConfig) -> None:
     for key in ("max_repeats", "lem_window", "replay_batch", "n_steps"):
         if algo[key] < 1:
             raise ValueError(f"algo.{key} must be >= 1, got {algo[key]}.")
-    for key in ("replay_size", "replay_updates"):
+    for key in ("replay_size", "replay_updates", "demo_trials", "demo_updates"):
         if algo[key] < 0:
             raise ValueError(f"algo.{key} must be >= 0, got {algo[key]}.")
     if not 0.0 <= algo.lem_start <= algo.lem_end <= 1.0 or algo.lem_step <= 0:

@@ -395,6 +395,8 @@ class QLearnConfig:
     replay_batch: int = 64
     replay_updates: int = 1
     n_steps: int = 1
+    demo_trials: int = 0
+    demo_updates: int = 8
 
 
 # ---------------------------------------------------------------- collector, buffer, logger

@@ -65,6 +65,7 @@ __all__ = [
     "plan_stages",
     "make_soccer_env",
     "evaluate_soccer",
+    "demonstrations",
 ]
 
 BALL_GOAL, KEEPER = "discrete_state", "keeper_state"
@@ -385,6 +386,54 @@ def _windows(data, held, *, gamma: float, n: int):
     return multi_step(joined, gamma=gamma, n_steps=n)[:cut], joined[cut:].clone()
 
 
+def demonstrations(
+    env: EnvBase,
+    trials: int,
+    *,
+    seed: int,
+    gamma: float,
+    n_steps: int,
+    max_actions: int | None = None,
+) -> tuple[TensorDict, int]:
+    """The true-state controller's trials on a stage's env, as that stage's n-step transitions.
+
+    :class:`~reverie.envs.soccer_controller.ShootController` plays through the stage's own
+    state and actions (a primitive repeats until the state changes), reading the true
+    positions the learner never sees, from starts spread over the mission levels: trial ``i``
+    starts at mission ``i / (trials - 1)``, from the goal mouth out to anywhere. The env must
+    carry no curriculum: these trials must not move it.
+
+    Args:
+        env: a :func:`make_soccer_env` without ``lem``.
+        trials: how many trials.
+        seed: seeds the env for the trials.
+        gamma: the discount of the n-step returns.
+        n_steps: steps per return (:func:`~reverie.losses.tabular_q.multi_step`).
+        max_actions: the action cap of one trial; ``None``: the env's own time limit ends it.
+
+    Returns:
+        The transitions, and how many of the trials scored.
+    """
+    from reverie.envs.soccer_controller import ShootController
+
+    controller, base, batches, scored = ShootController(), env.base_env, [], 0
+    max_actions = max_actions or int(base.time_limit)  # an action is at least one step
+    env.set_seed(seed)
+    for i in range(trials):
+        base.set_mission(i / max(trials - 1, 1))
+        rollout = env.rollout(max_actions, controller, break_when_any_done=True)
+        scored += int(rollout["next", "scored"].any())
+        batches.append(multi_step(rollout, gamma=gamma, n_steps=n_steps))
+    return torch.cat(batches), scored
+
+
+def _demo_replay(data: TensorDict, keys: list, batch: int) -> ReplayBuffer:
+    """The demonstrations' own replay: kept whole for the stage, sampled uniformly."""
+    replay = ReplayBuffer(storage=LazyTensorStorage(data.shape[0]), batch_size=batch)
+    replay.extend(data.select(*keys, strict=False))
+    return replay
+
+
 def _tabular_step(loss: TabularQLoss, optim: torch.optim.Optimizer, data) -> Any:
     """One tabular update from a batch of transitions: loss, backward, SGD step."""
     out = loss(data)
@@ -554,12 +603,42 @@ def train_qlearn(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
                     design=design,
                     **overrides,
                 )
+                demos = None
                 if learned is not None:
                     gamma = algo.keeper_gamma if stage.name == "keeper" else algo.gamma
                     loss = TabularQLoss(learned, gamma=float(gamma))
                     optim = torch.optim.SGD(learned.parameters(), lr=float(algo.alpha))
                     visits = tables.get(f"{stage.name}_visits", torch.zeros(learned.num_states))
                     tables[f"{stage.name}_visits"] = visits
+                    if int(algo.get("demo_trials", 0)) and shooting:
+                        # the same trials again on resume: the controller and its seed are fixed
+                        demo_env = make_soccer_env(
+                            cfg.env,
+                            stage.keys,
+                            seed=cfg.seed + 3_000_017,
+                            max_repeats=max_repeats,
+                            occluded=stage.name == "learn",
+                            partition=partition if stage.name == "constructed" else None,
+                            design=design,
+                            **overrides,
+                        )
+                        played, scored = demonstrations(
+                            demo_env,
+                            int(algo.demo_trials),
+                            seed=cfg.seed + 3_000_017,
+                            gamma=float(gamma),
+                            n_steps=n_steps,
+                        )
+                        demo_env.close()
+                        keep = [*loss.in_keys, "steps_to_next_obs"]
+                        demos = _demo_replay(played, keep, int(algo.replay_batch))
+                        recorder.log(
+                            frames,
+                            {
+                                "train/demo_transitions": float(played.shape[0]),
+                                "train/demo_success_rate": scored / int(algo.demo_trials),
+                            },
+                        )
                 # the last n_steps - 1 transitions, until their windows fill (kept on resume)
                 held = _unplain(saved.get("held")) if saved.get("stage") == stage.name else None
                 collector = builders.make_collector(
@@ -602,6 +681,10 @@ def train_qlearn(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
                                 # the stored transitions, replayed: value travels back faster
                                 for _ in range(int(algo.replay_updates)):
                                     _tabular_step(loss, optim, replay.sample())
+                            if demos is not None:
+                                # the controller's transitions, kept for the whole stage
+                                for _ in range(int(algo.demo_updates)):
+                                    _tabular_step(loss, optim, demos.sample())
                             visits.index_add_(0, learned.index(data), torch.ones(data.numel()))
                             tables[stage.name] = learned.table.detach()
                         # log

@@ -149,3 +149,47 @@ def test_qlearn_with_windows_longer_than_a_batch(tmp_path):
     ckpt = _ckpt(run)
     assert ckpt["stage_state"]["replay"]["_storage"]["_len"] == 30 - 15
     assert ckpt["stage_state"]["held"]["batch_size"] == [15]
+
+
+def test_the_controller_demonstrates_in_the_learners_own_state_and_actions():
+    from omegaconf import OmegaConf
+
+    from reverie.pipeline.tabular import BALL_GOAL, demonstrations, design_state, make_soccer_env
+
+    env_cfg = OmegaConf.load(
+        __import__("importlib.resources").resources.files("reverie.recipes")
+        / "env"
+        / "soccer_shoot_wide.yaml"
+    )
+    env_cfg = {k: v for k, v in OmegaConf.to_container(env_cfg).items() if k != "defaults"}
+    design = design_state("wide_near", env_cfg)
+    env = make_soccer_env(env_cfg, (BALL_GOAL,), seed=0, max_repeats=30, design=design)
+    data, scored = demonstrations(env, 6, seed=0, gamma=0.8, n_steps=8)
+    env.close()
+    # the true-state controller scores from starts spread from the goal mouth to anywhere
+    assert scored >= 4
+    # one row per action the controller took, in the learner's terms: a discrete state, a
+    # one-hot primitive repeated until the state changed, an n-step return of <= 8 actions
+    assert data["action"].sum(-1).eq(1).all() and data["next", "repeats"].ge(1).all()
+    assert int(data[BALL_GOAL].max()) < 11484
+    steps = data["steps_to_next_obs"].reshape(-1)
+    assert steps.ge(1).all() and steps.le(8).all()
+    assert float(data["next", "reward"].max()) > 0  # goals are in the returns
+
+
+def test_demonstrations_reach_the_table(tmp_path):
+    common = ["recipe=qlearn_shoot", "total_frames=40", "eval_every=0", "checkpoint_every=40"]
+    common += ["env.time_limit=300"]  # trials long enough for the controller to score
+    tables = {}
+    for trials in (0, 8):
+        run = tmp_path / f"demos{trials}"
+        _train(*common, f"algo.demo_trials={trials}", f"run_dir={run}")
+        tables[trials] = _ckpt(run)["tables"]["main"]
+    # 40 exploring actions seldom score; the controller's 8 trials put value where it pushed
+    valued = {k: int((t > 0).sum()) for k, t in tables.items()}
+    assert valued[8] >= 10 and valued[8] > 5 * valued[0], valued
+    rows = MetricsCSV(tmp_path / "demos8" / "metrics.csv").rows
+    shown = [r for r in rows if r.get("train/demo_transitions") not in (None, "")]
+    assert float(shown[0]["train/demo_transitions"]) > 8
+    out = _train(*common, "algo.demo_trials=-1", f"run_dir={tmp_path / 'bad'}", ok=False)
+    assert out.returncode == 2 and "algo.demo_trials" in out.stderr

@@ -33,3 +33,5 @@ replay_size: 100000  # transitions kept for replay per stage; 0: online updates 
 replay_batch: 64  # transitions per replayed batch
 replay_updates: 8  # replayed batches per collected batch (about 50 replays per transition)
 n_steps: 8  # steps per update target (n-step returns); 1: the paper's one-step update
+demo_trials: 0  # trials of the true-state controller kept in a replay of their own per shooting stage (0: none)
+demo_updates: 8  # demonstration batches replayed per collected batch, when demo_trials > 0
