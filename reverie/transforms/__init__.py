@@ -14,6 +14,7 @@ _EXPORTS = {
     "mission_stages": "curriculum",
     "GoalRelabel": "goals",
     "RELABEL_SOURCES": "goals",
+    "RelabelSource": "goals",
     "StateGoalSpace": "goals",
     "VAEEncode": "latent",
     "LatentGoalSampler": "latent",

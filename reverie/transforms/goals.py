@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import functools
 from collections.abc import Sequence
+from enum import IntEnum
 
 import torch
 from tensordict import TensorDictBase
@@ -15,9 +16,23 @@ from reverie._shim import buffer_state, storage_column
 from reverie.modules.vae import VAE
 from reverie.transforms.rewards import latent_distance
 
-__all__ = ["GoalRelabel", "RELABEL_SOURCES", "StateGoalSpace"]
+__all__ = ["GoalRelabel", "RELABEL_SOURCES", "RelabelSource", "StateGoalSpace"]
 
-RELABEL_SOURCES = ("rollout", "future", "prior", "buffer")
+
+class RelabelSource(IntEnum):
+    """Where a relabelled goal comes from: the values :class:`GoalRelabel` writes.
+
+    ``fractions`` are given in this order, and ``relabel_source`` holds these values.
+    """
+
+    rollout = 0  # the goal the episode was collected with
+    future = 1  # a later next observation of the same trajectory (HER)
+    prior = 2  # a sample of the VAE prior (RIG's imagined goal)
+    buffer = 3  # a uniformly random stored transition
+
+
+#: the sources' names, in the order of ``fractions``
+RELABEL_SOURCES = tuple(source.name for source in RelabelSource)
 
 
 def _under(prefix: tuple[str, ...], key: NestedKey) -> NestedKey:
@@ -271,7 +286,8 @@ class GoalRelabel(Transform):
         index = tensordict.get("index", None)
         n = tensordict.shape[0]
         source = torch.multinomial(self.fractions, n, replacement=True, generator=self.generator)
-        needs_storage = bool((source == 1).any() or (source == 3).any())
+        stored = (RelabelSource.future, RelabelSource.buffer)
+        needs_storage = any(bool((source == src).any()) for src in stored)
         if (needs_storage or self.cache) and index is None:
             raise KeyError("GoalRelabel needs 'index' in the batch: use a TensorDictReplayBuffer.")
 
@@ -279,18 +295,18 @@ class GoalRelabel(Transform):
         z_next, z_next_var = self._batch_latents(tensordict, index, ("next",))
         goal = tensordict.get(self.goal_key).clone()
         goal_images = None
-        prior = source == 2
+        prior = source == RelabelSource.prior
         if prior.any():
             goal[prior] = self.vae.sample_prior(int(prior.sum()), generator=self.generator)
         if self.reward == "pixel_mse":
             # goals without an image of their own (prior, rollout) are decoded to one
             goal_images = self.vae.decode(goal)
-        for src in (1, 3):
+        for src in stored:
             mask = source == src
             if not mask.any():
                 continue
             idx = index.reshape(-1)[mask]
-            if src == 1:
+            if src == RelabelSource.future:
                 idx, prefix = self._future_index(idx), ("next",)
             else:
                 idx, prefix = (self._rand(int(mask.sum())) * len(self._storage())).long(), ()
