@@ -6,8 +6,8 @@ import pytest
 import torch
 from tensordict import TensorDict
 from tensordict.nn import TensorDictModule
-from torchrl.data import LazyTensorStorage, ReplayBuffer
-from torchrl.envs import TransformedEnv
+from torchrl.data import Bounded, Composite, LazyTensorStorage, ReplayBuffer, Unbounded
+from torchrl.envs import EnvBase, TransformedEnv
 from torchrl.envs.utils import check_env_specs
 
 from reverie.envs import make_env
@@ -90,3 +90,62 @@ def test_reward_transforms_keep_the_reward_spec_of_torchrl_dmcontrol_wrapper(whi
     )
     reward = fresh.rollout(4)["next", "reward"]  # no spec asked for first
     assert reward.dtype == torch.float64 and reward.shape == (4, 1)
+
+
+class _Drift(EnvBase):
+    """A torchrl env written from scratch: a 3-vector drifts by the action; reward +1, float16.
+
+    It declares its own specs, with a reward of shape ``(1,)`` and dtype float16 (neither
+    ours nor DMControlWrapper's), so the reward transforms must keep what the env declares.
+    """
+
+    def __init__(self, seed: int = 0):
+        super().__init__(batch_size=())
+        self.observation_spec = Composite(
+            position=Unbounded(shape=(3,), dtype=torch.float32),
+            target=Unbounded(shape=(3,), dtype=torch.float32),
+        )
+        self.action_spec = Bounded(-1.0, 1.0, shape=(3,))
+        self.reward_spec = Unbounded(shape=(1,), dtype=torch.float16)
+        self._generator = torch.Generator().manual_seed(seed)
+
+    def _reset(self, tensordict=None):
+        return TensorDict(
+            position=torch.zeros(3),
+            target=torch.rand(3, generator=self._generator),
+            done=torch.zeros(1, dtype=torch.bool),
+            terminated=torch.zeros(1, dtype=torch.bool),
+        )
+
+    def _step(self, tensordict):
+        position = tensordict["position"] + 0.1 * tensordict["action"]
+        target = tensordict["target"]
+        return TensorDict(
+            position=position,
+            target=target,
+            reward=torch.ones(1, dtype=torch.float16),  # the env's own: +1 every step
+            done=torch.zeros(1, dtype=torch.bool),
+            terminated=torch.zeros(1, dtype=torch.bool),
+        )
+
+    def _set_seed(self, seed):
+        self._generator.manual_seed(int(seed or 0))
+
+
+@pytest.mark.parametrize("which", ["discriminator", "latent_distance"])
+def test_reward_transforms_keep_the_reward_spec_of_a_torchrl_env_made_from_scratch(which):
+    from reverie.transforms import LatentDistanceReward
+
+    if which == "discriminator":
+        transform = DiscriminatorReward(make_discriminator(["position"], 3, hidden=8))
+    else:
+        transform = LatentDistanceReward(latent_key="position", goal_key="target")
+    env = TransformedEnv(_Drift(), transform)
+    check_env_specs(env)
+    assert env.full_reward_spec["reward"].dtype == torch.float16
+    reward = env.rollout(5)["next", "reward"]
+    assert reward.dtype == torch.float16 and reward.shape == (5, 1)
+    if which == "latent_distance":  # the transform's reward, not the env's own
+        td = env.rollout(3, break_when_any_done=False)
+        expected = -(td["next", "position"] - td["next", "target"]).norm(dim=-1, keepdim=True)
+        assert torch.allclose(td["next", "reward"].float(), expected, atol=1e-2)
