@@ -367,34 +367,34 @@ class QLearnConfig:
 
     name: str = "qlearn"
     gamma: float = 0.8
-    alpha: float = 0.25
-    temperature_init: float = 1.0
-    temperature_end: float = 0.05
+    alpha: float = 0.02
+    temperature_init: float = 0.2
+    temperature_end: float = 0.02
     temperature_frames: Optional[int] = None
     max_repeats: int = 30
     states: StateSpace = StateSpace.grid
     design: StateDesign = StateDesign.grid
-    construct_frames: int = 100_000
+    construct_frames: int = 7500
     lem: bool = False
     lem_start: float = 0.0
-    lem_step: float = 0.25
+    lem_step: float = 0.1
     lem_end: float = 1.0
     lem_keeper_speeds: List[float] = field(default_factory=lambda: [1.0])  # noqa: UP006
-    lem_window: int = 50
-    lem_threshold: float = 0.5
+    lem_window: int = 20
+    lem_threshold: float = 0.3
     coordination: Coordination = Coordination.none
     goal_run: Optional[str] = None
     keeper_run: Optional[str] = None
-    goal_frames: int = 100_000
-    keeper_frames: int = 50_000
+    goal_frames: int = 15000
+    keeper_frames: int = 3000
     keeper_gamma: float = 0.1
     new_state_temperature: float = 10.0
     collision_penalty: float = 1.0
     switch_rule: SwitchRule = SwitchRule.keeper_large
-    replay_size: int = 0
+    replay_size: int = 100_000
     replay_batch: int = 64
-    replay_updates: int = 1
-    n_steps: int = 1
+    replay_updates: int = 8
+    n_steps: int = 8
     demo_trials: int = 0
     demo_updates: int = 8
 

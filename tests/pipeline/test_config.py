@@ -114,3 +114,39 @@ def test_cli_lists_recipes_and_user_config_dir(tmp_path):
     assert out.returncode == 0
     assert "dqn_crafter_cpu" in out.stdout
     assert "my_recipe" in out.stdout and "my own recipe" in out.stdout
+
+
+#: group YAMLs that are their schema's one home: their values must be the schema's defaults.
+#: (Other env and logger YAMLs are variants of a shared schema, such as soccer_shoot_wide of
+#: soccer_schema, and differ from it on purpose.)
+SCHEMA_HOMES = [
+    "algo/bc",
+    "algo/dqn",
+    "algo/dreamer",
+    "algo/qlearn",
+    "algo/rig",
+    "buffer/default",
+    "collector/default",
+    "env/crafter",
+    "logger/csv",
+]
+
+
+@pytest.mark.parametrize("home", SCHEMA_HOMES)
+def test_a_schema_and_its_yaml_give_the_same_defaults(home):
+    from importlib import resources
+
+    from reverie.pipeline.config import register_schemas
+
+    group, name = home.split("/")
+    path = resources.files("reverie.recipes") / group / f"{name}.yaml"
+    yaml = OmegaConf.load(str(path))
+    schema = next(d for d in yaml.defaults if isinstance(d, str) and d.endswith("_schema"))
+    node = register_schemas().load(f"{group}/{schema}.yaml").node
+    defaults = OmegaConf.to_container(node, enum_to_str=True)
+    values = {k: v for k, v in OmegaConf.to_container(yaml).items() if k != "defaults"}
+    differ = {k: (defaults.get(k, "<not in the schema>"), v) for k, v in values.items()}
+    differ = {k: pair for k, pair in differ.items() if pair[0] != pair[1]}
+    assert not differ, f"{home}: schema default vs YAML value: {differ}"
+    # and the YAML sets every key the schema has: one place to read the defaults
+    assert set(defaults) <= set(values) | {"name"}, sorted(set(defaults) - set(values))
