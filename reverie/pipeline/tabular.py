@@ -434,6 +434,41 @@ def _demo_replay(data: TensorDict, keys: list, batch: int) -> ReplayBuffer:
     return replay
 
 
+def _stage_demos(
+    cfg: DictConfig, stage: Stage, loss: TabularQLoss, recorder, frames: int, **env_kwargs
+) -> ReplayBuffer:
+    """The controller's ``algo.demo_trials`` trials on ``stage``'s env, as a replay of their own.
+
+    The same trials again on resume: the controller and its seed are fixed. Logs how many
+    transitions they gave and how many trials scored.
+    """
+    algo, seed = cfg.algo, cfg.seed + 3_000_017
+    env = make_soccer_env(
+        cfg.env,
+        stage.keys,
+        seed=seed,
+        max_repeats=int(algo.max_repeats),
+        occluded=stage.name == "learn",
+        **env_kwargs,
+    )
+    played, scored = demonstrations(
+        env,
+        int(algo.demo_trials),
+        seed=seed,
+        gamma=float(loss.gamma),
+        n_steps=int(algo.n_steps),
+    )
+    env.close()
+    recorder.log(
+        frames,
+        {
+            "train/demo_transitions": float(played.shape[0]),
+            "train/demo_success_rate": scored / int(algo.demo_trials),
+        },
+    )
+    return _demo_replay(played, [*loss.in_keys, "steps_to_next_obs"], int(algo.replay_batch))
+
+
 def _tabular_step(loss: TabularQLoss, optim: torch.optim.Optimizer, data) -> Any:
     """One tabular update from a batch of transitions: loss, backward, SGD step."""
     out = loss(data)
@@ -611,33 +646,15 @@ def train_qlearn(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
                     visits = tables.get(f"{stage.name}_visits", torch.zeros(learned.num_states))
                     tables[f"{stage.name}_visits"] = visits
                     if int(algo.get("demo_trials", 0)) and shooting:
-                        # the same trials again on resume: the controller and its seed are fixed
-                        demo_env = make_soccer_env(
-                            cfg.env,
-                            stage.keys,
-                            seed=cfg.seed + 3_000_017,
-                            max_repeats=max_repeats,
-                            occluded=stage.name == "learn",
+                        demos = _stage_demos(
+                            cfg,
+                            stage,
+                            loss,
+                            recorder,
+                            frames,
                             partition=partition if stage.name == "constructed" else None,
                             design=design,
                             **overrides,
-                        )
-                        played, scored = demonstrations(
-                            demo_env,
-                            int(algo.demo_trials),
-                            seed=cfg.seed + 3_000_017,
-                            gamma=float(gamma),
-                            n_steps=n_steps,
-                        )
-                        demo_env.close()
-                        keep = [*loss.in_keys, "steps_to_next_obs"]
-                        demos = _demo_replay(played, keep, int(algo.replay_batch))
-                        recorder.log(
-                            frames,
-                            {
-                                "train/demo_transitions": float(played.shape[0]),
-                                "train/demo_success_rate": scored / int(algo.demo_trials),
-                            },
                         )
                 # the last n_steps - 1 transitions, until their windows fill (kept on resume)
                 held = _unplain(saved.get("held")) if saved.get("stage") == stage.name else None

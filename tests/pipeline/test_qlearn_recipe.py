@@ -191,5 +191,15 @@ def test_demonstrations_reach_the_table(tmp_path):
     rows = MetricsCSV(tmp_path / "demos8" / "metrics.csv").rows
     shown = [r for r in rows if r.get("train/demo_transitions") not in (None, "")]
     assert float(shown[0]["train/demo_transitions"]) > 8
-    out = _train(*common, "algo.demo_trials=-1", f"run_dir={tmp_path / 'bad'}", ok=False)
-    assert out.returncode == 2 and "algo.demo_trials" in out.stderr
+
+
+def test_a_negative_demo_budget_is_refused():
+    from hydra import compose, initialize_config_module
+
+    from reverie.pipeline.cli import _register, validate
+
+    _register()
+    with initialize_config_module("reverie.recipes", version_base="1.3"):
+        cfg = compose("config", overrides=["recipe=qlearn_shoot", "algo.demo_trials=-1"])
+    with pytest.raises(ValueError, match="algo.demo_trials must be >= 0, got -1"):
+        validate(cfg)
