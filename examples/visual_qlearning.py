@@ -60,6 +60,7 @@ def main(
     mission_step: float = 0.1,
     time_limit: int = 150,
     seed: int = 0,
+    threads: int | None = 1,
 ) -> dict:
     """Learn a Q-table from the camera's colour blobs; print the success rate per block.
 
@@ -73,11 +74,15 @@ def main(
         mission_step: how far the mission moves on after a block with at least half goals.
         time_limit: primitives before an episode is truncated.
         seed: seed of torch and of the env.
+        threads: torch's CPU threads (``None`` leaves them): per-step tensors this small gain
+            nothing from several threads, which on a busy machine contend for its cores.
 
     Returns:
         ``success`` (rate per block), ``missions`` (per block), ``actions`` and ``primitives``
         taken, ``states_visited``, and the learned ``q_table`` (states x 9 primitives).
     """
+    if threads:
+        torch.set_num_threads(threads)
     torch.manual_seed(seed)
     env = make_soccer(mission=mission, seed=seed, time_limit=time_limit)
     n_states = env.transform[1].num_states
@@ -127,6 +132,7 @@ def main(
             goals = 0
             if rate >= 0.5:  # Learning from Easy Missions: a harder start once this one works
                 env.base_env.set_mission(min(1.0, env.base_env.mission + mission_step))
+                td = env.reset()  # the mission applies from the next reset on
     env.close()
     return {
         "success": success,

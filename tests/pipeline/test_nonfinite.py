@@ -1,14 +1,13 @@
 """A loss that turns NaN or infinite stops the run, in every loop family, through the CLI.
 
-Each run takes a learning rate of 1e30 (and no gradient clip) on a tiny real-env recipe. It
-must exit non-zero with an error naming the loss and the frame, and leave no checkpoint with
-non-finite weights: either none, or its last good one, finite.
+Each run takes a learning rate of 1e30 (and no gradient clip) on a tiny real-env recipe,
+composed and validated as the CLI does, its loop run in-process. It must stop with an error
+naming the loss and the frame, and leave no checkpoint with non-finite weights: either none,
+or its last good one, finite. (That the CLI then exits non-zero is Hydra's report of any error
+that is not a user's, tested in ``test_cli_errors.py`` and ``test_train.py``.)
 """
 
 from __future__ import annotations
-
-import subprocess
-import sys
 
 import pytest
 import torch
@@ -50,32 +49,53 @@ FAMILIES = {
 }
 
 
+@pytest.fixture
+def keep_threads():
+    """The loops set torch's threads from ``cfg.threads``; give the suite its own back."""
+    threads = torch.get_num_threads()
+    yield
+    torch.set_num_threads(threads)
+
+
+def _tensors(x):
+    if isinstance(x, dict):
+        for v in x.values():
+            yield from _tensors(v)
+    elif isinstance(x, (list, tuple)):
+        for v in x:
+            yield from _tensors(v)
+    elif isinstance(x, torch.Tensor) and x.is_floating_point():
+        yield x
+
+
 @pytest.mark.parametrize("family", sorted(FAMILIES))
-def test_a_non_finite_loss_stops_the_run_and_spares_the_checkpoint(tmp_path, family):
+def test_a_non_finite_loss_stops_the_run_and_spares_the_checkpoint(tmp_path, family, keep_threads):
+    # in-process, as the CLI runs a loop after validating: no interpreter start per family
+    import importlib
+
+    from hydra import compose, initialize_config_module
+
+    from reverie.pipeline.checkpoint import NonFiniteLossError
+    from reverie.pipeline.cli import FAMILIES as LOOPS
+    from reverie.pipeline.cli import _register, validate
+
     run = tmp_path / "run"
-    cmd = [sys.executable, "-m", "reverie.pipeline.cli", "train", *FAMILIES[family]]
-    out = subprocess.run([*cmd, f"run_dir={run}"], capture_output=True, text=True, timeout=600)
-    assert out.returncode != 0, out.stdout[-2000:]
-    err = out.stderr
-    assert "NonFiniteLossError" in err, err[-3000:]
+    run.mkdir()
+    _register()
+    with initialize_config_module("reverie.recipes", version_base="1.3"):
+        cfg = compose("config", overrides=[*FAMILIES[family], f"run_dir={run}"])
+    validate(cfg)
+    module, fn = LOOPS[cfg.algo.name].split(":")
+    with pytest.raises(NonFiniteLossError) as stopped:
+        getattr(importlib.import_module(module), fn)(cfg, run)
+    err = str(stopped.value)
     # the loss (or what else went non-finite) and the frame are named
     named = ("loss/" in err or "NaN or inf" in err) and " at frame " in err
-    assert named or "holds NaN or inf" in err, err[-3000:]
+    assert named or "holds NaN or inf" in err, err
     ckpt = run / "checkpoints" / "last.pt"
     if ckpt.exists():
         state = torch.load(ckpt, weights_only=True)
-
-        def tensors(x):
-            if isinstance(x, dict):
-                for v in x.values():
-                    yield from tensors(v)
-            elif isinstance(x, (list, tuple)):
-                for v in x:
-                    yield from tensors(v)
-            elif isinstance(x, torch.Tensor) and x.is_floating_point():
-                yield x
-
-        assert all(bool(torch.isfinite(t).all()) for t in tensors(state))
+        assert all(bool(torch.isfinite(t).all()) for t in _tensors(state))
         assert "is kept as it was" in err
 
 
@@ -123,3 +143,15 @@ def test_a_non_finite_tabular_update_stops_the_qlearn_run(tmp_path, monkeypatch)
         tabular.train_qlearn(cfg, run)
     state = torch.load(run / "checkpoints" / "last.pt", weights_only=True)
     assert all(bool(torch.isfinite(t).all()) for t in state["tables"].values())
+
+
+def test_the_cli_exits_with_status_1_naming_the_loss(tmp_path):
+    import subprocess
+    import sys
+
+    run = tmp_path / "run"
+    cmd = [sys.executable, "-m", "reverie.pipeline.cli", "train", *FAMILIES["dqn"]]
+    out = subprocess.run([*cmd, f"run_dir={run}"], capture_output=True, text=True, timeout=600)
+    # a run's failure, not a user's error (status 2): Hydra's report and status 1
+    assert out.returncode == 1, out.stderr[-3000:]
+    assert "NonFiniteLossError" in out.stderr and " at frame " in out.stderr
