@@ -113,7 +113,9 @@ def test_wandb_defaults_to_offline_and_writes_run_files(tmp_path):
     assert (offline[0] / "files").exists()
 
 
-def test_user_recipe_from_config_dir_and_sweep(tmp_path):
+def test_user_recipe_from_config_dir_and_sweep_through_submitit_then_resume(tmp_path):
+    """A 2-job sweep through Hydra's submitit launcher (local executor: the Slurm path without
+    Slurm) of a recipe of one's own; every job leaves a whole run folder, and one resumes."""
     recipes = tmp_path / "my_recipes" / "recipe"
     recipes.mkdir(parents=True)
     (recipes / "tiny_mine.yaml").write_text(
@@ -132,6 +134,7 @@ def test_user_recipe_from_config_dir_and_sweep(tmp_path):
         "-m",
         "--config-dir",
         str(tmp_path / "my_recipes"),
+        "hydra/launcher=submitit_local",
         "recipe=tiny_mine",
         *args,
         "seed=0,1",
@@ -139,10 +142,19 @@ def test_user_recipe_from_config_dir_and_sweep(tmp_path):
     ]
     out = subprocess.run(cmd, capture_output=True, text=True, timeout=600, cwd=tmp_path)
     assert out.returncode == 0, out.stderr[-3000:]
+    assert (sweep / ".submitit").is_dir()  # the jobs went through submitit
     for job in ("0", "1"):
         ckpt = _ckpt(sweep / job)
         assert ckpt["frames"] == 300
         assert ckpt["config"]["seed"] == int(job)
+        for name in ("config.yaml", "metrics.csv", "report.png"):
+            assert (sweep / job / name).stat().st_size > 0, (job, name)
+    # resume= continues one job of the sweep, in its own folder
+    resume = [*cmd[:4], "--config-dir", str(tmp_path / "my_recipes"), "recipe=tiny_mine"]
+    resume += [*args, "seed=1", "total_frames=500", f"resume={sweep / '1'}"]
+    out = subprocess.run(resume, capture_output=True, text=True, timeout=600, cwd=tmp_path)
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert _ckpt(sweep / "1")["frames"] == 500 and _ckpt(sweep / "0")["frames"] == 300
 
 
 def _children(pid: int) -> list[int]:
