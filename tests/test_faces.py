@@ -17,7 +17,7 @@ def test_every_exported_name_is_its_submodule_object_with_a_docstring(face):
     assert package.__all__ and len(set(package.__all__)) == len(package.__all__)
     for name in package.__all__:
         value = getattr(package, name)
-        if isinstance(value, type) or callable(value):
+        if callable(value):
             assert value.__doc__, f"{face}.{name} has no docstring"
             home = importlib.import_module(value.__module__)
             assert getattr(home, name) is value

@@ -710,7 +710,9 @@ def train_qlearn(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
                         if lem is not None:
                             train_logs.update(lem.metrics())
                         # a NaN stops the run before a checkpoint, or the next action, takes it
-                        weights = {f"the {stage.name} table": learned} if learned else None
+                        weights = (
+                            {f"the {stage.name} table": learned} if learned is not None else None
+                        )
                         schedule.check(train_logs, frames, weights)
                         schedule.after_batch(before, frames, lambda: {**train_logs, **stats.pop()})
                         if stop.requested:
