@@ -135,6 +135,42 @@ def _job(job: tuple[str, int, int, int, str]) -> tuple[str, int, dict, float]:
     return variant, seed, _probe(run, seed, episodes), time.perf_counter() - t0
 
 
+def plot(folders: list[Path], path: Path) -> None:
+    """The LEM level each run had opened, against actions: one line per run folder.
+
+    Args:
+        folders: parents of run folders named ``VARIANT_seedN`` (the probe's ``--out``).
+        path: the PNG to write.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from reverie.pipeline.recorder import MetricsCSV
+
+    fig, ax = plt.subplots(figsize=(7, 4))
+    colours: dict[str, str] = {}
+    for run in sorted(r for folder in folders for r in folder.glob("*_seed*")):
+        variant = run.name.rsplit("_seed", 1)[0]
+        rows = [r for r in MetricsCSV(run / "metrics.csv").rows if r.get("train/mission")]
+        if not rows:
+            continue
+        colour = colours.setdefault(variant, f"C{len(colours)}")
+        x = [int(float(r["frames"])) for r in rows]
+        y = [float(r["train/mission"]) for r in rows]
+        label = variant if run.name.endswith("_seed0") else None
+        ax.step(x, y, where="post", color=colour, alpha=0.8, label=label)
+    ax.set_xlabel("actions")
+    ax.set_ylabel("LEM mission level opened")
+    ax.set_ylim(0, 1)
+    ax.legend()
+    ax.set_title("qlearn_shoot_lem on wide_near: curriculum progress, per seed")
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
 def main() -> None:
     """Train the variants' seeds, probe each final table, write the results file."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -145,8 +181,14 @@ def main() -> None:
     parser.add_argument("--jobs", type=int, default=2)
     parser.add_argument("--out", default="runs/soccer_lem_probe", help="the runs' parent folder")
     parser.add_argument("--name", default="soccer_lem_probe", help="results file stem")
+    parser.add_argument(
+        "--plot", type=Path, nargs="+", help="only draw NAME.png from these --out folders"
+    )
     args = parser.parse_args()
     path = RESULTS / f"{args.name}.json"
+    if args.plot:
+        plot(args.plot, RESULTS / f"{args.name}.png")
+        return
     kept = json.loads(path.read_text()) if path.exists() else {"runs": {}}
     jobs = [
         (v, s, args.actions, args.episodes, args.out)
