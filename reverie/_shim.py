@@ -13,7 +13,13 @@ from tensordict import TensorDict
 from tensordict.utils import NestedKey
 from torchrl.data import ReplayBuffer
 
-__all__ = ["buffer_state", "reopen_buffer", "storage_column", "complete_done"]
+__all__ = [
+    "buffer_state",
+    "reopen_buffer",
+    "storage_column",
+    "complete_done",
+    "zero_unfilled",
+]
 
 
 def buffer_state(rb: ReplayBuffer) -> dict[str, int]:
@@ -41,6 +47,21 @@ def reopen_buffer(rb: ReplayBuffer, folder: str | os.PathLike, state: dict[str, 
     storage.initialized = True
     storage._len = int(state["len"])
     rb._writer.load_state_dict({"_cursor": state["cursor"], "_write_count": state["write_count"]})
+
+
+def zero_unfilled(rb: ReplayBuffer) -> None:
+    """Zero the rows of ``rb``'s in-memory storage past its length.
+
+    A lazy storage allocates all its rows with ``torch.empty`` at the first write, so until
+    they are written they hold whatever the memory held, NaN included. A state dict of the
+    buffer saves them too, and the checkpoint's non-finite guard would refuse it.
+    """
+    storage = rb.storage
+    if not getattr(storage, "initialized", False):
+        return
+    n = len(storage)
+    if n < storage.max_size:
+        storage._storage[n:].zero_()
 
 
 def storage_column(rb: ReplayBuffer, key: NestedKey) -> torch.Tensor:

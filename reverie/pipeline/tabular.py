@@ -37,6 +37,7 @@ from tensordict.nn import TensorDictSequential
 from torchrl.data import LazyTensorStorage, ReplayBuffer
 from torchrl.envs import EnvBase, ExplorationType, Transform, set_exploration_type
 
+from reverie._shim import zero_unfilled
 from reverie.envs.soccer import FOVY, camera_fov
 from reverie.losses.tabular_q import TabularQLoss, multi_step
 from reverie.modules.qtable import (
@@ -518,6 +519,8 @@ def train_qlearn(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
     current: dict[str, Any] = {"policy": None, "stage": None}
 
     def checkpoint() -> None:
+        if current.get("replay"):
+            zero_unfilled(current["replay"])  # no leftover memory goes into the checkpoint
         state = {
             k: current[k].state_dict() for k in ("boltzmann", "lem", "replay") if current.get(k)
         }

@@ -68,7 +68,7 @@ class RepeatUntilStateChange(Transform):
         ...     make_env("soccer_shoot", render=False, seed=0),
         ...     Compose(DiscretizeState(), RepeatUntilStateChange(max_repeats=20)),
         ... )
-        >>> td = env.rollout(5)
+        >>> td = env.rollout(5, break_when_any_done=False)  # random actions, 5 of them
         >>> td["next", "repeats"].shape
         torch.Size([5, 1])
     """
