@@ -140,6 +140,9 @@ def validate(cfg: DictConfig) -> None:
             raise ValueError(f"{key} must be >= 0, got {value}.")
     if cfg.algo.name not in FAMILIES:
         raise ValueError(f"algo.name={cfg.algo.name!r} is unknown; allowed: {sorted(FAMILIES)}.")
+    from reverie.pipeline.builders import learner_device
+
+    learner_device(str(cfg.device))  # a GPU asked for where torch sees none: refused up front
     if cfg.env.name not in ENVS:
         raise ValueError(f"env.name={cfg.env.name!r} is unknown; allowed: {sorted(ENVS)}.")
     unknown = sorted(set(cfg.env) - {"name"} - set(env_kwargs(cfg.env.name)))

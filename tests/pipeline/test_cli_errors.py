@@ -7,6 +7,7 @@ Crafter env: the bad value is caught where the code meets it, not mocked.
 from __future__ import annotations
 
 import pytest
+import torch
 
 from reverie.pipeline import cli
 
@@ -83,3 +84,11 @@ def test_the_other_commands_refuse_in_one_line(tmp_path, capsys, monkeypatch, ar
     line = _refused(capsys, argv)
     assert expected in line
     assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.skipif(torch.cuda.is_available(), reason="a GPU is here")
+def test_a_gpu_asked_for_where_there_is_none_is_refused_before_any_work(tmp_path, capsys):
+    run = tmp_path / "run"
+    line = _refused(capsys, ["train", "recipe=dqn_crafter_cpu", "device=cuda", f"run_dir={run}"])
+    assert "device='cuda' asks for a GPU" in line
+    assert not run.exists()
