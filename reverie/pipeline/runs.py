@@ -71,16 +71,20 @@ def _last_checkpoint(run_dir: str | Path | None, saved_frames: int | None) -> tu
     return "it has written no checkpoint", "then start again"
 
 
-def _dead_workers(collector) -> list[str]:
-    """Each env worker process of ``collector`` that has died, with its pid and how it ended."""
-    dead = []
-    for i, proc in enumerate(getattr(collector, "procs", None) or []):
-        if getattr(proc, "_closed", False) or proc.exitcode in (None, 0):
-            continue
-        code = proc.exitcode
-        how = f"killed by signal {-code}" if code < 0 else f"exit code {code}"
-        dead.append(f"env worker {i} (pid {proc.pid}, {how})")
-    return dead
+def _dead_workers(collector) -> list[tuple[int, Any]]:
+    """``(index, process)`` of each env worker process of ``collector`` that has died."""
+    procs = getattr(collector, "procs", None) or []
+    return [
+        (i, proc)
+        for i, proc in enumerate(procs)
+        if not getattr(proc, "_closed", False) and proc.exitcode not in (None, 0)
+    ]
+
+
+def _describe_worker(index: int, proc) -> str:
+    code = proc.exitcode
+    how = f"killed by signal {-code}" if code < 0 else f"exit code {code}"
+    return f"env worker {index} (pid {proc.pid}, {how})"
 
 
 def _stop_workers(collector) -> None:
@@ -120,9 +124,10 @@ def watch_workers(collector, where: Callable[[], str]):
             if not dead:
                 raise
             # torchrl terminates the others (SIGTERM) once it sees one dead: name that one
-            dead = [d for d in dead if "signal 15)" not in d] or dead
+            dead = [(i, p) for i, p in dead if p.exitcode != -signal.SIGTERM] or dead
             _stop_workers(collector)
-            raise WorkerCrashError(f"{', '.join(dead)} of the collector died; {where()}") from err
+            names = ", ".join(_describe_worker(i, p) for i, p in dead)
+            raise WorkerCrashError(f"{names} of the collector died; {where()}") from err
         yield data
 
 

@@ -440,18 +440,12 @@ def _stage_demos(
 ) -> ReplayBuffer:
     """The controller's ``algo.demo_trials`` trials on ``stage``'s env, as a replay of their own.
 
+    ``env_kwargs`` are the stage env's :func:`make_soccer_env` keywords, without its curriculum.
     The same trials again on resume: the controller and its seed are fixed. Logs how many
     transitions they gave and how many trials scored.
     """
     algo, seed = cfg.algo, cfg.seed + 3_000_017
-    env = make_soccer_env(
-        cfg.env,
-        stage.keys,
-        seed=seed,
-        max_repeats=int(algo.max_repeats),
-        occluded=stage.name == "learn",
-        **env_kwargs,
-    )
+    env = make_soccer_env(cfg.env, stage.keys, seed=seed, **env_kwargs)
     played, scored = demonstrations(
         env,
         int(algo.demo_trials),
@@ -630,16 +624,16 @@ def train_qlearn(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
                     overrides = {"keeper": False, "reward_mode": "shoot"}
                 if stage.name == "keeper":
                     overrides = {"keeper": True, "reward_mode": "avoid"}
-                env = make_soccer_env(
-                    cfg.env,
-                    stage.keys,
-                    seed=cfg.seed + frames,
-                    max_repeats=max_repeats,
-                    occluded=stage.name == "learn",
-                    partition=partition if stage.name == "constructed" else None,
-                    lem=lem,
-                    design=design,
+                # the stage's env but for its seed and curriculum: the demonstrations play it too
+                stage_env = {
+                    "max_repeats": max_repeats,
+                    "occluded": stage.name == "learn",
+                    "partition": partition if stage.name == "constructed" else None,
+                    "design": design,
                     **overrides,
+                }
+                env = make_soccer_env(
+                    cfg.env, stage.keys, seed=cfg.seed + frames, lem=lem, **stage_env
                 )
                 demos = None
                 if learned is not None:
@@ -649,16 +643,7 @@ def train_qlearn(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
                     visits = tables.get(f"{stage.name}_visits", torch.zeros(learned.num_states))
                     tables[f"{stage.name}_visits"] = visits
                     if int(algo.get("demo_trials", 0)) and shooting:
-                        demos = _stage_demos(
-                            cfg,
-                            stage,
-                            loss,
-                            recorder,
-                            frames,
-                            partition=partition if stage.name == "constructed" else None,
-                            design=design,
-                            **overrides,
-                        )
+                        demos = _stage_demos(cfg, stage, loss, recorder, frames, **stage_env)
                 # the last n_steps - 1 transitions, until their windows fill (kept on resume)
                 held = _unplain(saved.get("held")) if saved.get("stage") == stage.name else None
                 collector = builders.make_collector(
