@@ -54,6 +54,21 @@ VARIANTS = {
         "algo.temperature_end=0.001",
         "algo.demo_trials=200",
     ],
+    # the temperature a share of each state's value spread (algo.temperature_relative)
+    "demos_rel": [
+        "algo.demo_trials=200",
+        "algo.temperature_relative=true",
+        "algo.temperature_init=0.5",
+        "algo.temperature_end=0.1",
+    ],
+    # ... with 30-action returns: nearer Monte Carlo, whose values aliased states bias less
+    "demos_rel_n30": [
+        "algo.demo_trials=200",
+        "algo.temperature_relative=true",
+        "algo.temperature_init=0.5",
+        "algo.temperature_end=0.1",
+        "algo.n_steps=30",
+    ],
 }
 MISSIONS = (0.1, 0.2, 0.5, 1.0)
 

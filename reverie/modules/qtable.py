@@ -121,6 +121,12 @@ class BoltzmannPolicy(TensorDictModuleBase):
     ``argmax Q``, ties broken uniformly at random. With ``scale_key`` set, each sample's
     temperature is multiplied by that entry (see :class:`StateTemperature`).
 
+    With ``relative=True`` the temperature is a share of each state's own value spread
+    (``max Q - min Q``): the best action is ``exp(1 / T)`` times as likely as the worst in
+    every state, whether the state lies next to the goal (values near 1) or far from it, where
+    a discount of 0.8 per action leaves values, and their gaps, many times smaller. A state
+    whose values are all equal is explored uniformly.
+
     Args:
         num_actions: the number of actions.
         temperature_init: the temperature at the start.
@@ -129,6 +135,7 @@ class BoltzmannPolicy(TensorDictModuleBase):
         in_keys: the action values (default ``["action_value"]``).
         out_keys: the one-hot action (default ``["action"]``).
         scale_key: an optional per-sample temperature multiplier.
+        relative: the temperature is a share of each state's value spread, not a value.
         dtype: the action's dtype (the soccer env takes bool one-hots).
 
     Example:
@@ -149,12 +156,17 @@ class BoltzmannPolicy(TensorDictModuleBase):
         in_keys: Sequence[NestedKey] | None = None,
         out_keys: Sequence[NestedKey] | None = None,
         scale_key: NestedKey | None = None,
+        relative: bool = False,
         dtype: torch.dtype = torch.bool,
     ):
         super().__init__()
         if temperature_init <= 0 or temperature_end <= 0:
-            raise ValueError("Boltzmann temperatures must be positive.")
+            raise ValueError(
+                "Boltzmann temperatures must be positive, got "
+                f"temperature_init={temperature_init} and temperature_end={temperature_end}."
+            )
         self.num_actions = int(num_actions)
+        self.relative = bool(relative)
         self.in_keys = list(in_keys) if in_keys is not None else ["action_value"]
         self.scale_key = scale_key
         if scale_key is not None:
@@ -193,7 +205,12 @@ class BoltzmannPolicy(TensorDictModuleBase):
             if self.scale_key is not None:
                 scale = tensordict.get(self.scale_key).reshape(*q.shape[:-1], 1)
                 temperature = temperature * scale
-            logits = q.detach() / temperature
+            q = q.detach()
+            if self.relative:
+                spread = q.amax(-1, keepdim=True) - q.amin(-1, keepdim=True)
+                # equal values: any finite temperature gives the uniform choice
+                temperature = temperature * torch.where(spread > 0, spread, 1.0)
+            logits = q / temperature
             choice = _sample(torch.softmax(logits - logits.logsumexp(-1, keepdim=True), -1))
         action = nn.functional.one_hot(choice, self.num_actions).to(self.dtype)
         tensordict.set(self.out_keys[0], action)

@@ -371,6 +371,7 @@ class QLearnConfig:
     temperature_init: float = 0.2
     temperature_end: float = 0.02
     temperature_frames: Optional[int] = None
+    temperature_relative: bool = False
     max_repeats: int = 30
     states: StateSpace = StateSpace.grid
     design: StateDesign = StateDesign.grid

@@ -585,6 +585,7 @@ def train_qlearn(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
                     # by default the temperature falls over the stage's own budget
                     annealing_num_steps=int(algo.temperature_frames or stage.frames),
                     scale_key="temperature_scale" if temps is not None else None,
+                    relative=bool(algo.get("temperature_relative", False)),
                 )
                 lem = None
                 shooting = stage.name not in ("keeper", "sum", "switch")

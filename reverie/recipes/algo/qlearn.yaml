@@ -9,6 +9,7 @@ alpha: 0.02  # learning rate of the tabular update (small: the targets are noisy
 temperature_init: 0.2  # Boltzmann temperature at the start; values lie in [0, 3], gaps ~0.1
 temperature_end: 0.02  # Boltzmann temperature after annealing (near greedy)
 temperature_frames: null  # actions over which the temperature falls geometrically; null: the stage's
+temperature_relative: false  # true: the temperature is a share of each state's value spread (max - min)
 max_repeats: 30  # cap on the primitives of one action (an action lasts until the state changes)
 design: grid  # ball-goal bins (tabular.DESIGNS): grid (the paper's), wide or wide_near
 states: grid  # grid: the hand-designed states; actions: grid cells merged by greedy action
