@@ -69,6 +69,14 @@ VARIANTS = {
         "algo.temperature_end=0.1",
         "algo.n_steps=30",
     ],
+    # ... with 100-action returns: Monte Carlo for nearly every trial
+    "demos_rel_n100": [
+        "algo.demo_trials=200",
+        "algo.temperature_relative=true",
+        "algo.temperature_init=0.5",
+        "algo.temperature_end=0.1",
+        "algo.n_steps=100",
+    ],
 }
 MISSIONS = (0.1, 0.2, 0.5, 1.0)
 

@@ -71,6 +71,26 @@ def test_boltzmann_draws_as_torch_categorical_does():
         assert torch.equal(action, expected)
 
 
+def test_relative_temperature_explores_alike_at_every_value_scale():
+    # far from the goal a discount of 0.8 per action shrinks values and gaps ~1000x
+    torch.manual_seed(0)
+    near = torch.tensor([[0.2, 1.0, 0.6]])
+    far = near * 1e-3
+    flat = torch.zeros(1, 3)
+    values = torch.cat([near, far, flat]).repeat(3000, 1)
+    relative = BoltzmannPolicy(3, temperature_init=0.5, relative=True)
+    act = relative(TensorDict({"action_value": values}, [9000]))["action"].float()
+    # the same share of the spread in both states: softmax((q - min) / (0.5 * spread))
+    expected = torch.softmax(torch.tensor([0.0, 2.0, 1.0]), -1)
+    assert torch.allclose(act[0::3].mean(0), expected, atol=0.03)
+    assert torch.allclose(act[1::3].mean(0), expected, atol=0.03)
+    assert torch.allclose(act[2::3].mean(0), torch.full((3,), 1 / 3), atol=0.03)
+    # an absolute temperature of the same number is near uniform on the far state
+    absolute = BoltzmannPolicy(3, temperature_init=0.5)
+    act = absolute(TensorDict({"action_value": far.expand(3000, 3)}, [3000]))["action"].float()
+    assert torch.allclose(act.mean(0), torch.full((3,), 1 / 3), atol=0.03)
+
+
 def test_greedy_breaks_ties_at_random():
     # regression: argmax took action 0 in every all-zero (never rewarded) state
     torch.manual_seed(0)
