@@ -27,7 +27,15 @@ from reverie.pipeline.runs import (
     start_run,
 )
 
-__all__ = ["train_bc"]
+__all__ = ["train_bc", "make_bc_policy"]
+
+
+def make_bc_policy(cfg: DictConfig):
+    """The conv policy of a BC run, sized by ``cfg.env`` and ``cfg.algo`` (untrained)."""
+    probe = builders.make_env(cfg.env, seed=cfg.seed)
+    spec = probe.action_spec
+    probe.close()
+    return make_pixel_policy(spec, size=cfg.env.size, depth=cfg.algo.depth, hidden=cfg.algo.hidden)
 
 
 @torch.no_grad()
@@ -51,10 +59,7 @@ def train_bc(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
     data = demos.select("pixels", "action").to_tensordict()
     # torchrl's OneHotCategorical scores float one-hots; the env's are bool
     data.set("action", data["action"].float())
-    probe = builders.make_env(cfg.env, seed=cfg.seed)
-    spec = probe.action_spec
-    probe.close()
-    policy = make_pixel_policy(spec, size=cfg.env.size, depth=algo.depth, hidden=algo.hidden)
+    policy = make_bc_policy(cfg)
     loss = BCLoss(policy)
     optim = torch.optim.Adam(loss.parameters(), lr=algo.lr)
     if ckpt:

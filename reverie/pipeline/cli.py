@@ -5,6 +5,8 @@
   Hydra's own flags work: ``--config-dir DIR`` adds a folder of your recipes, ``-m`` sweeps,
   ``--cfg job`` prints the composed config.
 - ``reverie recipes [--config-dir DIR]`` lists the recipes, one line each.
+- ``reverie eval RUN_DIR [checkpoint=...] [episodes=N] [KEY=VALUE ...]`` evaluates a run's
+  checkpoint with its family's own evaluation (:mod:`reverie.pipeline.evaluate_run`).
 
 A user's error (a bad value, a missing file, a run folder with no checkpoint) prints one line
 to stderr and exits with code 2, and leaves no run folder behind; ``HYDRA_FULL_ERROR=1`` shows
@@ -33,9 +35,14 @@ commands:
   recipes [--config-dir DIR]          list the recipes
   demos task=wood|circle|survival episodes=N [out=DIR size=64 length=500 seed=0]
                                       record scripted Crafter demonstrations (TensorDict memmap)
+  eval RUN_DIR [checkpoint=PATH|FRAMES] [episodes=N] [video=true|false] [KEY=VALUE ...]
+                                      evaluate a run's checkpoint with its family's metrics
+                                      and a video; KEY: eval_max_steps, seed, eval_exploration,
+                                      eval_greedy (dreamer, bc), success_threshold (rig)
   eval RUN_DIR goal_image=PATH [episodes=N]
                                       reach a goal given as an image file with a trained RIG run
 """
+EVAL_USAGE = "eval RUN_DIR [checkpoint=PATH|FRAMES] [episodes=N] [KEY=VALUE ...]"
 
 # the learner families and their training loops
 FAMILIES = {
@@ -395,29 +402,31 @@ def _demos(args: list[str]) -> None:
 
 def _eval(args: list[str]) -> None:
     if not args or "=" in args[0]:
-        refuse("eval", "give the run folder first: reverie eval RUN_DIR goal_image=PATH.")
-    run_dir, options = Path(args[0]), dict(a.split("=", 1) for a in args[1:] if "=" in a)
-    unknown = sorted(set(options) - {"goal_image", "episodes"})
-    if unknown or "goal_image" not in options:
-        refuse(
-            "eval",
-            f"allowed options are goal_image=PATH (required) and episodes=N; "
-            f"got {unknown or 'no goal_image'}.",
-        )
-    if not (run_dir / "config.yaml").exists():
-        refuse("eval", f"{run_dir} is not a run folder (no config.yaml).")
-    from reverie.pipeline.rig import reach_goal_image
+        refuse("eval", f"give the run folder first: reverie {EVAL_USAGE}.")
+    run_dir, loose = Path(args[0]), [a for a in args[1:] if "=" not in a]
+    if loose:
+        refuse("eval", f"options are KEY=VALUE, after the run folder; got {loose}.")
+    from reverie.pipeline.evaluate_run import evaluate_run, parse_options
 
     try:
-        out = reach_goal_image(
-            run_dir, options["goal_image"], episodes=int(options.get("episodes", 1))
-        )
+        options = parse_options(dict(a.split("=", 1) for a in args[1:]))
+        out = evaluate_run(run_dir, options)
     except USER_ERRORS as err:
         refuse("eval", err)
-    print(f"final latent distance: {out['final_latent_distance']:.3f}")
-    for i, pos in enumerate(out["final_achieved_goal"]):
-        print(f"episode {i}: final achieved position {[round(x, 4) for x in pos]}")
-    print(f"video: {out['video']}")
+    print(
+        f"{out['family']} run, {out['checkpoint']} ({out['frames']} frames), "
+        f"{out['episodes']} episodes"
+    )
+    if "goal_image" in out:
+        print(f"final latent distance: {out['metrics']['eval/final_latent_distance']:.3f}")
+        for i, pos in enumerate(out["final_achieved_goal"]):
+            print(f"episode {i}: final achieved position {[round(x, 4) for x in pos]}")
+    else:
+        for key, value in out["metrics"].items():
+            if "/success/" not in key:  # the per-achievement rates are in the file
+                print(f"{key}: {value:.3f}")
+    print(f"metrics file: {out['json']}")
+    print(f"video: {out.get('video') or out['no_video']}")
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -52,6 +52,7 @@ from reverie.transforms.rewards import DiscriminatorReward
 
 __all__ = [
     "train_dreamer",
+    "make_eval_env",
     "DreamerParts",
     "build_dreamer",
     "dreamer_update",
@@ -74,6 +75,11 @@ def _env(cfg: DictConfig, seed: int, *, single: bool = False):
     if single:  # evaluation steps one env, for per-episode metrics and videos
         env_cfg = OmegaConf.merge(env_cfg, {"num_envs": None})
     return builders.make_env(env_cfg, seed=seed, transforms=[InitTracker()])
+
+
+def make_eval_env(cfg: DictConfig):
+    """The evaluation env of a dreamer run: one Crafter world on the run's evaluation seed."""
+    return _env(cfg, eval_seed(cfg.seed), single=True)
 
 
 def _model_groups(wm: WorldModel, algo: DictConfig) -> list[dict]:
@@ -439,7 +445,7 @@ def train_dreamer(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
     ckpt, frames = start_run(cfg)
 
     device = builders.learner_device(cfg.device)
-    eval_env = _env(cfg, eval_seed(cfg.seed), single=True)
+    eval_env = make_eval_env(cfg)
     parts = build_dreamer(algo, eval_env.action_spec, image_size=cfg.env.size)
     parts.to(device)
     wm, behaviour = parts.world_model, parts.behaviour

@@ -38,6 +38,7 @@ from reverie.transforms.rewards import LatentDistanceReward
 __all__ = [
     "train_rig",
     "build_rig_agent",
+    "evaluate_rig_run",
     "fit_vae",
     "build_td3",
     "TD3Parts",
@@ -78,6 +79,23 @@ def build_rig_agent(cfg: DictConfig, vae: VAE | None, *, seed: int, eval_mode: b
     encode = VAEEncode(vae, in_keys=["pixels"], var_keys=var_keys, version_key=LATENT_VERSION)
     env = base.append_transform(Compose(encode, sampler, reward))
     return env, ["latent", ("goal", "latent")], sampler
+
+
+def evaluate_rig_run(cfg: DictConfig, env, policy) -> dict[str, Any]:
+    """:func:`evaluate_goals` under a RIG run's own settings.
+
+    Reads ``cfg.algo.eval_goals``, ``cfg.eval_max_steps`` and ``cfg.algo.success_threshold``,
+    and faces the goals of ``cfg.seed + 7``, the same at every evaluation of the run.
+    """
+    algo = cfg.algo
+    return evaluate_goals(
+        env,
+        policy,
+        episodes=algo.eval_goals,
+        max_steps=cfg.eval_max_steps,
+        threshold=algo.success_threshold,
+        seed=cfg.seed + 7,
+    )
 
 
 class TD3Parts(NamedTuple):
@@ -247,15 +265,7 @@ def train_rig(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
         )
 
     def run_eval() -> dict[str, float]:
-        eval_policy = policy if algo.random_policy else actor
-        result = evaluate_goals(
-            eval_env,
-            eval_policy,
-            episodes=algo.eval_goals,
-            max_steps=cfg.eval_max_steps,
-            threshold=algo.success_threshold,
-            seed=cfg.seed + 7,
-        )
+        result = evaluate_rig_run(cfg, eval_env, policy if algo.random_policy else actor)
         if cfg.logger.video and result["frames"] is not None:
             recorder.video("eval/goal_video", result["frames"], step=frames)
         return result["metrics"]
@@ -483,8 +493,22 @@ def load_goal_image(path: str | Path, size: int) -> torch.Tensor:
 
 
 @torch.no_grad()
-def reach_goal_image(run_dir: str | Path, goal_image: str | Path, *, episodes: int = 1) -> dict:
+def reach_goal_image(
+    run_dir: str | Path,
+    goal_image: str | Path,
+    *,
+    episodes: int = 1,
+    cfg: DictConfig | None = None,
+    ckpt: dict | None = None,
+) -> dict:
     """Load a trained RIG run and try to reach the goal shown in an image file.
+
+    Args:
+        run_dir: the run folder.
+        goal_image: the image file (the run's size, RGB).
+        episodes: how many episodes.
+        cfg: the run's config with evaluation overrides (default: its ``config.yaml``).
+        ckpt: a checkpoint of the run (default: its last).
 
     Returns:
         ``final_latent_distance`` to the goal image's encoding (mean over episodes),
@@ -494,11 +518,11 @@ def reach_goal_image(run_dir: str | Path, goal_image: str | Path, *, episodes: i
     from reverie.pipeline.recorder import write_video
 
     run_dir = Path(run_dir)
-    cfg = OmegaConf.load(run_dir / "config.yaml")
+    cfg = OmegaConf.load(run_dir / "config.yaml") if cfg is None else cfg
     if _value(cfg.algo.reward) == "state":
         raise ValueError(f"{run_dir} is an oracle run on true states; it cannot read goal images.")
     image = load_goal_image(goal_image, int(cfg.env.size))
-    ckpt = load_checkpoint(run_dir)
+    ckpt = load_checkpoint(run_dir) if ckpt is None else ckpt
     vae = VAE(size=int(cfg.env.size), latent_dim=cfg.algo.latent_dim, depth=cfg.algo.vae_depth)
     vae.load_state_dict(ckpt["vae"])
     env, obs_keys, sampler = build_rig_agent(cfg, vae, seed=cfg.seed + 2_000_003, eval_mode=True)
