@@ -7,9 +7,14 @@ the variant's overrides. Then, from the final table:
 - ``mission_reached``: the LEM level training had opened at the end (1 is arbitrary starts);
 - ``success_mission_X``: greedy success (%) from the starts of mission X, on evaluation seeds;
 - ``success``: the same from arbitrary starts (mission 1), the issue's metric;
+- ``success_sampled``: from arbitrary starts, the Boltzmann policy at the schedule's final
+  temperature (relative to each state's value spread where the run's was);
 - ``value_gap``: the median, over the states visited, of the gap between the best and the
   second-best action's value; ``gap_over_temperature``: that gap over the final Boltzmann
   temperature. Far below 1, the Boltzmann policy is near uniform whatever was learned.
+
+A variant with ``algo.states=actions`` learns the grid for half the actions, merges its cells
+by their greedy action and learns the merged states; the probe reads the merged table.
 
 Writes ``benchmarks/results/NAME.json`` (``--name``) after every finished run, so a stopped
 probe keeps what it measured; a rerun skips the (variant, seed) pairs already there.
@@ -77,6 +82,34 @@ VARIANTS = {
         "algo.temperature_end=0.1",
         "algo.n_steps=100",
     ],
+    # the paper's trials: a goal or the robot off the field; unseen walls keep the ball in
+    "demos_rel_n30_in": [
+        "algo.demo_trials=200",
+        "algo.temperature_relative=true",
+        "algo.temperature_init=0.5",
+        "algo.temperature_end=0.1",
+        "algo.n_steps=30",
+        "env.keep_ball_in=true",
+    ],
+    # the same learner without the demonstrations
+    "rel_n30_in": [
+        "algo.temperature_relative=true",
+        "algo.temperature_init=0.5",
+        "algo.temperature_end=0.1",
+        "algo.n_steps=30",
+        "env.keep_ball_in=true",
+    ],
+    # action-based states (states=actions): the grid for half the budget, then its cells merged
+    # by their greedy action and learned again (construct_frames is set from --actions)
+    "actions_demos_rel_n30_in": [
+        "algo.demo_trials=200",
+        "algo.temperature_relative=true",
+        "algo.temperature_init=0.5",
+        "algo.temperature_end=0.1",
+        "algo.n_steps=30",
+        "env.keep_ball_in=true",
+        "algo.states=actions",
+    ],
 }
 MISSIONS = (0.1, 0.2, 0.5, 1.0)
 
@@ -87,6 +120,8 @@ def _train(variant: str, seed: int, actions: int, episodes: int, root: Path) -> 
     cmd += [f"seed={seed}", f"total_frames={actions}", f"eval_every={actions}"]
     cmd += [f"checkpoint_every={actions}", f"eval_episodes={episodes}", "threads=1"]
     cmd += ["logger.progress=false", f"run_dir={run}", *VARIANTS[variant]]
+    if "algo.states=actions" in VARIANTS[variant]:
+        cmd.append(f"algo.construct_frames={actions // 2}")
     out = subprocess.run(cmd, capture_output=True, text=True, check=False)
     if out.returncode != 0:
         raise RuntimeError(f"{variant} seed {seed} failed:\n{out.stderr[-3000:]}")
@@ -111,7 +146,10 @@ def _probe(run: Path, seed: int, episodes: int) -> dict[str, float]:
 
     cfg = OmegaConf.load(run / "config.yaml")
     ckpt = load_checkpoint(run)
-    table, visits = ckpt["tables"]["main"], ckpt["tables"]["main_visits"]
+    # states=actions: the merged states' table, read through the grid's partition
+    name = "constructed" if "constructed" in ckpt["tables"] else "main"
+    table, visits = ckpt["tables"][name], ckpt["tables"][f"{name}_visits"]
+    partition = ckpt.get("partition") if name == "constructed" else None
     seen = table[visits > 0]
     top = seen.topk(2, -1).values
     gap = float((top[:, 0] - top[:, 1]).median())
@@ -122,6 +160,7 @@ def _probe(run: Path, seed: int, episodes: int) -> dict[str, float]:
         "states_visited": float((visits > 0).sum()),
         "value_gap": gap,
         "gap_over_temperature": gap / temperature,
+        "states": float(table.shape[0]),
     }
     q = QTable(table.shape[0], table.shape[1], in_keys=[BALL_GOAL])
     q.table.data.copy_(table)
@@ -134,6 +173,7 @@ def _probe(run: Path, seed: int, episodes: int) -> dict[str, float]:
             seed=eval_seed(seed) + int(1000 * level),
             max_repeats=int(cfg.algo.max_repeats),
             design=design,
+            partition=partition,
             mission=level,
         )
         torch.manual_seed(seed)
@@ -148,13 +188,43 @@ def _probe(run: Path, seed: int, episodes: int) -> dict[str, float]:
         out[f"success_mission_{level}"] = 100.0 * result["eval/success_rate"]
         out[f"timeouts_mission_{level}"] = 100.0 * result["eval/timeout_rate"]
     out["success"] = out["success_mission_1.0"]
+    # the Boltzmann policy at the schedule's final temperature, as training left it: a
+    # memoryless policy on aliased states may do better stochastic than greedy
+    sampled = BoltzmannPolicy(
+        table.shape[1],
+        temperature_init=temperature,
+        temperature_end=temperature,
+        relative=bool(cfg.algo.get("temperature_relative", False)),
+    )
+    env = make_soccer_env(
+        cfg.env,
+        (BALL_GOAL,),
+        seed=eval_seed(seed) + 1000,
+        max_repeats=int(cfg.algo.max_repeats),
+        design=design,
+        partition=partition,
+        mission=1.0,
+    )
+    torch.manual_seed(seed)
+    result = evaluate_soccer(
+        env,
+        TensorDictSequential(q, sampled),
+        episodes=episodes,
+        max_steps=int(cfg.eval_max_steps),
+        exploration=ExplorationType.RANDOM,
+    )
+    env.close()
+    out["success_sampled"] = 100.0 * result["eval/success_rate"]
+    out["timeouts_sampled"] = 100.0 * result["eval/timeout_rate"]
     return out
 
 
-def _job(job: tuple[str, int, int, int, str]) -> tuple[str, int, dict, float]:
-    variant, seed, actions, episodes, root = job
+def _job(job: tuple[str, int, int, int, str, bool]) -> tuple[str, int, dict, float]:
+    variant, seed, actions, episodes, root, reprobe = job
     t0 = time.perf_counter()
-    run = _train(variant, seed, actions, episodes, Path(root))
+    run = Path(root) / f"{variant}_seed{seed}"
+    if not reprobe:
+        run = _train(variant, seed, actions, episodes, Path(root))
     return variant, seed, _probe(run, seed, episodes), time.perf_counter() - t0
 
 
@@ -207,6 +277,11 @@ def main() -> None:
     parser.add_argument(
         "--plot", type=Path, nargs="+", help="only draw NAME.png from these --out folders"
     )
+    parser.add_argument(
+        "--reprobe",
+        action="store_true",
+        help="probe the runs already in --out again (no training); replaces their rows",
+    )
     args = parser.parse_args()
     path = RESULTS / f"{args.name}.json"
     if args.plot:
@@ -214,21 +289,27 @@ def main() -> None:
         return
     kept = json.loads(path.read_text()) if path.exists() else {"runs": {}}
     jobs = [
-        (v, s, args.actions, args.episodes, args.out)
+        (v, s, args.actions, args.episodes, args.out, args.reprobe)
         for v in args.variants
         for s in args.seeds
-        if f"{v}/{s}" not in kept["runs"]
+        if args.reprobe or f"{v}/{s}" not in kept["runs"]
     ]
     with ProcessPoolExecutor(args.jobs) as pool:
         for variant, seed, result, seconds in pool.map(_job, jobs):
+            if args.reprobe:  # the training's time stays; the probe's replaces the rest
+                result = {**result, "seconds": kept["runs"][f"{variant}/{seed}"]["seconds"]}
+                seconds = result["seconds"]
             kept["runs"][f"{variant}/{seed}"] = {**result, "seconds": round(seconds)}
             summary: dict = {}
             for key, row in sorted(kept["runs"].items()):
                 name = key.split("/")[0]
                 for metric, value in row.items():
                     summary.setdefault(name, {}).setdefault(metric, []).append(value)
+            command = "python benchmarks/soccer_lem_probe.py " + " ".join(sys.argv[1:])
+            if args.reprobe:  # the runs' own command stays
+                kept["reprobe_command"], command = command, kept.get("command", command)
             kept.update(
-                command="python benchmarks/soccer_lem_probe.py " + " ".join(sys.argv[1:]),
+                command=command,
                 date=date.today().isoformat(),
                 machine=f"{platform.machine()}, {torch.get_num_threads()} threads, "
                 f"{args.jobs} jobs",
