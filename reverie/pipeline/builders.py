@@ -29,6 +29,8 @@ __all__ = [
     "make_env",
     "env_factory",
     "make_collector",
+    "make_ray_collector",
+    "ray_init_config",
     "make_replay_buffer",
     "buffer_cost",
     "check_buffer_room",
@@ -83,10 +85,14 @@ def make_collector(
     init_random_frames: int = 0,
     seed: int = 0,
 ) -> Collector | MultiSyncCollector:
-    """Build torchrl's ``Collector``, or ``MultiSyncCollector`` when ``workers > 1``.
+    """Build torchrl's ``Collector``, ``MultiSyncCollector`` or ``RayCollector``.
+
+    ``backend=local`` gives a ``Collector``, or a ``MultiSyncCollector`` when ``workers > 1``;
+    ``backend=ray`` gives :func:`make_ray_collector`'s ``RayCollector``, with ``workers`` actors.
 
     Args:
-        collector_cfg: ``cfg.collector`` (``frames_per_batch``, ``workers``).
+        collector_cfg: ``cfg.collector`` (``frames_per_batch``, ``workers``, ``backend``,
+            ``ray_address``).
         env_fns: one env builder per worker (the first is used by a single collector).
         policy: the exploration policy.
         total_frames: frames to collect before the iterator stops.
@@ -98,6 +104,15 @@ def make_collector(
         raise ValueError(f"collector.workers must be >= 1, got {workers}.")
     if len(env_fns) < workers:
         raise ValueError(f"Need {workers} env builders, got {len(env_fns)}.")
+    if _backend(collector_cfg) == "ray":
+        return make_ray_collector(
+            collector_cfg,
+            env_fns,
+            policy,
+            total_frames=total_frames,
+            init_random_frames=init_random_frames,
+            seed=seed,
+        )
     common = dict(
         frames_per_batch=int(collector_cfg.frames_per_batch),
         total_frames=int(total_frames),
@@ -110,6 +125,103 @@ def make_collector(
     else:
         collector = MultiSyncCollector(list(env_fns[:workers]), policy, cat_results=-1, **common)
     collector.set_seed(seed)
+    return collector
+
+
+def _backend(collector_cfg: Any) -> str:
+    backend = collector_cfg.get("backend", "local") if hasattr(collector_cfg, "get") else "local"
+    return str(getattr(backend, "value", backend) or "local")
+
+
+def ray_init_config(collector_cfg: Any) -> dict[str, Any]:
+    """The ``ray.init`` keywords for ``collector.ray_address``.
+
+    ``null`` starts a local Ray on the loopback address, with a CPU per worker at least (so that
+    more workers than cores still get scheduled, as local processes would), and no dashboard;
+    ``auto`` or ``HOST:PORT`` joins a running cluster. Used only when Ray is not running yet in
+    this process: a running one is joined as it is.
+    """
+    address = collector_cfg.get("ray_address")
+    if address is None:
+        return {
+            "address": "local",
+            "num_cpus": max(int(collector_cfg.workers), os.cpu_count() or 1),
+            "include_dashboard": False,
+            "_node_ip_address": "127.0.0.1",
+            # the actors' output is only their names, one line per line of the collector's repr
+            "log_to_driver": False,
+        }
+    return {"address": str(address)}
+
+
+class _WorkerBatches:
+    """Post-process a synchronous ``RayCollector`` batch, stacked ``(workers, ...)``.
+
+    Each Ray actor runs its own ``Collector``, whose trajectory ids start at 0, so two
+    workers' ids would collide: worker ``w``'s id ``i`` becomes ``i * workers + w``. One worker's
+    batch loses the stacking dimension, so it has a local ``Collector``'s layout.
+    """
+
+    def __init__(self, workers: int):
+        self.workers = workers
+
+    def __call__(self, data):
+        key = ("collector", "traj_ids")
+        if key in data.keys(include_nested=True):
+            ids = data.get(key)
+            worker = torch.arange(self.workers, device=ids.device)
+            worker = worker.reshape(-1, *([1] * (ids.ndim - 1)))
+            data.set(key, ids * self.workers + worker)
+        return data[0] if self.workers == 1 else data
+
+
+def make_ray_collector(
+    collector_cfg: Any,
+    env_fns: Sequence[Callable[[], EnvBase]],
+    policy: Callable,
+    *,
+    total_frames: int,
+    init_random_frames: int = 0,
+    seed: int = 0,
+):
+    """Build torchrl's ``RayCollector``: ``collector.workers`` Ray actors, each a ``Collector``.
+
+    Collection is synchronous: each batch holds ``frames_per_batch / workers`` frames of every
+    worker, stacked ``(workers, frames)`` (one worker: ``(frames,)``), with trajectory ids
+    unique across workers. The policy's weights (parameters and buffers, so an annealed
+    epsilon too) are sent to every worker before each batch is asked for, so a batch is
+    collected with the weights of the updates before it. Ray is started as
+    :func:`ray_init_config` says, unless this process runs one already; the collector's
+    ``shutdown`` stops a Ray it started.
+
+    Args: as :func:`make_collector`'s.
+    """
+    from torchrl.collectors.distributed import RayCollector
+
+    workers = int(collector_cfg.workers)
+    frames_per_batch = int(collector_cfg.frames_per_batch)
+    if frames_per_batch % workers:
+        raise ValueError(
+            f"collector.frames_per_batch ({frames_per_batch}) must be a multiple of "
+            f"collector.workers ({workers}) with collector.backend=ray."
+        )
+    collector = RayCollector(
+        list(env_fns[:workers]),
+        policy,
+        frames_per_batch=frames_per_batch,
+        total_frames=int(total_frames),
+        init_random_frames=int(init_random_frames),
+        collector_class=Collector,
+        collector_kwargs={"auto_register_policy_transforms": False},
+        sync=True,
+        ray_init_config=ray_init_config(collector_cfg),
+        # one CPU per actor and no memory reservation: torchrl's default asks 2 GiB each
+        remote_configs={"num_cpus": 1},
+        update_after_each_batch=True,
+        postproc=_WorkerBatches(workers),
+    )
+    collector.set_seed(seed)
+    collector.update_policy_weights_()  # the workers start from the learner's (resumed) weights
     return collector
 
 

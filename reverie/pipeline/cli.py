@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import logging
 import os
+import re
 import shutil
 import sys
 import time
@@ -171,6 +172,7 @@ def validate(cfg: DictConfig) -> None:
             f"collector.workers must be 1 for rig (its transforms hold the live VAE), "
             f"got {cfg.collector.workers}."
         )
+    _validate_collector(cfg)
     if cfg.algo.name == "rig":
         _validate_rig(cfg)
     if cfg.algo.name == "dreamer":
@@ -182,6 +184,107 @@ def validate(cfg: DictConfig) -> None:
     if cfg.resume is not None and not has_checkpoint(cfg.resume):
         ckpt = Path(cfg.resume) / "checkpoints" / "last.pt"
         raise ValueError(f"resume={cfg.resume!r} has no checkpoint ({ckpt} is missing).")
+
+
+# the families whose collector may run its workers as Ray actors, and why the others may not
+_NO_RAY = {
+    "rig": "its env transforms hold the live VAE, which Ray actors would copy once",
+    "qlearn": "the table learns online, inside each batch",
+    "bc": "it learns from recorded demonstrations and collects no frames",
+}
+
+
+def _validate_collector(cfg: DictConfig) -> None:
+    collector = cfg.collector
+    backend = str(getattr(collector.backend, "value", collector.backend))
+    if backend != "ray":
+        if collector.ray_address is not None:
+            raise ValueError(
+                f"collector.ray_address={collector.ray_address!r} is read only with "
+                f"collector.backend=ray, got backend={backend}; allowed here: null."
+            )
+        return
+    if cfg.algo.name in _NO_RAY:
+        raise ValueError(
+            f"collector.backend=ray is not allowed for {cfg.algo.name} "
+            f"({_NO_RAY[cfg.algo.name]}); allowed: local."
+        )
+    if cfg.algo.name == "dreamer" and collector.workers != 1:
+        # each actor would keep its policy's recurrent state right, but the replay reads one
+        # stream per env of env.num_envs, and a second worker would be a stream it does not know
+        raise ValueError(
+            f"collector.workers must be 1 for dreamer with collector.backend=ray too, got "
+            f"{collector.workers}; env.num_envs batches more envs inside the one worker."
+        )
+    try:
+        import ray  # noqa: F401
+    except ImportError:
+        raise ValueError(
+            "collector.backend=ray needs Ray, which is not installed "
+            "(pip install 'reverie[distributed]'); allowed without it: local."
+        ) from None
+    if collector.frames_per_batch % collector.workers:
+        raise ValueError(
+            f"collector.frames_per_batch ({collector.frames_per_batch}) must be a multiple of "
+            f"collector.workers ({collector.workers}) with collector.backend=ray."
+        )
+    if collector.ray_address is not None:
+        _check_ray_address(str(collector.ray_address))
+
+
+def _check_ray_address(address: str, timeout: float = 5.0) -> None:
+    """Refuse a ``collector.ray_address`` where no Ray answers, before any work starts."""
+    import socket
+
+    allowed = "allowed: null (start a local Ray), auto (the Ray this machine runs) or HOST:PORT"
+    target = address
+    if address == "auto":
+        # Ray's own lookup: RAY_ADDRESS, then the cluster that `ray start` left on this machine
+        from ray._private.services import canonicalize_bootstrap_address_or_die
+
+        try:
+            target = canonicalize_bootstrap_address_or_die("auto")
+        except ConnectionError:
+            raise ValueError(
+                f"collector.ray_address=auto finds no running Ray on this machine; {allowed}."
+            ) from None
+    host, _, port = target.removeprefix("ray://").rpartition(":")
+    if not host or not port.isdigit():
+        raise ValueError(f"collector.ray_address={address!r} is not HOST:PORT; {allowed}.")
+    try:
+        socket.create_connection((host, int(port)), timeout=timeout).close()
+    except OSError as err:
+        raise ValueError(
+            f"collector.ray_address={address!r} cannot be reached ({target}: "
+            f"{err.strerror or err}); {allowed} of a running Ray head."
+        ) from None
+
+
+def _launchers(args: list[str]) -> list[str]:
+    """The Hydra launchers a ``reverie train`` command line asks for, itself or in its recipe."""
+    found = [a.split("=", 1)[1] for a in args if a.lstrip("+~").startswith("hydra/launcher=")]
+    recipe = next((a.split("=", 1)[1] for a in args if a.startswith("recipe=")), None)
+    dirs = [args[i + 1] for i, a in enumerate(args) if a == "--config-dir" and i + 1 < len(args)]
+    folders = [Path(str(resources.files("reverie.recipes")))] + [Path(d) for d in dirs]
+    for folder in folders if recipe else []:
+        path = folder / "recipe" / f"{recipe}.yaml"
+        if path.exists():
+            found += re.findall(r"hydra/launcher:\s*([\w-]+)", path.read_text())
+    return found
+
+
+def _check_launcher(args: list[str]) -> None:
+    """Refuse a sweep through the Slurm launcher where Slurm is not installed.
+
+    Hydra only meets it once it launches, with a traceback and a ``multirun/`` folder left
+    behind; this runs before Hydra does anything.
+    """
+    sweep = any(a in ("-m", "--multirun") or a == "hydra.mode=MULTIRUN" for a in args)
+    if sweep and "submitit_slurm" in _launchers(args) and shutil.which("srun") is None:
+        raise ValueError(
+            "hydra/launcher=submitit_slurm needs Slurm, and this machine has no srun on its "
+            "PATH; allowed here: basic (the default), joblib or submitit_local."
+        )
 
 
 def _validate_rig(cfg: DictConfig) -> None:
@@ -356,6 +459,10 @@ def _train(cfg: DictConfig) -> dict:
 def _hydra_train(args: list[str]) -> None:
     import hydra
 
+    try:
+        _check_launcher(args)
+    except USER_ERRORS as err:
+        refuse("train", err)
     _register()
     # PyOpenGL announces at INFO that an optional module is missing, on every run
     logging.getLogger("OpenGL.acceleratesupport").setLevel(logging.WARNING)

@@ -27,6 +27,7 @@ __all__ = [
     "BCConfig",
     "QLearnConfig",
     "DreamerConfig",
+    "CollectorBackend",
     "CollectorConfig",
     "BufferConfig",
     "LoggerConfig",
@@ -401,12 +402,25 @@ class QLearnConfig:
 
 
 # ---------------------------------------------------------------- collector, buffer, logger
+class CollectorBackend(str, Enum):
+    """Where the env workers run: processes of this machine, or Ray actors."""
+
+    local = "local"
+    ray = "ray"
+
+
 @dataclass
 class CollectorConfig:
-    """How frames are collected."""
+    """How frames are collected.
+
+    ``backend=ray`` runs ``workers`` env workers as Ray actors (torchrl's ``RayCollector``);
+    ``ray_address`` null starts a local Ray, ``auto`` or ``HOST:PORT`` joins a running one.
+    """
 
     frames_per_batch: int = 100
     workers: int = 1
+    backend: CollectorBackend = CollectorBackend.local
+    ray_address: Optional[str] = None
 
 
 @dataclass
