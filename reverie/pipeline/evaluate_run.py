@@ -438,7 +438,7 @@ def evaluate_run(run_dir: str | Path, options: Mapping[str, Any] | None = None) 
             {k: result[k] for k in ("per_episode", "achievements", "stage") if k in result}
         )
         if not options.get("video", True):
-            record["no_video"] = "video=false"
+            record["no_video"] = "none asked (video=false)"
         elif result["frames"] is None:
             record["no_video"] = _NO_VIDEO.get(family, "the evaluation rendered no frames")
         else:
