@@ -412,7 +412,6 @@ def evaluate_run(run_dir: str | Path, options: Mapping[str, Any] | None = None) 
             OmegaConf.update(cfg, target, options[key], force_add=True)
     torch.manual_seed(eval_seed(cfg.seed))  # sampled actions draw the same at every call
     folder = run_dir / "eval"
-    folder.mkdir(exist_ok=True)
     frames = int(ckpt.get("frames", 0))
     stem = _stem(folder, frames)
     record: dict[str, Any] = {"family": family, "checkpoint": str(path), "frames": frames}
@@ -446,5 +445,6 @@ def evaluate_run(run_dir: str | Path, options: Mapping[str, Any] | None = None) 
 
             record["video"] = str(write_video(result["frames"], folder / f"{stem}.mp4"))
     target = folder / f"{stem}.json"
+    folder.mkdir(exist_ok=True)  # only once the evaluation went through
     target.write_text(json.dumps(_plain(record), indent=2) + "\n")
     return {**record, "json": str(target)}

@@ -233,3 +233,9 @@ def test_bad_options_are_refused_in_one_line(trained, capsys, options, expected)
         assert "150" in line and "200" in line
     after = sorted((run / "eval").glob("*")) if (run / "eval").exists() else []
     assert after == before
+
+
+def test_another_runs_checkpoint_is_refused(trained, capsys):
+    other = trained("dqn") / "checkpoints" / "last.pt"
+    line = _refused(capsys, ["eval", str(trained("bc")), f"checkpoint={other}"])
+    assert "'policy' does not fit this run's networks" in line
