@@ -32,7 +32,14 @@ from reverie.pipeline.checkpoint import (
 )
 from reverie.pipeline.evaluate import eval_seed, evaluate, exploration_type
 
-__all__ = ["OPTIONS", "SETTINGS", "parse_options", "choose_checkpoint", "evaluate_run"]
+__all__ = [
+    "OPTIONS",
+    "SETTINGS",
+    "EVALUATORS",
+    "parse_options",
+    "choose_checkpoint",
+    "evaluate_run",
+]
 
 #: every option of ``reverie eval`` and what it takes
 OPTIONS = {
@@ -198,7 +205,7 @@ def _load_into(module: torch.nn.Module, ckpt: Mapping[str, Any], key: str, famil
 
 
 def _first_frames(episode) -> torch.Tensor:
-    """An episode's frames, its first observation and every next one."""
+    """An episode's frames for a video: its first observation, then every next one."""
     return torch.cat([episode["pixels"], episode["next", "pixels"][-1:]])
 
 
