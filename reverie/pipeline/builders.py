@@ -6,7 +6,9 @@ declarative and a user can call any builder from their own code.
 
 from __future__ import annotations
 
+import copy
 import functools
+import itertools
 import os
 import shutil
 from collections.abc import Callable, Iterable, Sequence
@@ -15,6 +17,7 @@ from typing import Any
 
 import torch
 from omegaconf import DictConfig, OmegaConf
+from tensordict import TensorDict
 from tensordict.nn import TensorDictSequential
 from torchrl.collectors import Collector, MultiSyncCollector
 from torchrl.data import LazyMemmapStorage, ReplayBuffer
@@ -136,10 +139,11 @@ def _backend(collector_cfg: Any) -> str:
 def ray_init_config(collector_cfg: Any) -> dict[str, Any]:
     """The ``ray.init`` keywords for ``collector.ray_address``.
 
-    ``null`` starts a local Ray on the loopback address, with a CPU per worker at least (so that
-    more workers than cores still get scheduled, as local processes would), and no dashboard;
-    ``auto`` or ``HOST:PORT`` joins a running cluster. Used only when Ray is not running yet in
-    this process: a running one is joined as it is.
+    ``null`` starts a local Ray with a CPU per worker at least (so that more workers than cores
+    still get scheduled, as local processes would) and no dashboard; ``auto`` or ``HOST:PORT``
+    joins a running cluster. Used only when Ray is not running yet in this process: a running
+    one is joined as it is. (Ray 2.60 on Linux binds even a local instance to the machine's
+    own address, not the loopback: it resolves ``127.0.0.1`` to that address itself.)
     """
     address = collector_cfg.get("ray_address")
     if address is None:
@@ -147,7 +151,6 @@ def ray_init_config(collector_cfg: Any) -> dict[str, Any]:
             "address": "local",
             "num_cpus": max(int(collector_cfg.workers), os.cpu_count() or 1),
             "include_dashboard": False,
-            "_node_ip_address": "127.0.0.1",
             # the actors' output is only their names, one line per line of the collector's repr
             "log_to_driver": False,
         }
@@ -175,6 +178,41 @@ class _WorkerBatches:
         return data[0] if self.workers == 1 else data
 
 
+def _contiguous(module: torch.nn.Module) -> torch.nn.Module:
+    """A CPU copy of ``module`` whose parameters and buffers are all contiguous."""
+    module = copy.deepcopy(module).to("cpu")
+    for tensor in itertools.chain(module.parameters(), module.buffers()):
+        if not tensor.is_contiguous():
+            tensor.data = tensor.data.contiguous()
+    return module
+
+
+@functools.cache
+def _ray_collector_class() -> type:
+    from torchrl.collectors.distributed import RayCollector
+
+    class LearnerRayCollector(RayCollector):
+        """A ``RayCollector`` whose weight updates send the learner's live policy.
+
+        torchrl's Ray weight sync moves tensors over gloo, which takes contiguous tensors
+        only, and the world model keeps its conv weights channels-last. So the actors are
+        built from a contiguous CPU copy of the policy, and every update without explicit
+        weights sends the learner policy's weights, made contiguous where they are not.
+        """
+
+        def __init__(self, *args, learner_policy: torch.nn.Module, **kwargs):
+            super().__init__(*args, **kwargs)
+            self.learner_policy = learner_policy
+
+        def update_policy_weights_(self, policy_or_weights=None, **kwargs) -> None:
+            if policy_or_weights is None and not kwargs.keys() & {"weights", "policy"}:
+                weights = TensorDict.from_module(self.learner_policy).data
+                policy_or_weights = weights.apply(lambda t: t.contiguous())
+            return super().update_policy_weights_(policy_or_weights, **kwargs)
+
+    return LearnerRayCollector
+
+
 def make_ray_collector(
     collector_cfg: Any,
     env_fns: Sequence[Callable[[], EnvBase]],
@@ -192,12 +230,11 @@ def make_ray_collector(
     epsilon too) are sent to every worker before each batch is asked for, so a batch is
     collected with the weights of the updates before it. Ray is started as
     :func:`ray_init_config` says, unless this process runs one already; the collector's
-    ``shutdown`` stops a Ray it started.
+    ``shutdown`` stops a Ray it started. The actors get a contiguous CPU copy of ``policy``
+    (``LearnerRayCollector``), and each update sends ``policy``'s own weights.
 
     Args: as :func:`make_collector`'s.
     """
-    from torchrl.collectors.distributed import RayCollector
-
     workers = int(collector_cfg.workers)
     frames_per_batch = int(collector_cfg.frames_per_batch)
     if frames_per_batch % workers:
@@ -205,9 +242,10 @@ def make_ray_collector(
             f"collector.frames_per_batch ({frames_per_batch}) must be a multiple of "
             f"collector.workers ({workers}) with collector.backend=ray."
         )
-    collector = RayCollector(
+    collector = _ray_collector_class()(
         list(env_fns[:workers]),
-        policy,
+        _contiguous(policy),
+        learner_policy=policy,
         frames_per_batch=frames_per_batch,
         total_frames=int(total_frames),
         init_random_frames=int(init_random_frames),
