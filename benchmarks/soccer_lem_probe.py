@@ -91,6 +91,26 @@ VARIANTS = {
         "algo.n_steps=30",
         "env.keep_ball_in=true",
     ],
+    # a discount of 0.95 per action: on wide_near a trial from anywhere takes 40-60 actions
+    # (many of them one primitive, where a bin boundary flickers), and 0.8 per action leaves
+    # 1e-4 to 1e-8 of a goal's value there, below the noise of the returns
+    "demos_rel_n30_in_g95": [
+        "algo.demo_trials=200",
+        "algo.temperature_relative=true",
+        "algo.temperature_init=0.5",
+        "algo.temperature_end=0.1",
+        "algo.n_steps=30",
+        "env.keep_ball_in=true",
+        "algo.gamma=0.95",
+    ],
+    "demos_rel_n8_in_g95": [
+        "algo.demo_trials=200",
+        "algo.temperature_relative=true",
+        "algo.temperature_init=0.5",
+        "algo.temperature_end=0.1",
+        "env.keep_ball_in=true",
+        "algo.gamma=0.95",
+    ],
     # the same learner without the demonstrations
     "rel_n30_in": [
         "algo.temperature_relative=true",
