@@ -50,8 +50,10 @@ def _evaluate(cfg: DictConfig, policy) -> tuple[dict[str, float], Any]:
 def train_bc(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
     """Clone the demonstrations into a conv policy and evaluate it on the task's metrics.
 
-    The step counter plays the frame counter's part: logging, checkpoints and ``resume`` count
-    gradient steps.
+    The step counter plays the frame counter's part: logging, checkpoints, evaluations and
+    ``resume`` count gradient steps. A fresh run evaluates its untrained policy first (step 0),
+    then every ``eval_every`` steps, and always at the end: the curve starts where learning
+    does.
     """
     run_dir, algo = Path(run_dir), cfg.algo
     ckpt, step = start_run(cfg)
@@ -73,8 +75,19 @@ def train_bc(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
         save_checkpoint({**state, "config": config}, run_dir)
 
     last_eval, finished, saved = {}, False, step or None
+
+    def evaluation() -> Any:
+        nonlocal last_eval
+        last_eval, frames = _evaluate(cfg, policy)
+        recorder.log(step, last_eval)
+        table = {k.split("/")[-1]: v for k, v in last_eval.items() if "/success/" in k}
+        write_achievement_table(table, run_dir / "achievements.csv", step, cfg.eval_episodes)
+        return frames
+
     try:
         with StopFlag() as stop:
+            if step == 0 and cfg.eval_every > 0:
+                evaluation()  # the untrained policy: where the curve starts
             while step < algo.steps and not stop.requested:
                 batch = data[torch.randint(data.shape[0], (algo.batch_size,))]
                 out = loss(batch)
@@ -87,17 +100,14 @@ def train_bc(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
                 check_finite(logs, step, run_dir, saved)  # a NaN stops the run before a checkpoint
                 if crossed(step - 1, step, cfg.logger.log_every):
                     recorder.log(step, logs)
+                if crossed(step - 1, step, cfg.eval_every) and step < algo.steps:
+                    evaluation()
                 if crossed(step - 1, step, cfg.checkpoint_every):
                     checkpoint()
                     saved = step
             finished = step >= algo.steps
             if finished:
-                last_eval, frames = _evaluate(cfg, policy)
-                recorder.log(step, last_eval)
-                table = {k.split("/")[-1]: v for k, v in last_eval.items() if "/success/" in k}
-                write_achievement_table(
-                    table, run_dir / "achievements.csv", step, cfg.eval_episodes
-                )
+                frames = evaluation()
                 if cfg.logger.video:
                     recorder.video("eval/video", frames, step=step)
             checkpoint()

@@ -42,9 +42,10 @@ def test_bc_wood_records_demos_trains_evaluates_and_resumes(tmp_path):
     assert ckpt["frames"] == 80
     rows = MetricsCSV(run / "metrics.csv").rows
     assert [int(r["frames"]) for r in rows if r.get("loss/bc")] == [20, 40, 60, 80]
-    final = [r for r in rows if r.get("eval/wood_per_episode") not in (None, "")]
-    assert len(final) == 2  # one evaluation at the end of each run
-    assert 0.0 <= float(final[-1]["eval/collect_wood_rate"]) <= 1.0
+    evals = [r for r in rows if r.get("eval/wood_per_episode") not in (None, "")]
+    # the untrained policy first, then the end of each run; the resume does not redo step 0
+    assert [int(r["frames"]) for r in evals] == [0, 40, 80]
+    assert 0.0 <= float(evals[-1]["eval/collect_wood_rate"]) <= 1.0
     assert (run / "achievements.csv").exists()
 
 

@@ -6,6 +6,7 @@ defaults:
 
 env:
   length: 500  # evaluation episode cap
+eval_every: 500  # gradient steps between evaluations (the untrained policy first)
 eval_episodes: 8  # evaluation episodes
 eval_max_steps: 500  # steps per evaluation episode
 logger:
