@@ -6,7 +6,7 @@ encoder and a 128-unit Q head, epsilon-greedy) on 64 px Crafter worlds of 1000 s
 - Ray's start-up (``ray.init`` of a local Ray) and the Ray collector's (its actors);
 - frames/s of collection alone, from the first batch to the last, with the weights sent to
   every worker before each batch (the Ray collector does that itself);
-- the cost of one weight update: ``update_policy_weights_`` to both workers, timed alone;
+- the cost of one weight update: ``send_weights`` to both workers, timed alone;
 - the machine's load average before and after, since the cores may be shared.
 
 The learner process uses one torch thread, as the recipes do (``threads=1``), and so does each
@@ -58,7 +58,7 @@ def collect(backend: str, workers: int, policy, frames: int, batch: int, seed: i
     if backend == "ray":
         for _ in range(10):
             t = time.perf_counter()
-            collector.update_policy_weights_()
+            collector.send_weights()
             sync.append(time.perf_counter() - t)
     batches = iter(collector)
     next(batches)  # the first batch holds the envs' start-up: not counted

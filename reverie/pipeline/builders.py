@@ -192,23 +192,43 @@ def _ray_collector_class() -> type:
     from torchrl.collectors.distributed import RayCollector
 
     class LearnerRayCollector(RayCollector):
-        """A ``RayCollector`` whose weight updates send the learner's live policy.
+        """A ``RayCollector`` that sends the learner's live policy to every worker per batch.
 
-        torchrl's Ray weight sync moves tensors over gloo, which takes contiguous tensors
-        only, and the world model keeps its conv weights channels-last. So the actors are
-        built from a contiguous CPU copy of the policy, and every update without explicit
-        weights sends the learner policy's weights, made contiguous where they are not.
+        The weights go out just before each batch is asked for, inside the iteration, so a
+        worker that dies meanwhile surfaces where :func:`~reverie.pipeline.runs.watch_workers`
+        sees it. A loop's own ``update_policy_weights_()`` (no weights given) therefore sends
+        nothing more; :meth:`send_weights` sends at once. torchrl's Ray weight sync moves
+        tensors over gloo, which takes contiguous tensors only, and the world model keeps its
+        conv weights channels-last: the actors are built from a contiguous CPU copy of the
+        policy, and each send takes the learner policy's weights, made contiguous where they
+        are not.
         """
 
         def __init__(self, *args, learner_policy: torch.nn.Module, **kwargs):
             super().__init__(*args, **kwargs)
             self.learner_policy = learner_policy
+            # the workers' actor ids, by index, for naming a dead one after shutdown forgot them
+            self.actor_ids = [actor._actor_id.hex() for actor in self.remote_collectors]
+
+        def send_weights(self) -> None:
+            """Send the learner policy's weights to every worker now."""
+            weights = TensorDict.from_module(self.learner_policy).data
+            super().update_policy_weights_(weights.apply(lambda t: t.contiguous()))
 
         def update_policy_weights_(self, policy_or_weights=None, **kwargs) -> None:
-            if policy_or_weights is None and not kwargs.keys() & {"weights", "policy"}:
-                weights = TensorDict.from_module(self.learner_policy).data
-                policy_or_weights = weights.apply(lambda t: t.contiguous())
+            if policy_or_weights is None and not kwargs:
+                return None  # the next batch is asked for with the weights of this moment
             return super().update_policy_weights_(policy_or_weights, **kwargs)
+
+        def iterator(self):
+            batches = super().iterator()
+            while True:
+                self.send_weights()
+                try:
+                    data = next(batches)
+                except StopIteration:
+                    return
+                yield data
 
     return LearnerRayCollector
 
@@ -231,7 +251,7 @@ def make_ray_collector(
     collected with the weights of the updates before it. Ray is started as
     :func:`ray_init_config` says, unless this process runs one already; the collector's
     ``shutdown`` stops a Ray it started. The actors get a contiguous CPU copy of ``policy``
-    (``LearnerRayCollector``), and each update sends ``policy``'s own weights.
+    (``LearnerRayCollector``), and each send takes ``policy``'s own weights.
 
     Args: as :func:`make_collector`'s.
     """
@@ -255,11 +275,10 @@ def make_ray_collector(
         ray_init_config=ray_init_config(collector_cfg),
         # one CPU per actor and no memory reservation: torchrl's default asks 2 GiB each
         remote_configs={"num_cpus": 1},
-        update_after_each_batch=True,
+        update_after_each_batch=False,  # LearnerRayCollector sends them itself, per batch
         postproc=_WorkerBatches(workers),
     )
     collector.set_seed(seed)
-    collector.update_policy_weights_()  # the workers start from the learner's (resumed) weights
     return collector
 
 

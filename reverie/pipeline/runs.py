@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import math
+import re
 import signal
+import sys
 import time
 from collections.abc import Callable, Mapping
 from pathlib import Path
@@ -99,6 +101,20 @@ def _stop_workers(collector) -> None:
             proc.join(5)
 
 
+def _dead_ray_worker(collector, err: Exception) -> str | None:
+    """Name the Ray actor of ``collector`` whose death ``err`` reports, if it does."""
+    ray = sys.modules.get("ray")
+    if ray is None or not isinstance(err, ray.exceptions.RayActorError):
+        return None
+    dead = getattr(err, "actor_id", None)
+    # builders.make_ray_collector's collector keeps its actor ids; torchrl's shutdown on the
+    # error has already dropped the actors themselves
+    ids = getattr(collector, "actor_ids", None) or []
+    index = ids.index(dead) if dead in ids else "?"
+    pid = re.search(r"\bpid: (\d+)", str(err))
+    return f"Ray env worker {index} (actor {dead}{f', pid {pid[1]}' if pid else ''})"
+
+
 def watch_workers(collector, where: Callable[[], str]):
     """Iterate ``collector``; when one of its env workers has died, raise an error naming it.
 
@@ -106,8 +122,9 @@ def watch_workers(collector, where: Callable[[], str]):
     the error they raise can be lost to another one raised as they stop the other workers.
     This stops the remaining workers itself and raises :class:`WorkerCrashError` naming the dead
     one (index, pid, signal or exit code), followed by ``where()`` (e.g.
-    :meth:`Schedule.where`: the frame and the checkpoint left). A single-process collector
-    passes through unchanged.
+    :meth:`Schedule.where`: the frame and the checkpoint left). A Ray actor's death (Ray's
+    ``RayActorError``) is named the same way, by the actor's index, id and pid. A
+    single-process collector passes through unchanged.
 
     Args:
         collector: a torchrl collector.
@@ -120,6 +137,9 @@ def watch_workers(collector, where: Callable[[], str]):
         except StopIteration:
             return
         except Exception as err:
+            ray_worker = _dead_ray_worker(collector, err)
+            if ray_worker is not None:
+                raise WorkerCrashError(f"{ray_worker} of the collector died; {where()}") from err
             dead = _dead_workers(collector)
             if not dead:
                 raise

@@ -13,6 +13,7 @@ exact frame counts.
 from __future__ import annotations
 
 import os
+import re
 import signal
 import threading
 import time
@@ -26,6 +27,7 @@ from tensordict import TensorDict
 from reverie.pipeline import builders, cli
 from reverie.pipeline.config import CollectorConfig
 from reverie.pipeline.recorder import MetricsCSV
+from reverie.pipeline.runs import WorkerCrashError
 
 ray = pytest.importorskip("ray")
 
@@ -186,3 +188,46 @@ def test_dreamer_through_one_ray_worker_trains_and_resumes(tmp_path, local_ray):
     assert ckpt["frames"] == 256 and ckpt["buffer"]["len"] == 256
     rows = MetricsCSV(run / "metrics.csv").rows
     assert [int(r["frames"]) for r in rows if r.get("loss/actor")] == [128, 192, 256]
+
+
+def _ray_collector_pids() -> list[int]:
+    """The processes of this Ray's collector actors (Ray titles them ``ray::Collector...``)."""
+    pids = []
+    for proc in Path("/proc").iterdir():
+        try:
+            if proc.name.isdigit() and (proc / "cmdline").read_bytes().startswith(
+                b"ray::Collector"
+            ):
+                pids.append(int(proc.name))
+        except OSError:  # a process that ended while it was read
+            continue
+    return sorted(pids)
+
+
+def test_a_killed_ray_worker_stops_the_run_naming_it_and_keeps_the_checkpoint(
+    tmp_path, local_ray, monkeypatch
+):
+    monkeypatch.setenv("HYDRA_FULL_ERROR", "1")  # the error itself, not Hydra's report of it
+    run = tmp_path / "run"
+    killed = []
+
+    def kill_one() -> None:
+        deadline = time.time() + 300
+        while time.time() < deadline:
+            pids = _ray_collector_pids()
+            if (run / "checkpoints" / "last.pt").exists() and len(pids) == 2:
+                os.kill(pids[-1], signal.SIGKILL)
+                killed.append(pids[-1])
+                return
+            time.sleep(0.05)
+
+    watcher = threading.Thread(target=kill_one, daemon=True)
+    watcher.start()
+    args = [*DQN_TINY, "total_frames=100000", "checkpoint_every=200", f"run_dir={run}"]
+    with pytest.raises(WorkerCrashError) as crash:
+        cli.main(["train", *args])
+    watcher.join()
+    message = str(crash.value)
+    assert re.match(rf"Ray env worker [01] \(actor \w+, pid {killed[0]}\) of the", message)
+    assert "of the collector died" in message and "checkpoint" in message
+    assert _ckpt(run)["frames"] >= 200
