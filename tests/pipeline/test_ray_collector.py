@@ -15,6 +15,8 @@ from __future__ import annotations
 import os
 import re
 import signal
+import subprocess
+import sys
 import threading
 import time
 from pathlib import Path
@@ -122,39 +124,44 @@ def test_two_ray_workers_seed_apart_keep_trajectory_ids_apart_and_get_new_weight
         assert (TensorDict.from_module(worker_policy) == new_weights).all()
 
 
-def _stop_after_first_checkpoint(run: Path) -> threading.Thread:
-    """Ctrl-C this process once ``run`` has a checkpoint, as a user stopping the run would."""
-
-    def watch() -> None:
-        deadline = time.time() + 300
-        while not (run / "checkpoints" / "last.pt").exists() and time.time() < deadline:
-            time.sleep(0.05)
-        os.kill(os.getpid(), signal.SIGINT)
-
-    thread = threading.Thread(target=watch, daemon=True)
-    thread.start()
-    return thread
-
-
-def test_dqn_through_ray_stops_and_resumes_with_exact_frames(tmp_path, local_ray):
+def test_dqn_through_its_own_ray_stops_then_resumes_on_another_with_exact_frames(
+    tmp_path, local_ray
+):
     run = tmp_path / "run"
-    # the run joins the module's Ray by its address: the address check of validate passes
-    common = [*DQN_TINY, "checkpoint_every=200", "buffer.size=2000"]
-    common += [f"collector.ray_address={local_ray}"]
-    watcher = _stop_after_first_checkpoint(run)
-    cli.main(["train", *common, "total_frames=1200", f"run_dir={run}"])
-    watcher.join()
+    common = [*DQN_TINY, "checkpoint_every=200", "buffer.size=2000", "total_frames=1000"]
+    # a process of its own, where no Ray runs yet: collector.ray_address=null starts one;
+    # Ctrl-C once it has a checkpoint, as a user stopping the run would
+    cmd = [sys.executable, "-m", "reverie.pipeline.cli", "train", *common, f"run_dir={run}"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 300
+    while not (run / "checkpoints" / "last.pt").exists():
+        assert proc.poll() is None, proc.stderr.read()[-3000:]
+        assert time.time() < deadline
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=300)
+    assert proc.returncode == 0, err[-3000:]
+    assert "Started a local Ray instance" in err
     stopped = _ckpt(run)
-    assert 200 <= stopped["frames"] < 1200 and stopped["frames"] % 100 == 0
+    assert 200 <= stopped["frames"] < 1000 and stopped["frames"] % 100 == 0
     assert stopped["buffer"]["len"] == stopped["frames"]
 
-    cli.main(["train", *common, "total_frames=1200", f"resume={run}"])
+    # resumed here, joining the module's Ray by its address (validate's check passes)
+    cli.main(["train", *common, f"collector.ray_address={local_ray}", f"resume={run}"])
     resumed = _ckpt(run)
-    assert resumed["frames"] == 1200 and resumed["buffer"]["len"] == 1200
+    assert resumed["frames"] == 1000 and resumed["buffer"]["len"] == 1000
     rows = MetricsCSV(run / "metrics.csv").rows
     # a log row every 200 frames across the stop, none twice, none missing
-    assert [int(r["frames"]) for r in rows if r.get("train/epsilon")] == [*range(200, 1201, 200)]
+    assert [int(r["frames"]) for r in rows if r.get("train/epsilon")] == [*range(200, 1001, 200)]
     assert any(r.get("loss/dqn") not in (None, "") for r in rows)
+
+
+def test_ray_init_config_starts_a_local_ray_big_enough_or_joins_the_address():
+    config = builders.ray_init_config(OmegaConf.create({"workers": 64, "ray_address": None}))
+    assert config["address"] == "local" and config["num_cpus"] == max(64, os.cpu_count())
+    assert not config["include_dashboard"]
+    auto = OmegaConf.create({"workers": 2, "ray_address": "auto"})
+    assert builders.ray_init_config(auto) == {"address": "auto"}
 
 
 def test_dreamer_through_one_ray_worker_trains_and_resumes(tmp_path, local_ray):
