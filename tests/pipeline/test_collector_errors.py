@@ -87,3 +87,11 @@ def test_a_slurm_sweep_without_slurm_is_refused_before_hydra_makes_a_folder(
     line = _refused(capsys, [*argv, "seed=0,1"])
     assert "hydra/launcher=submitit_slurm needs Slurm" in line and "submitit_local" in line
     assert list(tmp_path.iterdir()) == []
+
+
+def test_an_unknown_backend_is_stopped_by_the_schema_naming_the_choices(capsys):
+    with pytest.raises(SystemExit) as exit_:
+        cli.main(["train", "recipe=dqn_crafter_cpu", "collector.backend=spark"])
+    assert exit_.value.code == cli.USAGE_ERROR
+    err = capsys.readouterr().err
+    assert "full_key: collector.backend" in err and "expected one of [local, ray]" in err
