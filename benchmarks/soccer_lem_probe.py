@@ -111,6 +111,16 @@ VARIANTS = {
         "env.keep_ball_in=true",
         "algo.gamma=0.95",
     ],
+    "actions_demos_rel_n30_in_g95": [
+        "algo.demo_trials=200",
+        "algo.temperature_relative=true",
+        "algo.temperature_init=0.5",
+        "algo.temperature_end=0.1",
+        "algo.n_steps=30",
+        "env.keep_ball_in=true",
+        "algo.gamma=0.95",
+        "algo.states=actions",
+    ],
     # the same learner without the demonstrations
     "rel_n30_in": [
         "algo.temperature_relative=true",
