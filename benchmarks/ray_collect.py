@@ -16,11 +16,13 @@ Rounds alternate local and Ray so drift in the machine's speed hits both alike; 
 reported.
 
     python benchmarks/ray_collect.py --frames 3000 --rounds 3
+    python benchmarks/ray_collect.py --sync benchmarks/results/ray_sync.json  # sync cost only
 """
 
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import os
 import platform
@@ -72,18 +74,69 @@ def collect(backend: str, workers: int, policy, frames: int, batch: int, seed: i
     return out
 
 
+def sync_costs(out: str) -> None:
+    """Time one weight update per policy: DQN's two sizes to 2 workers, Dreamer's to 1."""
+    from hydra import compose, initialize_config_module
+
+    from reverie.pipeline import dreamer
+    from reverie.pipeline.cli import _register
+
+    env = builders.make_env(ENV, seed=0)
+    algo = OmegaConf.load(RECIPES / "algo" / "dqn.yaml")
+    algo.pop("defaults")
+    cases = [("dqn_crafter (64 px)", builders.make_dqn(algo, env)[1], 2, [ENV] * 2)]
+    cases.append(("dqn_crafter_cpu (64 px)", dqn_policy(env), 2, [ENV] * 2))
+    _register()
+    for size, px in [("tiny", 32), ("cpu", 64)]:
+        overrides = ["recipe=dreamer_crafter", f"algo.size={size}", f"env.size={px}"]
+        with initialize_config_module("reverie.recipes", version_base="1.3"):
+            cfg = compose("config", overrides=overrides)
+        probe = dreamer._env(cfg, 0, single=True)
+        parts = dreamer.build_dreamer(cfg.algo, probe.action_spec, image_size=px)
+        cases.append((f"dreamer size={size} ({px} px)", parts.policy, 1, cfg))
+    rows = []
+    for name, policy, workers, env_cfg in cases:
+        cfg = OmegaConf.structured(
+            CollectorConfig(frames_per_batch=64, workers=workers, backend="ray")
+        )
+        if isinstance(env_cfg, list):
+            fns = [builders.env_factory(e, seed=i) for i, e in enumerate(env_cfg)]
+        else:
+            fns = [functools.partial(dreamer._env, env_cfg, 1)]
+        collector = builders.make_collector(cfg, fns, policy, total_frames=64)
+        times = []
+        for _ in range(10):
+            t = time.perf_counter()
+            collector.send_weights()
+            times.append(time.perf_counter() - t)
+        collector.shutdown()
+        params = sum(p.numel() for p in policy.parameters())
+        rows.append({"policy": name, "parameters": params, "workers": workers})
+        rows[-1]["sync_ms"] = 1000 * statistics.median(times)
+        print(f"| {name} | {params} | {workers} | {rows[-1]['sync_ms']:.1f} |")
+    Path(out).write_text(json.dumps({"date": str(date.today()), "rows": rows}, indent=2) + "\n")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--frames", type=int, default=3000, help="frames timed per round")
     parser.add_argument("--batch", type=int, default=100, help="frames per batch")
     parser.add_argument("--rounds", type=int, default=3)
     parser.add_argument("--out", default="benchmarks/results/ray_collect.json")
+    parser.add_argument(
+        "--sync", metavar="OUT", help="only time one weight update per policy, into OUT"
+    )
     args = parser.parse_args()
 
     import ray
     import torch
 
     torch.set_num_threads(1)  # as the recipes run (threads=1); each Ray actor has one CPU too
+    if args.sync:
+        ray.init(address="local", num_cpus=2, include_dashboard=False, log_to_driver=False)
+        sync_costs(args.sync)
+        ray.shutdown()
+        return
     load_before = os.getloadavg()
     t = time.perf_counter()
     ray.init(address="local", num_cpus=2, include_dashboard=False, log_to_driver=False)
