@@ -124,7 +124,7 @@ def test_two_ray_workers_seed_apart_keep_trajectory_ids_apart_and_get_new_weight
         assert (TensorDict.from_module(worker_policy) == new_weights).all()
 
 
-def test_dqn_through_its_own_ray_stops_then_resumes_on_another_with_exact_frames(
+def test_dqn_on_its_own_local_ray_stops_then_resumes_on_a_joined_one_with_exact_frames(
     tmp_path, local_ray
 ):
     run = tmp_path / "run"
@@ -146,8 +146,11 @@ def test_dqn_through_its_own_ray_stops_then_resumes_on_another_with_exact_frames
     assert 200 <= stopped["frames"] < 1000 and stopped["frames"] % 100 == 0
     assert stopped["buffer"]["len"] == stopped["frames"]
 
-    # resumed here, joining the module's Ray by its address (validate's check passes)
-    cli.main(["train", *common, f"collector.ray_address={local_ray}", f"resume={run}"])
+    # resumed in another process that joins the module's Ray by its address
+    cmd = [*cmd[:-1], f"collector.ray_address={local_ray}", f"resume={run}"]
+    out = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert "Connected to Ray cluster" in out.stderr and "Started a local" not in out.stderr
     resumed = _ckpt(run)
     assert resumed["frames"] == 1000 and resumed["buffer"]["len"] == 1000
     rows = MetricsCSV(run / "metrics.csv").rows
