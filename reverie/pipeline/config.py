@@ -399,6 +399,8 @@ class QLearnConfig:
     n_steps: int = 8
     demo_trials: int = 0
     demo_updates: int = 8
+    eval_exploration: EvalExploration = EvalExploration.deterministic
+    eval_greedy: bool = True
 
 
 # ---------------------------------------------------------------- collector, buffer, logger

@@ -58,7 +58,7 @@ SETTINGS = {
     "dqn": ("eval_max_steps", "seed"),
     "dreamer": ("eval_max_steps", "eval_exploration", "eval_greedy", "seed"),
     "bc": ("eval_max_steps", "eval_exploration", "eval_greedy", "seed"),
-    "qlearn": ("eval_max_steps", "seed"),
+    "qlearn": ("eval_max_steps", "eval_exploration", "eval_greedy", "seed"),
     "rig": ("eval_max_steps", "success_threshold", "seed"),
 }
 _COMMON = ("checkpoint", "episodes", "video")
@@ -285,12 +285,12 @@ def _rig(cfg: DictConfig, ckpt: dict) -> dict[str, Any]:
 def _qlearn(cfg: DictConfig, ckpt: dict) -> dict[str, Any]:
     from tensordict.nn import TensorDictSequential
 
-    from reverie.modules.qtable import BoltzmannPolicy
     from reverie.pipeline.tabular import (
         BALL_GOAL,
         _behaviour,
         design_state,
-        evaluate_soccer,
+        evaluate_qlearn,
+        final_boltzmann,
         make_soccer_env,
         plan_stages,
     )
@@ -326,8 +326,10 @@ def _qlearn(cfg: DictConfig, ckpt: dict) -> dict[str, Any]:
     num_actions = env.action_spec.shape[-1]
     stage_partition = partition if stage.name == "constructed" else None
     value = _behaviour(stage, tables, num_actions, algo, stage_partition, design)[0]
-    policy = TensorDictSequential(value, BoltzmannPolicy(num_actions))
-    metrics = evaluate_soccer(env, policy, episodes=cfg.eval_episodes, max_steps=cfg.eval_max_steps)
+    policy = TensorDictSequential(value, final_boltzmann(algo, num_actions))
+    metrics = evaluate_qlearn(
+        env, policy, algo, episodes=cfg.eval_episodes, max_steps=cfg.eval_max_steps
+    )
     env.close()
     return {"metrics": metrics, "frames": None, "stage": stage.name}
 

@@ -50,7 +50,7 @@ from reverie.modules.qtable import (
 )
 from reverie.pipeline import builders
 from reverie.pipeline.checkpoint import load_checkpoint, save_checkpoint
-from reverie.pipeline.evaluate import eval_seed
+from reverie.pipeline.evaluate import eval_seed, exploration_type
 from reverie.pipeline.recorder import EpisodeStats
 from reverie.pipeline.runs import Schedule, StopFlag, open_run, run_summary, start_run
 from reverie.pipeline.statespace import construct_states
@@ -66,6 +66,8 @@ __all__ = [
     "plan_stages",
     "make_soccer_env",
     "evaluate_soccer",
+    "evaluate_qlearn",
+    "final_boltzmann",
     "demonstrations",
 ]
 
@@ -279,6 +281,33 @@ def evaluate_soccer(
         "eval/return": sum(returns) / episodes,
         "eval/episode_length": steps / episodes,
     }
+
+
+def final_boltzmann(algo: DictConfig, num_actions: int) -> BoltzmannPolicy:
+    """The Boltzmann policy at the end of ``algo``'s schedule: what sampled evaluations play."""
+    end = float(algo.temperature_end)
+    return BoltzmannPolicy(
+        num_actions,
+        temperature_init=end,
+        temperature_end=end,
+        relative=bool(algo.get("temperature_relative", False)),
+    )
+
+
+def evaluate_qlearn(env: EnvBase, policy, algo: DictConfig, *, episodes: int, max_steps: int):
+    """:func:`evaluate_soccer` under a run's ``algo.eval_exploration`` and ``algo.eval_greedy``.
+
+    ``deterministic`` plays greedily (the paper's trials). ``random`` samples ``policy``'s
+    Boltzmann policy; with ``eval_greedy`` the trials are played greedily as well, and those
+    metrics are added under names ending in ``_greedy``. On aliased states the two can differ
+    far: a greedy memoryless policy can cycle between two states that a sampled one leaves.
+    """
+    kind = exploration_type(algo.get("eval_exploration", "deterministic"))
+    out = evaluate_soccer(env, policy, episodes=episodes, max_steps=max_steps, exploration=kind)
+    if kind != ExplorationType.DETERMINISTIC and bool(algo.get("eval_greedy", True)):
+        greedy = evaluate_soccer(env, policy, episodes=episodes, max_steps=max_steps)
+        out.update({f"{k}_greedy": v for k, v in greedy.items()})
+    return out
 
 
 def _sizes(keys: tuple[str, ...], occluded: bool = False, design: dict | None = None) -> list[int]:
@@ -548,11 +577,11 @@ def train_qlearn(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
                 design=design,
             )
             value = _behaviour(Stage("goal", 0), tables, num_actions, algo, None, design)[0]
-            policy = TensorDictSequential(value, BoltzmannPolicy(num_actions))
+            policy = TensorDictSequential(value, final_boltzmann(algo, num_actions))
         else:
             env, policy = eval_env, current["policy"]
-        return evaluate_soccer(
-            env, policy, episodes=cfg.eval_episodes, max_steps=cfg.eval_max_steps
+        return evaluate_qlearn(
+            env, policy, algo, episodes=cfg.eval_episodes, max_steps=cfg.eval_max_steps
         )
 
     schedule = Schedule(cfg, recorder, run_eval, checkpoint, frames, run_dir)
@@ -716,7 +745,7 @@ def train_qlearn(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
                 value = _behaviour(final, tables, num_actions, algo, None, design)[0]
                 current.update(
                     stage=final.name,
-                    policy=TensorDictSequential(value, BoltzmannPolicy(num_actions)),
+                    policy=TensorDictSequential(value, final_boltzmann(algo, num_actions)),
                 )
             finished = schedule.finish(frames)
     finally:

@@ -203,3 +203,15 @@ def test_a_negative_demo_budget_is_refused():
         cfg = compose("config", overrides=["recipe=qlearn_shoot", "algo.demo_trials=-1"])
     with pytest.raises(ValueError, match="algo.demo_trials must be >= 0, got -1"):
         validate(cfg)
+
+
+def test_qlearn_sampled_evaluation_logs_greedy_beside(tmp_path):
+    run = tmp_path / "run"
+    sampled = ["algo.eval_exploration=random", "algo.temperature_relative=true"]
+    _train("recipe=qlearn_shoot", "total_frames=20", "eval_every=20", *sampled, f"run_dir={run}")
+    evals = [r for r in MetricsCSV(run / "metrics.csv").rows if r.get("eval/success_rate")]
+    assert [int(r["frames"]) for r in evals] == [20]
+    for key in ("eval/success_rate_greedy", "eval/timeout_rate_greedy", "eval/return_greedy"):
+        assert evals[0].get(key) not in (None, ""), key
+    bad = _train("recipe=qlearn_shoot", "algo.eval_exploration=sometimes", ok=False)
+    assert bad.returncode == 2 and "eval_exploration" in bad.stderr
