@@ -42,104 +42,51 @@ from omegaconf import OmegaConf
 
 RESULTS = Path(__file__).parent / "results"
 RECIPE = "qlearn_shoot_lem"
+COLD = ["algo.temperature_init=0.005", "algo.temperature_end=0.001"]
+DEMOS = ["algo.demo_trials=200"]
+#: the temperature a share of each state's value spread (algo.temperature_relative)
+RELATIVE = [
+    "algo.temperature_relative=true",
+    "algo.temperature_init=0.5",
+    "algo.temperature_end=0.1",
+]
+#: the paper's trials: a goal or the robot off the field; unseen walls keep the ball in
+BALL_IN = ["env.keep_ball_in=true"]
+#: a discount of 0.95 per action. On wide_near a trial from anywhere takes 40-60 actions (many
+#: of them one primitive, where a bin boundary flickers), and 0.8 per action leaves 1e-4 to
+#: 1e-8 of a goal's value there, below the noise of the returns
+G95 = ["algo.gamma=0.95"]
+#: action-based states: the grid for half the budget, then its cells merged by their greedy
+#: action and learned again (construct_frames is set from --actions)
+ACTIONS = ["algo.states=actions"]
 #: variant -> Hydra overrides of the recipe
 VARIANTS = {
     "recipe": [],
     # a temperature on the scale of the values' gaps (0.001-0.01 at 20k actions)
-    "cold": ["algo.temperature_init=0.005", "algo.temperature_end=0.001"],
-    "cold_alpha_0.3": [
-        "algo.temperature_init=0.005",
-        "algo.temperature_end=0.001",
-        "algo.alpha=0.3",
-    ],
+    "cold": COLD,
+    "cold_alpha_0.3": [*COLD, "algo.alpha=0.3"],
     # 200 trials of the true-state controller in a replay of their own (algo.demo_trials)
-    "demos": ["algo.demo_trials=200"],
-    "cold_demos": [
-        "algo.temperature_init=0.005",
-        "algo.temperature_end=0.001",
-        "algo.demo_trials=200",
-    ],
-    # the temperature a share of each state's value spread (algo.temperature_relative)
-    "demos_rel": [
-        "algo.demo_trials=200",
-        "algo.temperature_relative=true",
-        "algo.temperature_init=0.5",
-        "algo.temperature_end=0.1",
-    ],
-    # ... with 30-action returns: nearer Monte Carlo, whose values aliased states bias less
-    "demos_rel_n30": [
-        "algo.demo_trials=200",
-        "algo.temperature_relative=true",
-        "algo.temperature_init=0.5",
-        "algo.temperature_end=0.1",
-        "algo.n_steps=30",
-    ],
-    # ... with 100-action returns: Monte Carlo for nearly every trial
-    "demos_rel_n100": [
-        "algo.demo_trials=200",
-        "algo.temperature_relative=true",
-        "algo.temperature_init=0.5",
-        "algo.temperature_end=0.1",
-        "algo.n_steps=100",
-    ],
-    # the paper's trials: a goal or the robot off the field; unseen walls keep the ball in
-    "demos_rel_n30_in": [
-        "algo.demo_trials=200",
-        "algo.temperature_relative=true",
-        "algo.temperature_init=0.5",
-        "algo.temperature_end=0.1",
-        "algo.n_steps=30",
-        "env.keep_ball_in=true",
-    ],
-    # a discount of 0.95 per action: on wide_near a trial from anywhere takes 40-60 actions
-    # (many of them one primitive, where a bin boundary flickers), and 0.8 per action leaves
-    # 1e-4 to 1e-8 of a goal's value there, below the noise of the returns
-    "demos_rel_n30_in_g95": [
-        "algo.demo_trials=200",
-        "algo.temperature_relative=true",
-        "algo.temperature_init=0.5",
-        "algo.temperature_end=0.1",
-        "algo.n_steps=30",
-        "env.keep_ball_in=true",
-        "algo.gamma=0.95",
-    ],
-    "demos_rel_n8_in_g95": [
-        "algo.demo_trials=200",
-        "algo.temperature_relative=true",
-        "algo.temperature_init=0.5",
-        "algo.temperature_end=0.1",
-        "env.keep_ball_in=true",
-        "algo.gamma=0.95",
-    ],
+    "demos": DEMOS,
+    "cold_demos": [*COLD, *DEMOS],
+    "demos_rel": [*DEMOS, *RELATIVE],
+    # 30-action returns: nearer Monte Carlo, whose values aliased states bias less
+    "demos_rel_n30": [*DEMOS, *RELATIVE, "algo.n_steps=30"],
+    # 100-action returns: Monte Carlo for nearly every trial
+    "demos_rel_n100": [*DEMOS, *RELATIVE, "algo.n_steps=100"],
+    "demos_rel_n30_in": [*DEMOS, *RELATIVE, "algo.n_steps=30", *BALL_IN],
+    "demos_rel_n30_in_g95": [*DEMOS, *RELATIVE, "algo.n_steps=30", *BALL_IN, *G95],
+    "demos_rel_n8_in_g95": [*DEMOS, *RELATIVE, *BALL_IN, *G95],
     "actions_demos_rel_n30_in_g95": [
-        "algo.demo_trials=200",
-        "algo.temperature_relative=true",
-        "algo.temperature_init=0.5",
-        "algo.temperature_end=0.1",
+        *DEMOS,
+        *RELATIVE,
         "algo.n_steps=30",
-        "env.keep_ball_in=true",
-        "algo.gamma=0.95",
-        "algo.states=actions",
-    ],
+        *BALL_IN,
+        *G95,
+        *ACTIONS,
+    ],  # fmt: skip
     # the same learner without the demonstrations
-    "rel_n30_in": [
-        "algo.temperature_relative=true",
-        "algo.temperature_init=0.5",
-        "algo.temperature_end=0.1",
-        "algo.n_steps=30",
-        "env.keep_ball_in=true",
-    ],
-    # action-based states (states=actions): the grid for half the budget, then its cells merged
-    # by their greedy action and learned again (construct_frames is set from --actions)
-    "actions_demos_rel_n30_in": [
-        "algo.demo_trials=200",
-        "algo.temperature_relative=true",
-        "algo.temperature_init=0.5",
-        "algo.temperature_end=0.1",
-        "algo.n_steps=30",
-        "env.keep_ball_in=true",
-        "algo.states=actions",
-    ],
+    "rel_n30_in": [*RELATIVE, "algo.n_steps=30", *BALL_IN],
+    "actions_demos_rel_n30_in": [*DEMOS, *RELATIVE, "algo.n_steps=30", *BALL_IN, *ACTIONS],
 }
 MISSIONS = (0.1, 0.2, 0.5, 1.0)
 
