@@ -19,7 +19,7 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 from tensordict import TensorDict
 from tensordict.nn import TensorDictSequential
-from torchrl.collectors import Collector, MultiSyncCollector
+from torchrl.collectors import BaseCollector, Collector, MultiSyncCollector
 from torchrl.data import LazyMemmapStorage, ReplayBuffer
 from torchrl.envs import Compose, EnvBase, Transform, TransformedEnv
 from torchrl.modules import EGreedyModule, QValueActor
@@ -87,7 +87,7 @@ def make_collector(
     total_frames: int,
     init_random_frames: int = 0,
     seed: int = 0,
-) -> Collector | MultiSyncCollector:
+) -> BaseCollector:
     """Build torchrl's ``Collector``, ``MultiSyncCollector`` or ``RayCollector``.
 
     ``backend=local`` gives a ``Collector``, or a ``MultiSyncCollector`` when ``workers > 1``;
@@ -241,7 +241,7 @@ def make_ray_collector(
     total_frames: int,
     init_random_frames: int = 0,
     seed: int = 0,
-):
+) -> BaseCollector:
     """Build torchrl's ``RayCollector``: ``collector.workers`` Ray actors, each a ``Collector``.
 
     Collection is synchronous: each batch holds ``frames_per_batch / workers`` frames of every

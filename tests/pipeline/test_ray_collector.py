@@ -1,13 +1,14 @@
 """Collection through Ray (issue 14, item 1): 2 remote workers on a local Ray, real Crafter.
 
-One local Ray with 2 CPUs serves the whole module; every collector of the module, the training
-loops' included, joins it. It is asked for the loopback address, but Ray 2.60 on Linux resolves
-``127.0.0.1`` to the machine's own address (``services.resolve_ip_for_localhost``).
+One local Ray with 2 CPUs serves the module (a fixture); the collectors join it, but for one
+DQN run that starts a Ray of its own in its own process (``collector.ray_address=null``). The
+fixture asks for the loopback address, but Ray 2.60 on Linux resolves ``127.0.0.1`` to the
+machine's own address (``services.resolve_ip_for_localhost``).
 
 Checked: the frame count, that each worker plays its own seeded worlds, that trajectory ids do
 not collide across workers, that a weight update reaches the workers' policies (the most
-reported fault of distributed collectors), and that DQN and Dreamer train, stop and resume with
-exact frame counts.
+reported fault of distributed collectors), that DQN and Dreamer train, stop and resume with
+exact frame counts, and that a killed worker stops the run with an error naming it.
 """
 
 from __future__ import annotations
