@@ -255,6 +255,8 @@ def make_ray_collector(
 
     Args: as :func:`make_collector`'s.
     """
+    import ray
+
     workers = int(collector_cfg.workers)
     frames_per_batch = int(collector_cfg.frames_per_batch)
     if frames_per_batch % workers:
@@ -262,6 +264,17 @@ def make_ray_collector(
             f"collector.frames_per_batch ({frames_per_batch}) must be a multiple of "
             f"collector.workers ({workers}) with collector.backend=ray."
         )
+    address = collector_cfg.get("ray_address")
+    if address is not None and not ray.is_initialized():
+        ray.init(**ray_init_config(collector_cfg))  # joined here, so that its CPUs can be read
+    if ray.is_initialized():
+        # an actor asks one CPU: with fewer in the cluster, one would wait forever, silently
+        cpus = ray.cluster_resources().get("CPU", 0)
+        if cpus < workers:
+            raise ValueError(
+                f"collector.workers={workers} needs a CPU per Ray actor, and the Ray this "
+                f"process is connected to has {cpus:g} in all; allowed: at most {cpus:g}."
+            )
     collector = _ray_collector_class()(
         list(env_fns[:workers]),
         _contiguous(policy),

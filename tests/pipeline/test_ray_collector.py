@@ -160,6 +160,13 @@ def test_dqn_on_its_own_local_ray_stops_then_resumes_on_a_joined_one_with_exact_
     assert any(r.get("loss/dqn") not in (None, "") for r in rows)
 
 
+def test_more_workers_than_the_cluster_has_cpus_are_refused_before_any_actor(local_ray):
+    cfg = OmegaConf.structured(CollectorConfig(frames_per_batch=30, workers=3, backend="ray"))
+    fns = [builders.env_factory(CRAFTER, seed=i) for i in range(3)]
+    with pytest.raises(ValueError, match=r"collector.workers=3 needs a CPU .* has 2 in all"):
+        builders.make_collector(cfg, fns, None, total_frames=30)
+
+
 def test_ray_init_config_starts_a_local_ray_big_enough_or_joins_the_address():
     config = builders.ray_init_config(OmegaConf.create({"workers": 64, "ray_address": None}))
     assert config["address"] == "local" and config["num_cpus"] == max(64, os.cpu_count())
