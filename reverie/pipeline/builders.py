@@ -211,9 +211,23 @@ def _ray_collector_class() -> type:
             self.actor_ids = [actor._actor_id.hex() for actor in self.remote_collectors]
 
         def send_weights(self) -> None:
-            """Send the learner policy's weights to every worker now."""
+            """Send the learner policy's weights to every worker now.
+
+            A worker that died surfaces here as gloo's "Connection closed by peer"; Ray's own
+            error for that actor, which names it, is raised instead.
+            """
             weights = TensorDict.from_module(self.learner_policy).data
-            super().update_policy_weights_(weights.apply(lambda t: t.contiguous()))
+            try:
+                super().update_policy_weights_(weights.apply(lambda t: t.contiguous()))
+            except Exception as err:
+                import ray
+
+                for actor in self.remote_collectors:
+                    try:
+                        ray.get(actor.__ray_ready__.remote(), timeout=30)
+                    except ray.exceptions.RayActorError as dead:
+                        raise dead from err
+                raise
 
         def update_policy_weights_(self, policy_or_weights=None, **kwargs) -> None:
             if policy_or_weights is None and not kwargs:

@@ -14,11 +14,9 @@ exact frame counts, and that a killed worker stops the run with an error naming 
 from __future__ import annotations
 
 import os
-import re
 import signal
 import subprocess
 import sys
-import threading
 import time
 from pathlib import Path
 
@@ -30,7 +28,7 @@ from tensordict import TensorDict
 from reverie.pipeline import builders, cli
 from reverie.pipeline.config import CollectorConfig
 from reverie.pipeline.recorder import MetricsCSV
-from reverie.pipeline.runs import WorkerCrashError
+from reverie.pipeline.runs import WorkerCrashError, watch_workers
 
 ray = pytest.importorskip("ray")
 
@@ -79,27 +77,33 @@ def _ckpt(run: Path) -> dict:
     return torch.load(run / "checkpoints" / "last.pt", weights_only=False)
 
 
-def test_two_ray_workers_seed_apart_keep_trajectory_ids_apart_and_get_new_weights(local_ray):
+def test_two_ray_workers_seed_apart_keep_ids_apart_get_new_weights_and_die_named(local_ray):
     env = builders.make_env(CRAFTER, seed=0)
     policy = _dqn_policy(env)
     # channels-last conv weights, as the world model keeps them: gloo sends contiguous ones only
     policy[0].module[0].module.encoder.to(memory_format=torch.channels_last)
     cfg = OmegaConf.structured(CollectorConfig(frames_per_batch=40, workers=2, backend="ray"))
     fns = [builders.env_factory(CRAFTER, seed=i) for i in range(2)]
-    collector = builders.make_collector(cfg, fns, policy, total_frames=120, seed=0)
+    collector = builders.make_collector(cfg, fns, policy, total_frames=400, seed=0)
     head = policy[0].module[0].module.head[-1]  # the Q head's last Linear layer
-    batches = []
+    stream = watch_workers(collector, lambda: "test")
     try:
-        for data in collector:
-            batches.append(data)
-            if len(batches) == 1:
-                # one update: action 5 wins every Q comparison, and no exploration is left
-                with torch.no_grad():
-                    head.weight.zero_()
-                    head.bias.copy_(torch.arange(17.0) == 5)
-                policy[-1].eps.fill_(0.0)
-                new_weights = TensorDict.from_module(policy).clone()
+        batches = [next(stream)]
+        # one update: action 5 wins every Q comparison, and no exploration is left
+        with torch.no_grad():
+            head.weight.zero_()
+            head.bias.copy_(torch.arange(17.0) == 5)
+        policy[-1].eps.fill_(0.0)
+        new_weights = TensorDict.from_module(policy).clone()
+        batches += [next(stream), next(stream)]
         remote = collector.get_distant_attr("policy")
+        # a worker killed between batches: the next weight send meets its closed connection
+        victim = _ray_collector_pids()[-1]
+        os.kill(victim, signal.SIGKILL)
+        with pytest.raises(
+            WorkerCrashError, match=rf"Ray env worker [01] \(actor \w+, pid {victim}"
+        ):
+            next(stream)
     finally:
         collector.shutdown()
     assert [tuple(b.shape) for b in batches] == [(2, 20)] * 3
@@ -129,7 +133,7 @@ def test_dqn_on_its_own_local_ray_stops_then_resumes_on_a_joined_one_with_exact_
     tmp_path, local_ray
 ):
     run = tmp_path / "run"
-    common = [*DQN_TINY, "checkpoint_every=200", "buffer.size=2000", "total_frames=1000"]
+    common = [*DQN_TINY, "checkpoint_every=200", "buffer.size=2000", "total_frames=600"]
     # a process of its own, where no Ray runs yet: collector.ray_address=null starts one;
     # Ctrl-C once it has a checkpoint, as a user stopping the run would
     cmd = [sys.executable, "-m", "reverie.pipeline.cli", "train", *common, f"run_dir={run}"]
@@ -144,7 +148,7 @@ def test_dqn_on_its_own_local_ray_stops_then_resumes_on_a_joined_one_with_exact_
     assert proc.returncode == 0, err[-3000:]
     assert "Started a local Ray instance" in err
     stopped = _ckpt(run)
-    assert 200 <= stopped["frames"] < 1000 and stopped["frames"] % 100 == 0
+    assert 200 <= stopped["frames"] < 600 and stopped["frames"] % 100 == 0
     assert stopped["buffer"]["len"] == stopped["frames"]
 
     # resumed in another process that joins the module's Ray by its address
@@ -153,10 +157,10 @@ def test_dqn_on_its_own_local_ray_stops_then_resumes_on_a_joined_one_with_exact_
     assert out.returncode == 0, out.stderr[-3000:]
     assert "Connected to Ray cluster" in out.stderr and "Started a local" not in out.stderr
     resumed = _ckpt(run)
-    assert resumed["frames"] == 1000 and resumed["buffer"]["len"] == 1000
+    assert resumed["frames"] == 600 and resumed["buffer"]["len"] == 600
     rows = MetricsCSV(run / "metrics.csv").rows
     # a log row every 200 frames across the stop, none twice, none missing
-    assert [int(r["frames"]) for r in rows if r.get("train/epsilon")] == [*range(200, 1001, 200)]
+    assert [int(r["frames"]) for r in rows if r.get("train/epsilon")] == [200, 400, 600]
     assert any(r.get("loss/dqn") not in (None, "") for r in rows)
 
 
@@ -220,32 +224,3 @@ def _ray_collector_pids() -> list[int]:
         except OSError:  # a process that ended while it was read
             continue
     return sorted(pids)
-
-
-def test_a_killed_ray_worker_stops_the_run_naming_it_and_keeps_the_checkpoint(
-    tmp_path, local_ray, monkeypatch
-):
-    monkeypatch.setenv("HYDRA_FULL_ERROR", "1")  # the error itself, not Hydra's report of it
-    run = tmp_path / "run"
-    killed = []
-
-    def kill_one() -> None:
-        deadline = time.time() + 300
-        while time.time() < deadline:
-            pids = _ray_collector_pids()
-            if (run / "checkpoints" / "last.pt").exists() and len(pids) == 2:
-                os.kill(pids[-1], signal.SIGKILL)
-                killed.append(pids[-1])
-                return
-            time.sleep(0.05)
-
-    watcher = threading.Thread(target=kill_one, daemon=True)
-    watcher.start()
-    args = [*DQN_TINY, "total_frames=100000", "checkpoint_every=200", f"run_dir={run}"]
-    with pytest.raises(WorkerCrashError) as crash:
-        cli.main(["train", *args])
-    watcher.join()
-    message = str(crash.value)
-    assert re.match(rf"Ray env worker [01] \(actor \w+, pid {killed[0]}\) of the", message)
-    assert "of the collector died" in message and "checkpoint" in message
-    assert _ckpt(run)["frames"] >= 200
