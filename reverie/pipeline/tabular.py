@@ -26,7 +26,7 @@ a goal, and mean primitive steps between collisions.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -109,13 +109,23 @@ def _str(value: Any) -> str:
 
 @dataclass
 class Stage:
-    """One stage of a tabular run.
+    """One stage of a tabular run: what it learns, on which states, in which env.
+
+    Its name fixes the rest: the state keys its behaviour reads (:attr:`keys`), the env keywords
+    it overrides (:attr:`overrides`), its discount (:meth:`gamma`), whether it shoots (then it
+    runs the curriculum and the demonstrations, :attr:`shooting`), and how its value module and
+    table are made from the run's tables (:meth:`behaviour`). :func:`train_stage` runs any
+    stage. Only the three fields are data: they are what ``stages.yaml`` records.
 
     Attributes:
         name: ``main``, ``grid``, ``constructed``, ``goal``, ``keeper``, ``sum``, ``switch`` or
             ``learn``.
         frames: its budget of collected actions.
         learns: whether it updates a table (``sum`` and ``switch`` only play).
+
+    Example:
+        >>> Stage("keeper", 3000).keys, Stage("keeper", 3000).overrides["reward_mode"]
+        (('keeper_state',), 'avoid')
     """
 
     name: str
@@ -130,6 +140,47 @@ class Stage:
         if self.name in ("sum", "switch", "learn"):
             return (BALL_GOAL, KEEPER)
         return (BALL_GOAL,)
+
+    @property
+    def overrides(self) -> dict[str, Any]:
+        """The env keywords its training env sets over ``cfg.env``'s: Q_g and Q_k learn alone."""
+        if self.name == "goal":
+            return {"keeper": False, "reward_mode": "shoot"}
+        if self.name == "keeper":
+            return {"keeper": True, "reward_mode": "avoid"}
+        return {}
+
+    @property
+    def shooting(self) -> bool:
+        """Whether it learns to shoot: only such stages run the curriculum and the demos."""
+        return self.name not in ("keeper", "sum", "switch")
+
+    def gamma(self, algo: DictConfig) -> float:
+        """Its discount: ``algo.keeper_gamma`` for avoiding, ``algo.gamma`` otherwise."""
+        return float(algo.keeper_gamma if self.name == "keeper" else algo.gamma)
+
+    def env_kwargs(self, algo: DictConfig, partition, design: dict | None) -> dict[str, Any]:
+        """Its :func:`make_soccer_env` keywords but for the seed, curriculum and overrides.
+
+        ``learn`` reads the ball's "occluded" sub-state, ``constructed`` the merged states of
+        ``partition``; the others ignore it.
+        """
+        return {
+            "max_repeats": int(algo.max_repeats),
+            "occluded": self.name == "learn",
+            "partition": partition if self.name == "constructed" else None,
+            "design": design,
+        }
+
+    def behaviour(self, tables: dict, num_actions: int, algo, partition=None, design=None):
+        """Its value module, the table it learns (or None) and its temperature scale (or None).
+
+        The table recipe: one :class:`QTable` for the single-task stages (from ``tables`` where
+        it has one), :class:`SumQ` or :class:`SwitchQ` of ``goal`` and ``keeper``, or their
+        combined table for ``learn``. ``partition`` counts only for ``constructed``.
+        """
+        merged = partition if self.name == "constructed" else None
+        return _behaviour(self, tables, num_actions, algo, merged, design)
 
 
 def plan_stages(cfg: DictConfig) -> list[Stage]:
@@ -502,11 +553,245 @@ def _tabular_step(loss: TabularQLoss, optim: torch.optim.Optimizer, data) -> Any
     return out
 
 
-def train_qlearn(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
-    """Run the stages of a tabular recipe, writing everything into ``run_dir``.
+@dataclass
+class _Run:
+    """What the stages of one tabular run share: tables, frame counter, logs and hooks."""
 
-    With ``cfg.resume`` set, continue from the last checkpoint: the tables, the stage, the
-    temperature schedule, the curriculum and the frame counter.
+    cfg: DictConfig
+    run_dir: Path
+    stages: list[Stage]
+    tables: dict[str, torch.Tensor]
+    partition: torch.Tensor | None
+    saved: dict  # the checkpoint's stage state: the stage it stopped in resumes from it
+    design: dict
+    frames: int
+    eval_env: EnvBase | None = None
+    num_actions: int = 0
+    config: Any = None
+    recorder: Any = None
+    schedule: Schedule | None = None
+    stats: EpisodeStats | None = None
+    train_logs: dict[str, float] = field(default_factory=dict)
+    current: dict[str, Any] = field(default_factory=lambda: {"policy": None, "stage": None})
+
+    @property
+    def final(self) -> Stage:
+        return self.stages[-1]
+
+    def final_env(self) -> EnvBase:
+        """The evaluation env: the final stage's states (its partition once it has one)."""
+        kwargs = self.final.env_kwargs(self.cfg.algo, self.partition, self.design)
+        return make_soccer_env(
+            self.cfg.env, self.final.keys, seed=eval_seed(self.cfg.seed), **kwargs
+        )
+
+    def checkpoint(self) -> None:
+        """Save the tables, the partition and the current stage's schedule, curriculum, replay."""
+        current = self.current
+        if current.get("replay"):
+            zero_unfilled(current["replay"])  # no leftover memory goes into the checkpoint
+        state = {
+            k: current[k].state_dict() for k in ("boltzmann", "lem", "replay") if current.get(k)
+        }
+        save_checkpoint(
+            {
+                "frames": self.frames,
+                "tables": {k: v.detach().clone() for k, v in self.tables.items()},
+                "partition": self.partition,
+                "primitive_steps": self.train_logs["train/primitive_steps"],
+                "stage_state": {
+                    "stage": current["stage"],
+                    "held": _plain(current.get("held")),
+                    **state,
+                },
+                "config": self.config,
+            },
+            self.run_dir,
+        )
+
+    def evaluate(self) -> dict[str, float]:
+        """Play the final task with the current behaviour (see :func:`evaluate_qlearn`)."""
+        cfg, algo = self.cfg, self.cfg.algo
+        # the goal table plays the final task alone until a coordinated behaviour exists
+        if self.current["stage"] in ("goal", "keeper") or self.current["policy"] is None:
+            if "goal" not in self.tables or self.final.keys == ("keeper",):
+                return {}
+            env = make_soccer_env(
+                cfg.env,
+                (BALL_GOAL,),
+                seed=eval_seed(cfg.seed),
+                max_repeats=int(algo.max_repeats),
+                design=self.design,
+            )
+            value = _behaviour(
+                Stage("goal", 0), self.tables, self.num_actions, algo, None, self.design
+            )[0]
+            policy = TensorDictSequential(value, final_boltzmann(algo, self.num_actions))
+        else:
+            env, policy = self.eval_env, self.current["policy"]
+        return evaluate_qlearn(
+            env, policy, algo, episodes=cfg.eval_episodes, max_steps=cfg.eval_max_steps
+        )
+
+
+def _curriculum(algo: DictConfig) -> EasyMissions:
+    """The easy-missions curriculum of a shooting stage (``algo.lem``)."""
+    return EasyMissions(
+        mission_stages(
+            start=float(algo.lem_start),
+            step=float(algo.lem_step),
+            end=float(algo.lem_end),
+            keeper_speeds=list(algo.lem_keeper_speeds),
+        ),
+        window=int(algo.lem_window),
+        threshold=float(algo.lem_threshold),
+    )
+
+
+@dataclass
+class _Updates:
+    """A learning stage's updates from each collected batch.
+
+    The exact tabular step on the batch's n-step windows, then ``algo.replay_updates`` batches
+    of its replay and ``algo.demo_updates`` of its demonstrations, then the visit counts.
+    """
+
+    stage: Stage
+    algo: DictConfig
+    table: QTable
+    gamma: float
+    replay: ReplayBuffer | None
+    visits: torch.Tensor
+    demos: ReplayBuffer | None = None
+    held: TensorDict | None = None  # the last n_steps - 1 transitions, until their windows fill
+    loss: TabularQLoss = field(init=False)
+    optim: torch.optim.Optimizer = field(init=False)
+
+    def __post_init__(self):
+        self.loss = TabularQLoss(self.table, gamma=self.gamma)
+        self.optim = torch.optim.SGD(self.table.parameters(), lr=float(self.algo.alpha))
+
+    def __call__(self, data: TensorDict, logs: dict[str, float]) -> None:
+        algo, nxt, loss, optim = self.algo, data["next"], self.loss, self.optim
+        if self.stage.name == "learn" and algo.collision_penalty:
+            penalty = nxt["collision"].float() * float(algo.collision_penalty)
+            nxt.set("reward", nxt["reward"] - penalty.reshape(nxt["reward"].shape))
+        batch, self.held = _windows(data, self.held, gamma=self.gamma, n=int(algo.n_steps))
+        if batch.shape[0]:  # empty while the first windows still fill
+            out = _tabular_step(loss, optim, batch)
+            logs["loss/qvalue"] = out["loss_qvalue"].item()
+            logs["loss/td_error"] = out["td_error"].item()
+            if self.replay is not None:
+                keep = [*loss.in_keys, "steps_to_next_obs"]
+                self.replay.extend(batch.select(*keep, strict=False).reshape(-1))
+        if self.replay is not None and len(self.replay):
+            # the stored transitions, replayed: value travels back faster
+            for _ in range(int(algo.replay_updates)):
+                _tabular_step(loss, optim, self.replay.sample())
+        if self.demos is not None:
+            # the controller's transitions, kept for the whole stage
+            for _ in range(int(algo.demo_updates)):
+                _tabular_step(loss, optim, self.demos.sample())
+        self.visits.index_add_(0, self.table.index(data), torch.ones(data.numel()))
+
+
+def train_stage(run: _Run, stage: Stage, end: int, stop: StopFlag) -> None:
+    """Run one stage of a tabular run until its frame counter reaches ``end`` (or a stop).
+
+    Builds the stage's behaviour (``stage.behaviour``; the constructed states first, when the
+    stage needs them), its Boltzmann schedule, curriculum and replay, restored from the
+    checkpoint when the run stopped in this stage; then collects, updates the table
+    (:class:`_Updates`), logs, and leaves evaluations and checkpoints to the run's schedule.
+    """
+    cfg, algo, tables = run.cfg, run.cfg.algo, run.tables
+    if stage.name == "constructed" and run.partition is None:
+        cells, init = construct_states(
+            tables["grid"], tables["grid_visits"], _grid_shape(run.design)
+        )
+        run.partition, tables["constructed"] = cells.mapping, init
+        run.recorder.log(run.frames, {"train/constructed_states": float(cells.num_states)})
+    value, learned, temps = stage.behaviour(
+        tables, run.num_actions, algo, run.partition, run.design
+    )
+    boltzmann = BoltzmannPolicy(
+        run.num_actions,
+        temperature_init=float(algo.temperature_init),
+        temperature_end=float(algo.temperature_end),
+        # by default the temperature falls over the stage's own budget
+        annealing_num_steps=int(algo.temperature_frames or stage.frames),
+        scale_key="temperature_scale" if temps is not None else None,
+        relative=bool(algo.get("temperature_relative", False)),
+    )
+    lem = _curriculum(algo) if algo.lem and stage.shooting else None
+    replay = _replay_buffer(algo) if learned is not None else None
+    resumed = run.saved.get("stage") == stage.name
+    if resumed:
+        boltzmann.load_state_dict(run.saved["boltzmann"])
+        if lem is not None and "lem" in run.saved:
+            lem.load_state_dict(run.saved["lem"])
+        if replay is not None and "replay" in run.saved:
+            replay.load_state_dict(run.saved["replay"])
+    policy = TensorDictSequential(*[m for m in (temps, value, boltzmann) if m is not None])
+    run.current.update(
+        stage=stage.name, policy=policy, boltzmann=boltzmann, lem=lem, replay=replay, held=None
+    )
+    if stage is run.final:
+        run.eval_env.close()
+        run.eval_env = run.final_env()
+    # the stage's env but for its seed and curriculum: the demonstrations play it too
+    stage_env = {**stage.env_kwargs(algo, run.partition, run.design), **stage.overrides}
+    env = make_soccer_env(cfg.env, stage.keys, seed=cfg.seed + run.frames, lem=lem, **stage_env)
+    updates = None
+    if learned is not None:
+        visits = tables.get(f"{stage.name}_visits", torch.zeros(learned.num_states))
+        tables[f"{stage.name}_visits"] = visits
+        updates = _Updates(stage, algo, learned, stage.gamma(algo), replay, visits)
+        if int(algo.get("demo_trials", 0)) and stage.shooting:
+            demos = _stage_demos(cfg, stage, updates.loss, run.recorder, run.frames, **stage_env)
+            updates.demos = demos
+        updates.held = _unplain(run.saved.get("held")) if resumed else None
+    collector = builders.make_collector(
+        cfg.collector, [env], policy, total_frames=end - run.frames, seed=cfg.seed + run.frames
+    )
+    logs, stats = run.train_logs, run.stats
+    # a NaN stops the run before a checkpoint, or the next action, takes it
+    weights = {f"the {stage.name} table": learned} if learned is not None else None
+    try:
+        for data in collector:
+            # collect
+            stats.update(data)
+            before, run.frames = run.frames, run.frames + data.numel()
+            run.recorder.advance(data.numel())
+            boltzmann.step(data.numel())
+            nxt = data["next"]
+            ended = nxt["done"].reshape(-1)
+            logs["train/primitive_steps"] += float(nxt["repeats"].sum())
+            if ended.any():
+                logs["train/success_rate"] = float(nxt["scored"].reshape(-1)[ended].float().mean())
+            # loss, backward, step: one exact tabular update per distinct pair
+            if updates is not None:
+                updates(data, logs)
+                run.current["held"] = updates.held
+                tables[stage.name] = learned.table.detach()
+            # log
+            logs["train/temperature"] = boltzmann.temperature
+            logs["train/stage"] = float(run.stages.index(stage))
+            if lem is not None:
+                logs.update(lem.metrics())
+            run.schedule.check(logs, run.frames, weights)
+            run.schedule.after_batch(before, run.frames, lambda: {**logs, **stats.pop()})
+            if stop.requested:
+                break
+    finally:
+        collector.shutdown()
+
+
+def train_qlearn(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
+    """Run the stages of a tabular recipe, one :func:`train_stage` each, into ``run_dir``.
+
+    The stages come from :func:`plan_stages`, on one frame counter; a stage the counter has
+    passed is skipped. With ``cfg.resume`` set, continue from the last checkpoint: the tables,
+    the stage, the temperature schedule, the curriculum, the replay and the frame counter.
     """
     run_dir, algo = Path(run_dir), cfg.algo
     ckpt, frames = start_run(cfg)
@@ -516,248 +801,53 @@ def train_qlearn(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
         tables["goal"] = _loaded_table(algo.goal_run, ("goal", "main"))
     if algo.keeper_run is not None:
         tables["keeper"] = _loaded_table(algo.keeper_run, ("keeper",))
-    partition = ckpt.get("partition") if ckpt else None
-    saved = ckpt.get("stage_state", {}) if ckpt else {}
-    max_repeats, n_steps = int(algo.max_repeats), int(algo.n_steps)
-    design = design_state(_str(algo.get("design", "grid")), cfg.env)
-    final = stages[-1]
-
-    def final_env():
-        # the constructed states' partition is known only once its stage starts
-        return make_soccer_env(
-            cfg.env,
-            final.keys,
-            seed=eval_seed(cfg.seed),
-            max_repeats=max_repeats,
-            occluded=final.name == "learn",
-            partition=partition if final.name == "constructed" else None,
-            design=design,
-        )
-
-    eval_env = final_env()
-    num_actions = eval_env.action_spec.shape[-1]
-    config, logger, recorder = open_run(cfg, run_dir, ckpt, frames)
-    stats = EpisodeStats()
-    train_logs = {"train/primitive_steps": float(ckpt.get("primitive_steps", 0.0)) if ckpt else 0.0}
-    current: dict[str, Any] = {"policy": None, "stage": None}
-
-    def checkpoint() -> None:
-        if current.get("replay"):
-            zero_unfilled(current["replay"])  # no leftover memory goes into the checkpoint
-        state = {
-            k: current[k].state_dict() for k in ("boltzmann", "lem", "replay") if current.get(k)
-        }
-        save_checkpoint(
-            {
-                "frames": frames,
-                "tables": {k: v.detach().clone() for k, v in tables.items()},
-                "partition": partition,
-                "primitive_steps": train_logs["train/primitive_steps"],
-                "stage_state": {
-                    "stage": current["stage"],
-                    "held": _plain(current.get("held")),
-                    **state,
-                },
-                "config": config,
-            },
-            run_dir,
-        )
-
-    def run_eval() -> dict[str, float]:
-        # the goal table plays the final task alone until a coordinated behaviour exists
-        stage = current["stage"]
-        if stage in ("goal", "keeper") or current["policy"] is None:
-            if "goal" not in tables or final.keys == ("keeper",):
-                return {}
-            env = make_soccer_env(
-                cfg.env,
-                (BALL_GOAL,),
-                seed=eval_seed(cfg.seed),
-                max_repeats=max_repeats,
-                design=design,
-            )
-            value = _behaviour(Stage("goal", 0), tables, num_actions, algo, None, design)[0]
-            policy = TensorDictSequential(value, final_boltzmann(algo, num_actions))
-        else:
-            env, policy = eval_env, current["policy"]
-        return evaluate_qlearn(
-            env, policy, algo, episodes=cfg.eval_episodes, max_steps=cfg.eval_max_steps
-        )
-
-    schedule = Schedule(cfg, recorder, run_eval, checkpoint, frames, run_dir)
-    start, finished = 0, False
+    run = _Run(
+        cfg,
+        run_dir,
+        stages,
+        tables,
+        partition=ckpt.get("partition") if ckpt else None,
+        saved=ckpt.get("stage_state", {}) if ckpt else {},
+        design=design_state(_str(algo.get("design", "grid")), cfg.env),
+        frames=frames,
+    )
+    # the constructed states' partition is known only once its stage starts: rebuilt then
+    run.eval_env = run.final_env()
+    run.num_actions = run.eval_env.action_spec.shape[-1]
+    run.config, _, run.recorder = open_run(cfg, run_dir, ckpt, frames)
+    run.stats = EpisodeStats()
+    steps = float(ckpt.get("primitive_steps", 0.0)) if ckpt else 0.0
+    run.train_logs["train/primitive_steps"] = steps
+    run.schedule = Schedule(cfg, run.recorder, run.evaluate, run.checkpoint, frames, run_dir)
+    finished = False
     try:
         with StopFlag() as stop:
+            end = 0
             for stage in stages:
-                end = start + stage.frames
-                if frames >= end:
-                    start = end
+                end += stage.frames
+                if run.frames >= end:
                     continue
-                if stage.name == "constructed" and partition is None:
-                    cells, init = construct_states(
-                        tables["grid"], tables["grid_visits"], _grid_shape(design)
-                    )
-                    partition, tables["constructed"] = cells.mapping, init
-                    recorder.log(frames, {"train/constructed_states": float(cells.num_states)})
-                value, learned, temps = _behaviour(
-                    stage,
-                    tables,
-                    num_actions,
-                    algo,
-                    partition if stage.name == "constructed" else None,
-                    design,
-                )
-                boltzmann = BoltzmannPolicy(
-                    num_actions,
-                    temperature_init=float(algo.temperature_init),
-                    temperature_end=float(algo.temperature_end),
-                    # by default the temperature falls over the stage's own budget
-                    annealing_num_steps=int(algo.temperature_frames or stage.frames),
-                    scale_key="temperature_scale" if temps is not None else None,
-                    relative=bool(algo.get("temperature_relative", False)),
-                )
-                lem = None
-                shooting = stage.name not in ("keeper", "sum", "switch")
-                if algo.lem and shooting:
-                    lem = EasyMissions(
-                        mission_stages(
-                            start=float(algo.lem_start),
-                            step=float(algo.lem_step),
-                            end=float(algo.lem_end),
-                            keeper_speeds=list(algo.lem_keeper_speeds),
-                        ),
-                        window=int(algo.lem_window),
-                        threshold=float(algo.lem_threshold),
-                    )
-                replay = _replay_buffer(algo) if learned is not None else None
-                if saved.get("stage") == stage.name:
-                    boltzmann.load_state_dict(saved["boltzmann"])
-                    if lem is not None and "lem" in saved:
-                        lem.load_state_dict(saved["lem"])
-                    if replay is not None and "replay" in saved:
-                        replay.load_state_dict(saved["replay"])
-                modules = [m for m in (temps, value, boltzmann) if m is not None]
-                policy = TensorDictSequential(*modules)
-                current.update(
-                    stage=stage.name,
-                    policy=policy,
-                    boltzmann=boltzmann,
-                    lem=lem,
-                    replay=replay,
-                    held=None,
-                )
-                if stage is final:
-                    eval_env.close()
-                    eval_env = final_env()
-                overrides = {}
-                if stage.name == "goal":
-                    overrides = {"keeper": False, "reward_mode": "shoot"}
-                if stage.name == "keeper":
-                    overrides = {"keeper": True, "reward_mode": "avoid"}
-                # the stage's env but for its seed and curriculum: the demonstrations play it too
-                stage_env = {
-                    "max_repeats": max_repeats,
-                    "occluded": stage.name == "learn",
-                    "partition": partition if stage.name == "constructed" else None,
-                    "design": design,
-                    **overrides,
-                }
-                env = make_soccer_env(
-                    cfg.env, stage.keys, seed=cfg.seed + frames, lem=lem, **stage_env
-                )
-                demos = None
-                if learned is not None:
-                    gamma = algo.keeper_gamma if stage.name == "keeper" else algo.gamma
-                    loss = TabularQLoss(learned, gamma=float(gamma))
-                    optim = torch.optim.SGD(learned.parameters(), lr=float(algo.alpha))
-                    visits = tables.get(f"{stage.name}_visits", torch.zeros(learned.num_states))
-                    tables[f"{stage.name}_visits"] = visits
-                    if int(algo.get("demo_trials", 0)) and shooting:
-                        demos = _stage_demos(cfg, stage, loss, recorder, frames, **stage_env)
-                # the last n_steps - 1 transitions, until their windows fill (kept on resume)
-                held = _unplain(saved.get("held")) if saved.get("stage") == stage.name else None
-                collector = builders.make_collector(
-                    cfg.collector,
-                    [env],
-                    policy,
-                    total_frames=end - frames,
-                    seed=cfg.seed + frames,
-                )
-                try:
-                    for data in collector:
-                        # collect
-                        stats.update(data)
-                        before, frames = frames, frames + data.numel()
-                        recorder.advance(data.numel())
-                        boltzmann.step(data.numel())
-                        nxt = data["next"]
-                        ended = nxt["done"].reshape(-1)
-                        train_logs["train/primitive_steps"] += float(nxt["repeats"].sum())
-                        if ended.any():
-                            scored = nxt["scored"].reshape(-1)[ended].float().mean()
-                            train_logs["train/success_rate"] = float(scored)
-                        # loss, backward, step: one exact tabular update per distinct pair
-                        if learned is not None:
-                            if stage.name == "learn" and algo.collision_penalty:
-                                penalty = nxt["collision"].float() * float(algo.collision_penalty)
-                                nxt.set(
-                                    "reward", nxt["reward"] - penalty.reshape(nxt["reward"].shape)
-                                )
-                            batch, held = _windows(data, held, gamma=float(gamma), n=n_steps)
-                            current["held"] = held
-                            if batch.shape[0]:  # empty while the first windows still fill
-                                out = _tabular_step(loss, optim, batch)
-                                train_logs["loss/qvalue"] = out["loss_qvalue"].item()
-                                train_logs["loss/td_error"] = out["td_error"].item()
-                                if replay is not None:
-                                    keep = [*loss.in_keys, "steps_to_next_obs"]
-                                    replay.extend(batch.select(*keep, strict=False).reshape(-1))
-                            if replay is not None and len(replay):
-                                # the stored transitions, replayed: value travels back faster
-                                for _ in range(int(algo.replay_updates)):
-                                    _tabular_step(loss, optim, replay.sample())
-                            if demos is not None:
-                                # the controller's transitions, kept for the whole stage
-                                for _ in range(int(algo.demo_updates)):
-                                    _tabular_step(loss, optim, demos.sample())
-                            visits.index_add_(0, learned.index(data), torch.ones(data.numel()))
-                            tables[stage.name] = learned.table.detach()
-                        # log
-                        train_logs["train/temperature"] = boltzmann.temperature
-                        train_logs["train/stage"] = float(stages.index(stage))
-                        if lem is not None:
-                            train_logs.update(lem.metrics())
-                        # a NaN stops the run before a checkpoint, or the next action, takes it
-                        weights = (
-                            {f"the {stage.name} table": learned} if learned is not None else None
-                        )
-                        schedule.check(train_logs, frames, weights)
-                        schedule.after_batch(before, frames, lambda: {**train_logs, **stats.pop()})
-                        if stop.requested:
-                            break
-                finally:
-                    collector.shutdown()
+                train_stage(run, stage, end, stop)
                 if stop.requested:
                     break
-                start = end
-            if not stop.requested and current["stage"] != final.name:
+            if not stop.requested and run.current["stage"] != run.final.name:
                 # a sum/switch stage without frames of its own: only its evaluation remains
-                value = _behaviour(final, tables, num_actions, algo, None, design)[0]
-                current.update(
-                    stage=final.name,
-                    policy=TensorDictSequential(value, final_boltzmann(algo, num_actions)),
+                value = run.final.behaviour(tables, run.num_actions, algo, None, run.design)[0]
+                run.current.update(
+                    stage=run.final.name,
+                    policy=TensorDictSequential(value, final_boltzmann(algo, run.num_actions)),
                 )
-            finished = schedule.finish(frames)
+            finished = run.schedule.finish(run.frames)
     finally:
-        plot = recorder.close(title=run_dir.name)
+        plot = run.recorder.close(title=run_dir.name)
     OmegaConf.save(
         OmegaConf.create({"stages": [s.__dict__ for s in stages]}), run_dir / "stages.yaml"
     )
     return run_summary(
         run_dir,
-        frames=frames,
+        frames=run.frames,
         buffer_size=0,
         finished=finished,
-        last_eval=schedule.last_eval,
+        last_eval=run.schedule.last_eval,
         plot=plot,
     )

@@ -1,0 +1,95 @@
+"""The tabular family's stages: what each carries, and how a run is planned into them."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import pytest
+import torch
+from omegaconf import OmegaConf
+
+from reverie.modules.qtable import QTable, SumQ, SwitchQ
+from reverie.pipeline.tabular import BALL_GOAL, KEEPER, Stage, plan_stages
+
+ALGO = OmegaConf.create(
+    {
+        "gamma": 0.8,
+        "keeper_gamma": 0.1,
+        "max_repeats": 20,
+        "switch_rule": "keeper_large",
+        "new_state_temperature": 10.0,
+    }
+)
+
+
+def _cfg(total=100, **algo):
+    base = {
+        "coordination": "none",
+        "states": "grid",
+        "construct_frames": 40,
+        "goal_run": None,
+        "keeper_run": None,
+        "goal_frames": 50,
+        "keeper_frames": 20,
+    }
+    env = {"reward_mode": algo.pop("reward_mode", "shoot")}
+    return OmegaConf.create({"total_frames": total, "env": env, "algo": {**base, **algo}})
+
+
+@pytest.mark.parametrize(
+    "overrides, names",
+    [
+        ({}, ["main"]),
+        ({"reward_mode": "avoid"}, ["keeper"]),
+        ({"states": "actions"}, ["grid", "constructed"]),
+        ({"coordination": "learn"}, ["goal", "keeper", "learn"]),
+        ({"coordination": "switch", "goal_run": "/g"}, ["keeper", "switch"]),
+        ({"coordination": "sum", "goal_run": "/g", "keeper_run": "/k"}, ["sum"]),
+    ],
+)
+def test_a_run_is_planned_into_stages_that_share_its_frames(overrides, names):
+    stages = plan_stages(_cfg(**overrides))
+    assert [s.name for s in stages] == names
+    assert sum(s.frames for s in stages) == 100
+    assert [s.learns for s in stages] == [n not in ("sum", "switch") for n in names]
+
+
+def test_a_stage_records_only_its_name_frames_and_learns():
+    # stages.yaml writes each stage's __dict__: the rest is derived from the name
+    assert [f.name for f in dataclasses.fields(Stage)] == ["name", "frames", "learns"]
+    assert Stage("goal", 5).__dict__ == {"name": "goal", "frames": 5, "learns": True}
+
+
+def test_a_stage_carries_its_keys_env_and_discount():
+    goal, keeper, learn = Stage("goal", 1), Stage("keeper", 1), Stage("learn", 1)
+    assert goal.keys == (BALL_GOAL,) and keeper.keys == (KEEPER,)
+    assert learn.keys == (BALL_GOAL, KEEPER)
+    assert goal.overrides == {"keeper": False, "reward_mode": "shoot"}
+    assert keeper.overrides == {"keeper": True, "reward_mode": "avoid"}
+    assert Stage("main", 1).overrides == {} and learn.overrides == {}
+    assert goal.gamma(ALGO) == 0.8 and keeper.gamma(ALGO) == 0.1 and learn.gamma(ALGO) == 0.8
+    shooting = {n: Stage(n, 1).shooting for n in ("main", "goal", "keeper", "sum", "learn")}
+    assert shooting == {"main": True, "goal": True, "keeper": False, "sum": False, "learn": True}
+    partition = torch.tensor([0, 0, 1])
+    assert learn.env_kwargs(ALGO, partition, None)["occluded"] is True
+    assert learn.env_kwargs(ALGO, partition, None)["partition"] is None
+    merged = Stage("constructed", 1).env_kwargs(ALGO, partition, None)
+    assert merged["partition"] is partition and merged["occluded"] is False
+    assert merged["max_repeats"] == 20
+
+
+def test_a_stage_makes_its_table_from_the_runs_tables():
+    main = torch.arange(319 * 9, dtype=torch.float32).reshape(319, 9)
+    value, learned, temps = Stage("main", 1).behaviour({"main": main}, 9, ALGO)
+    assert isinstance(value, QTable) and learned is value and temps is None
+    assert torch.equal(learned.table, main)
+    # constructed: one row per merged state of the partition
+    partition = torch.tensor([0, 1, 1, 2])
+    value, learned, _ = Stage("constructed", 1).behaviour({}, 9, ALGO, partition)
+    assert learned.table.shape == (3, 9)
+    # the partition counts only for the constructed stage
+    assert Stage("grid", 1).behaviour({}, 9, ALGO, partition)[1].table.shape == (319, 9)
+    # sum and switch play their two tables and learn none
+    for name, kind in (("sum", SumQ), ("switch", SwitchQ)):
+        value, learned, temps = Stage(name, 1).behaviour({}, 9, ALGO)
+        assert isinstance(value, kind) and learned is None and temps is None
