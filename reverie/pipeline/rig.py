@@ -141,6 +141,86 @@ def build_td3(algo: DictConfig, env, obs_keys: Sequence[NestedKey]) -> TD3Parts:
     )
 
 
+def _relabeler(algo: DictConfig, env, vae: VAE | None) -> GoalRelabel:
+    """The replay's goal relabeling: on true goal states for the oracle, on latents otherwise."""
+    if vae is None:
+        space = StateGoalSpace(env.observation_spec[GOAL_STATE].shape[-1])
+        return GoalRelabel(
+            space,
+            fractions=list(algo.relabel),
+            pixels_key="achieved_goal",
+            latent_key="achieved_goal",
+            goal_key=GOAL_STATE,
+        )
+    return GoalRelabel(
+        vae,
+        fractions=list(algo.relabel),
+        metric=_value(algo.metric),
+        reward=_value(algo.reward),
+        cache=_value(algo.latent_cache) != "off",
+        version_key=LATENT_VERSION,
+        var_key="latent_var",
+    )
+
+
+def _restore(ckpt: dict, td3: TD3Parts, vae, vae_optim, rb, buffer_dir: Path) -> None:
+    """Load a checkpoint's learner, VAE and replay buffer (the rest is read where it is used)."""
+    td3.loss.load_state_dict(ckpt["loss"])
+    td3.actor_optim.load_state_dict(ckpt["actor_optim"])
+    td3.critic_optim.load_state_dict(ckpt["critic_optim"])
+    if vae is not None:
+        vae.load_state_dict(ckpt["vae"])
+        vae_optim.load_state_dict(ckpt["vae_optim"])
+        vae.version = int(ckpt["vae_version"])
+    reopen_buffer(rb, buffer_dir, ckpt["buffer"])
+
+
+def _vae_round(
+    algo: DictConfig, vae_loss, vae_optim, rb, steps: int, *, beta: float, warmup: bool
+) -> dict[str, float]:
+    """One :func:`fit_vae` round on images drawn from the replay, as log entries."""
+
+    def images(n: int) -> TensorDictBase:
+        return rb.storage[torch.randint(len(rb), (n,))].select("pixels")
+
+    fit = fit_vae(
+        vae_loss,
+        vae_optim,
+        images,
+        steps,
+        beta=beta,
+        batch_size=algo.vae_batch_size,
+        warmup=warmup,
+        threshold=algo.collapse_threshold,
+        check_every=algo.collapse_check_every,
+        action=_value(algo.collapse_action),
+        decay=algo.collapse_beta_decay,
+    )
+    logs = {"train/vae_restarts": fit["restarts"], "train/vae_active_dims": fit["active"]}
+    logs["train/vae_beta"] = fit["beta"]
+    logs.update({f"train/vae_spread_{d}": float(v) for d, v in enumerate(fit["spread"])})
+    logs.update({f"train/vae_kl_{d}": float(v) for d, v in enumerate(fit["kl_per_dim"])})
+    return {**logs, "loss/vae": fit["loss"]}
+
+
+def _td3_round(td3: TD3Parts, rb, batch_keys, n: int, updates: int, algo, logs: dict) -> int:
+    """``n`` TD3 updates from the replay, the actor and target every ``algo.policy_delay``th.
+
+    Returns the update counter after them; the last losses go into ``logs``.
+    """
+    for _ in range(n):
+        update_actor = updates % algo.policy_delay == 0
+        batch = sample_columns(rb, batch_keys)
+        actor_optim = td3.actor_optim if update_actor else None
+        q, act = td3_update(td3.loss, batch, td3.critic_optim, actor_optim)
+        updates += 1
+        if update_actor:
+            td3.target.step()
+            logs["loss/actor"] = act
+        logs["loss/qvalue"] = q
+    return updates
+
+
 def train_rig(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
     """Train a RIG-family recipe into ``run_dir`` (resumable like every run)."""
     run_dir, algo = Path(run_dir), cfg.algo
@@ -152,8 +232,7 @@ def train_rig(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
     env, obs_keys, _ = build_rig_agent(cfg, vae, seed=cfg.seed + frames, eval_mode=False)
     eval_env, _, _ = build_rig_agent(cfg, vae, seed=eval_seed(cfg.seed), eval_mode=True)
     td3 = build_td3(algo, env, obs_keys)
-    actor, loss, target = td3.actor, td3.loss, td3.target
-    actor_optim, critic_optim = td3.actor_optim, td3.critic_optim
+    actor, loss = td3.actor, td3.loss
     spec = env.full_action_spec["action"]
     noise = AdditiveGaussianModule(
         spec, sigma_init=algo.explore_sigma, sigma_end=algo.explore_sigma, annealing_num_steps=1
@@ -165,25 +244,7 @@ def train_rig(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
         storage=LazyMemmapStorage(cfg.buffer.size, scratch_dir=run_dir / "buffer", existsok=True),
         batch_size=algo.batch_size,
     )
-    if oracle:
-        space = StateGoalSpace(env.observation_spec[GOAL_STATE].shape[-1])
-        relabel = GoalRelabel(
-            space,
-            fractions=list(algo.relabel),
-            pixels_key="achieved_goal",
-            latent_key="achieved_goal",
-            goal_key=GOAL_STATE,
-        )
-    else:
-        relabel = GoalRelabel(
-            vae,
-            fractions=list(algo.relabel),
-            metric=_value(algo.metric),
-            reward=_value(algo.reward),
-            cache=_value(algo.latent_cache) != "off",
-            version_key=LATENT_VERSION,
-            var_key="latent_var",
-        )
+    relabel = _relabeler(algo, env, vae)
     rb.append_transform(relabel)
     relabel.attach(rb)
     # what the update reads; with the latent cache, the stored images stay on disk
@@ -192,14 +253,7 @@ def train_rig(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
     # every VAE step bumps vae.version: the cached latents it made stale are re-encoded
     vae_optim = vae.track(torch.optim.Adam(vae.parameters(), lr=algo.vae_lr)) if vae else None
     if ckpt:
-        loss.load_state_dict(ckpt["loss"])
-        actor_optim.load_state_dict(ckpt["actor_optim"])
-        critic_optim.load_state_dict(ckpt["critic_optim"])
-        if vae is not None:
-            vae.load_state_dict(ckpt["vae"])
-            vae_optim.load_state_dict(ckpt["vae_optim"])
-            vae.version = int(ckpt["vae_version"])
-        reopen_buffer(rb, run_dir / "buffer", ckpt["buffer"])
+        _restore(ckpt, td3, vae, vae_optim, rb, run_dir / "buffer")
     pretrained = bool(ckpt and ckpt["vae_pretrained"]) or vae is None
     vae_beta = float(ckpt["vae_beta"]) if ckpt else float(algo.beta)
 
@@ -215,29 +269,9 @@ def train_rig(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
 
     def train_vae(steps: int, warmup: bool = False) -> dict[str, float]:
         nonlocal vae_beta
-
-        def images(n: int) -> TensorDictBase:
-            return rb.storage[torch.randint(len(rb), (n,))].select("pixels")
-
-        fit = fit_vae(
-            vae_loss,
-            vae_optim,
-            images,
-            steps,
-            beta=vae_beta,
-            batch_size=algo.vae_batch_size,
-            warmup=warmup,
-            threshold=algo.collapse_threshold,
-            check_every=algo.collapse_check_every,
-            action=_value(algo.collapse_action),
-            decay=algo.collapse_beta_decay,
-        )
-        vae_beta = fit["beta"]  # a beta the guard lowered stays lowered for fine-tuning
-        logs = {"train/vae_restarts": fit["restarts"], "train/vae_active_dims": fit["active"]}
-        logs["train/vae_beta"] = fit["beta"]
-        logs.update({f"train/vae_spread_{d}": float(v) for d, v in enumerate(fit["spread"])})
-        logs.update({f"train/vae_kl_{d}": float(v) for d, v in enumerate(fit["kl_per_dim"])})
-        return {**logs, "loss/vae": fit["loss"]}
+        logs = _vae_round(algo, vae_loss, vae_optim, rb, steps, beta=vae_beta, warmup=warmup)
+        vae_beta = logs["train/vae_beta"]  # a beta the guard lowered stays lowered for fine-tuning
+        return logs
 
     def refresh() -> None:
         # bulk: one batched pass over the stale rows now, instead of small ones when sampled
@@ -250,8 +284,8 @@ def train_rig(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
                 "frames": frames,
                 "loss": loss.state_dict(),
                 "actor": actor.state_dict(),
-                "actor_optim": actor_optim.state_dict(),
-                "critic_optim": critic_optim.state_dict(),
+                "actor_optim": td3.actor_optim.state_dict(),
+                "critic_optim": td3.critic_optim.state_dict(),
                 "vae": vae.state_dict() if vae is not None else None,
                 "vae_optim": vae_optim.state_dict() if vae is not None else None,
                 "vae_pretrained": pretrained,
@@ -291,17 +325,7 @@ def train_rig(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
                         refresh()
                     # utd updates per env step; a fractional utd carries its remainder over
                     owed += algo.utd * data.numel()
-                    for _ in range(int(owed)):
-                        update_actor = updates % algo.policy_delay == 0
-                        batch = sample_columns(rb, batch_keys)
-                        q, act = td3_update(
-                            loss, batch, critic_optim, actor_optim if update_actor else None
-                        )
-                        updates += 1
-                        if update_actor:
-                            target.step()
-                            logs["loss/actor"] = act
-                        logs["loss/qvalue"] = q
+                    updates = _td3_round(td3, rb, batch_keys, int(owed), updates, algo, logs)
                     owed -= int(owed)
                 schedule.check(logs, frames)  # a NaN stops the run before a checkpoint
                 schedule.after_batch(before, frames, lambda: {**logs, **stats.pop()})
