@@ -2,7 +2,8 @@
 
 Each variant trains ``qlearn_shoot_lem`` (the rendering-free shooting task, ``wide_near``
 states, Learning from Easy Missions) for ``--actions`` actions per seed through the CLI, with
-the variant's overrides. Then, from the final table:
+the variant's overrides on top of ``BASE`` (the recipe before the learner's additions, so that
+each variant names what it adds). Then, from the final table:
 
 - ``mission_reached``: the LEM level training had opened at the end (1 is arbitrary starts);
 - ``success_mission_X``: greedy success (%) from the starts of mission X, on evaluation seeds;
@@ -42,6 +43,18 @@ from omegaconf import OmegaConf
 
 RESULTS = Path(__file__).parent / "results"
 RECIPE = "qlearn_shoot_lem"
+#: the recipe as it was before the learner's additions (until 2026-12-18): the paper's
+#: temperature schedule and discount, 8-step targets, no demonstrations, the ball free to leave
+#: the field. Every variant starts from it, so each names what it adds.
+BASE = [
+    "algo.gamma=0.8",
+    "algo.temperature_relative=false",
+    "algo.temperature_init=0.2",
+    "algo.temperature_end=0.02",
+    "algo.n_steps=8",
+    "algo.demo_trials=0",
+    "env.keep_ball_in=false",
+]
 COLD = ["algo.temperature_init=0.005", "algo.temperature_end=0.001"]
 DEMOS = ["algo.demo_trials=200"]
 #: the temperature a share of each state's value spread (algo.temperature_relative)
@@ -61,7 +74,9 @@ G95 = ["algo.gamma=0.95"]
 ACTIONS = ["algo.states=actions"]
 #: variant -> Hydra overrides of the recipe
 VARIANTS = {
-    "recipe": [],
+    "recipe": [],  # the recipe before 2026-12-18 (BASE)
+    # the recipe now: everything below that the 2026-12-18 probes kept
+    "recipe_now": [*DEMOS, *RELATIVE, "algo.n_steps=30", *BALL_IN, *G95],
     # a temperature on the scale of the values' gaps (0.001-0.01 at 20k actions)
     "cold": COLD,
     "cold_alpha_0.3": [*COLD, "algo.alpha=0.3"],
@@ -96,7 +111,7 @@ def _train(variant: str, seed: int, actions: int, episodes: int, root: Path) -> 
     cmd = [sys.executable, "-m", "reverie.pipeline.cli", "train", f"recipe={RECIPE}"]
     cmd += [f"seed={seed}", f"total_frames={actions}", f"eval_every={actions}"]
     cmd += [f"checkpoint_every={actions}", f"eval_episodes={episodes}", "threads=1"]
-    cmd += ["logger.progress=false", f"run_dir={run}", *VARIANTS[variant]]
+    cmd += ["logger.progress=false", f"run_dir={run}", *BASE, *VARIANTS[variant]]
     if "algo.states=actions" in VARIANTS[variant]:
         cmd.append(f"algo.construct_frames={actions // 2}")
     out = subprocess.run(cmd, capture_output=True, text=True, check=False)
@@ -273,10 +288,12 @@ def main() -> None:
     ]
     with ProcessPoolExecutor(args.jobs) as pool:
         for variant, seed, result, seconds in pool.map(_job, jobs):
-            if args.reprobe:  # the training's time stays; the probe's replaces the rest
-                result = {**result, "seconds": kept["runs"][f"{variant}/{seed}"]["seconds"]}
-                seconds = result["seconds"]
-            kept["runs"][f"{variant}/{seed}"] = {**result, "seconds": round(seconds)}
+            if args.reprobe:  # the training's time stays, where it was recorded
+                seconds = kept["runs"].get(f"{variant}/{seed}", {}).get("seconds")
+            kept["runs"][f"{variant}/{seed}"] = {
+                **result,
+                "seconds": None if seconds is None else round(seconds),
+            }
             summary: dict = {}
             for key, row in sorted(kept["runs"].items()):
                 name = key.split("/")[0]
