@@ -725,7 +725,7 @@ def train_stage(run: _Run, stage: Stage, end: int, stop: StopFlag) -> None:
     lem = _curriculum(algo) if algo.lem and stage.shooting else None
     replay = _replay_buffer(algo) if learned is not None else None
     resumed = run.saved.get("stage") == stage.name
-    if resumed:
+    if resumed and "boltzmann" in run.saved:  # a stage that ended before its first frame has none
         boltzmann.load_state_dict(run.saved["boltzmann"])
         if lem is not None and "lem" in run.saved:
             lem.load_state_dict(run.saved["lem"])
@@ -831,11 +831,16 @@ def train_qlearn(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
                 if stop.requested:
                     break
             if not stop.requested and run.current["stage"] != run.final.name:
-                # a sum/switch stage without frames of its own: only its evaluation remains
+                # a final stage without frames of its own: only its evaluation remains, and the
+                # last stage's schedule, curriculum, replay and held windows are not its own
                 value = run.final.behaviour(tables, run.num_actions, algo, None, run.design)[0]
                 run.current.update(
                     stage=run.final.name,
                     policy=TensorDictSequential(value, final_boltzmann(algo, run.num_actions)),
+                    boltzmann=None,
+                    lem=None,
+                    replay=None,
+                    held=None,
                 )
             finished = run.schedule.finish(run.frames)
     finally:

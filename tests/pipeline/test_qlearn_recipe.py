@@ -215,3 +215,18 @@ def test_qlearn_sampled_evaluation_logs_greedy_beside(tmp_path):
         assert evals[0].get(key) not in (None, ""), key
     bad = _train("recipe=qlearn_shoot", "algo.eval_exploration=sometimes", ok=False)
     assert bad.returncode == 2 and "eval_exploration" in bad.stderr
+
+
+def test_a_learn_stage_left_without_frames_resumes_with_a_larger_budget(tmp_path):
+    # regression: the keeper stage's schedule and held windows were saved under the learn
+    # stage's name, and the resumed learn stage failed to load them (KeyError)
+    run = tmp_path / "run"
+    common = ["recipe=qlearn_keeper_learn", "algo.goal_frames=30", "algo.keeper_frames=20"]
+    _train(*common, "total_frames=50", "eval_every=0", f"run_dir={run}")
+    first = _ckpt(run)
+    assert first["frames"] == 50 and first["stage_state"]["stage"] == "learn"
+    assert "boltzmann" not in first["stage_state"] and first["stage_state"]["held"] is None
+    _train(*common, "total_frames=70", "eval_every=0", f"resume={run}")
+    ckpt = _ckpt(run)
+    assert ckpt["frames"] == 70 and ckpt["tables"]["learn_visits"].sum() == 20
+    assert ckpt["stage_state"]["boltzmann"]["steps"] == 20
