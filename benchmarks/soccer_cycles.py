@@ -7,9 +7,9 @@ seeds. A time-out counts as a cycle when its last ``--tail`` actions visit only 
 or a few, until the time limit. For the states of each cycle it keeps their decoded bins, their
 visit counts and the spread of their action values.
 
-Writes ``benchmarks/results/NAME.json`` with ``summary``: run label -> ``scored``, ``out``,
-``timeout``, ``cycles`` (% of trials) and ``cycle_primitives`` (mean primitives per action in
-the cycles).
+Writes ``benchmarks/results/NAME.json`` with ``summary``: variant (``PARENT/VARIANT`` of the run
+folders ``PARENT/VARIANT_seedN``) -> ``scored``, ``out``, ``timeout``, ``cycles`` (% of trials)
+and ``cycle_primitives`` (mean primitives per action in the cycles) -> per-seed values.
 
 Usage::
 
@@ -96,6 +96,16 @@ def trials(run: Path, count: int, tail: int) -> dict:
     return {"summary": share, "examples": examples}
 
 
+def summarise(runs: dict) -> dict[str, dict[str, list[float]]]:
+    """Variant (the run folder's name without ``_seedN``) -> metric -> per-seed values."""
+    out: dict[str, dict[str, list[float]]] = {}
+    for label in sorted(runs):
+        variant = label.rsplit("_seed", 1)[0]
+        for metric, value in runs[label]["summary"].items():
+            out.setdefault(variant, {}).setdefault(metric, []).append(value)
+    return out
+
+
 def main() -> None:
     """Classify the trial ends of every run folder given; write the results file."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -116,7 +126,7 @@ def main() -> None:
             date=date.today().isoformat(),
             machine=f"{platform.machine()}, 1 torch thread",
             budget={"trials": args.trials, "tail_actions": args.tail, "mission": 1.0},
-            summary={k: v["summary"] for k, v in kept["runs"].items()},
+            summary=summarise(kept["runs"]),
         )
         path.write_text(json.dumps(kept, indent=1))
         print(label, json.dumps(kept["runs"][label]["summary"]), flush=True)
