@@ -63,7 +63,8 @@ def overrides(method: str, task: str, frames: int, every: int) -> list[str]:
     """The CLI overrides of a method's runs: the budget, and the same evaluation for all."""
     common = [f"eval_max_steps={LENGTH}", f"env.length={LENGTH}"]
     if method == "bc":
-        return common
+        # the tables' BC: 2000 gradient steps, evaluated at the start and the end only
+        return [*common, "algo.steps=2000", "eval_every=2000"]
     dreamer = [*common, f"total_frames={frames}", f"eval_every={every}"]
     if method == "dreamer":  # DreamerV3 on the env's reward, scored by the task's metrics
         dreamer.append(f"algo.task={task}")

@@ -6,10 +6,11 @@ defaults:
 
 env:
   length: 500  # evaluation episode cap
-eval_every: 500  # gradient steps between evaluations (the untrained policy first)
+eval_every: 250  # gradient steps between evaluations (the untrained policy first)
 eval_episodes: 8  # evaluation episodes
 eval_max_steps: 500  # steps per evaluation episode
 logger:
   log_every: 200  # gradient steps between logged rows
 algo:
   task: wood  # the expert and the metrics
+  steps: 1000  # gradient steps: collect_wood reaches 0.9-1.0 by 500 (BENCHMARKS.md, make train)
