@@ -2,7 +2,7 @@
 PY ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
-RECIPE ?= dqn_crafter_cpu
+RECIPE ?= bc_wood
 ARGS ?=
 
 .PHONY: setup train test lint format bench clean

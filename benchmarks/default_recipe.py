@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
 import statistics
 import subprocess
@@ -128,8 +129,8 @@ def main() -> None:
             record = {
                 "command": "python benchmarks/default_recipe.py " + " ".join(sys.argv[1:]),
                 "date": date.today().isoformat(),
-                "machine": f"{platform.machine()}, {torch.get_num_threads()} torch threads, "
-                "one run at a time",
+                "machine": f"{platform.machine()}, {os.cpu_count()} cores, {cfg.threads} torch "
+                "thread per run (the recipe's threads), one run at a time",
                 "recipe": args.recipe,
                 "budget": {
                     "gradient_steps": int(cfg.algo.steps),
