@@ -10,17 +10,7 @@ import pytest
 import torch
 
 from reverie.pipeline import cli
-
-
-def _refused(capsys, argv: list[str]) -> str:
-    """Run ``reverie ARGV``, check that it is refused with status 2, return its stderr line."""
-    capsys.readouterr()
-    with pytest.raises(SystemExit) as exit_:
-        cli.main(argv)
-    assert exit_.value.code == cli.USAGE_ERROR
-    lines = [line for line in capsys.readouterr().err.splitlines() if line.strip()]
-    assert len(lines) == 1, lines
-    return lines[0]
+from tests.pipeline.refusals import refused as _refused
 
 
 def test_a_bad_env_value_is_one_line_and_creates_no_run_folder(tmp_path, capsys):

@@ -14,16 +14,7 @@ import sys
 import pytest
 
 from reverie.pipeline import cli
-
-
-def _refused(capsys, argv: list[str]) -> str:
-    capsys.readouterr()
-    with pytest.raises(SystemExit) as exit_:
-        cli.main(argv)
-    assert exit_.value.code == cli.USAGE_ERROR
-    lines = [line for line in capsys.readouterr().err.splitlines() if line.strip()]
-    assert len(lines) == 1, lines
-    return lines[0]
+from tests.pipeline.refusals import refused as _refused
 
 
 def _closed_port() -> int:

@@ -17,6 +17,7 @@ import pytest
 
 from reverie.pipeline import cli
 from reverie.pipeline.recorder import MetricsCSV
+from tests.pipeline.refusals import refused
 
 pytestmark = pytest.mark.slow
 
@@ -189,14 +190,9 @@ def test_a_rig_run_still_reaches_a_goal_image(trained, capsys, tmp_path):
 
 
 def _refused(capsys, argv: list[str]) -> str:
-    capsys.readouterr()
-    with pytest.raises(SystemExit) as exit_:
-        cli.main(argv)
-    assert exit_.value.code == cli.USAGE_ERROR
-    lines = [line for line in capsys.readouterr().err.splitlines() if line.strip()]
-    assert len(lines) == 1, lines
-    assert lines[0].startswith("reverie eval: ")
-    return lines[0]
+    line = refused(capsys, argv)
+    assert line.startswith("reverie eval: ")
+    return line
 
 
 def test_a_folder_that_is_no_run_or_has_no_checkpoint_is_refused(trained, capsys, tmp_path):
