@@ -65,7 +65,7 @@ from reverie.envs.soccer import (
     camera_fov,
 )
 from reverie.pipeline import builders, tabular
-from reverie.pipeline.config import SoccerEnvConfig
+from reverie.pipeline.config import SoccerEnvConfig, choice
 from reverie.pipeline.tabular import BALL_GOAL, make_soccer_env
 from reverie.transforms.vision import ALIGNMENT, ColorBlobs, DiscretizeState
 
@@ -106,7 +106,7 @@ def design_of(name: str, env_sets: list[str], state_sets: list[str]) -> dict:
             except json.JSONDecodeError:
                 parsed = value
             (env if group == "env" else state)[key] = parsed
-    env["reward_mode"] = getattr(env["reward_mode"], "value", env["reward_mode"])
+    env["reward_mode"] = choice(env["reward_mode"])
     if state.get("fov") == "env":
         state["fov"] = camera_fov(env["fovy"], env["width"], env["height"])
     return {"env": env, "state": state}

@@ -27,6 +27,7 @@ from torchrl.objectives import DQNLoss, SoftUpdate
 
 from reverie import envs
 from reverie.modules.encoders import PixelQNetwork
+from reverie.pipeline.config import choice
 
 __all__ = [
     "make_env",
@@ -133,7 +134,7 @@ def make_collector(
 
 def _backend(collector_cfg: Any) -> str:
     backend = collector_cfg.get("backend", "local") if hasattr(collector_cfg, "get") else "local"
-    return str(getattr(backend, "value", backend) or "local")
+    return choice(backend) if backend else "local"
 
 
 def ray_init_config(collector_cfg: Any) -> dict[str, Any]:
@@ -409,7 +410,7 @@ def make_logger(
     """
     from torchrl.record.loggers import CSVLogger, TensorboardLogger, WandbLogger
 
-    backend = str(getattr(logger_cfg.backend, "value", logger_cfg.backend))
+    backend = choice(logger_cfg.backend)
     run_dir = Path(run_dir)
     if backend == "csv":
         return CSVLogger(exp_name=exp_name, log_dir=str(run_dir / "logs"), video_format="mp4")
@@ -430,7 +431,7 @@ def make_logger(
 
 def make_optimizer(optim_cfg: Any, params: Iterable[torch.nn.Parameter]) -> torch.optim.Optimizer:
     """Build the optimiser that ``optim_cfg`` names (adam, adamw or sgd)."""
-    name = str(getattr(optim_cfg.name, "value", optim_cfg.name))
+    name = choice(optim_cfg.name)
     if name == "adam":
         return torch.optim.Adam(
             params, lr=optim_cfg.lr, eps=optim_cfg.eps, weight_decay=optim_cfg.weight_decay
@@ -468,7 +469,7 @@ def make_dqn(algo_cfg: Any, env: EnvBase):
         annealing_num_steps=int(algo_cfg.eps_frames),
     )
     policy = TensorDictSequential(actor, greedy)
-    loss_fn = str(getattr(algo_cfg.loss_function, "value", algo_cfg.loss_function))
+    loss_fn = choice(algo_cfg.loss_function)
     loss = DQNLoss(
         actor,
         loss_function=loss_fn,

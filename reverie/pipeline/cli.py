@@ -195,8 +195,10 @@ _NO_RAY = {
 
 
 def _validate_collector(cfg: DictConfig) -> None:
+    from reverie.pipeline.config import choice
+
     collector = cfg.collector
-    backend = str(getattr(collector.backend, "value", collector.backend))
+    backend = choice(collector.backend)
     if backend != "ray":
         if collector.ray_address is not None:
             raise ValueError(
@@ -399,8 +401,10 @@ def _validate_qlearn(cfg: DictConfig) -> None:
             f"Need 0 <= algo.lem_start <= algo.lem_end <= 1 and algo.lem_step > 0, got "
             f"lem_start={algo.lem_start}, lem_end={algo.lem_end}, lem_step={algo.lem_step}."
         )
-    coordination = str(getattr(algo.coordination, "value", algo.coordination))
-    states = str(getattr(algo.states, "value", algo.states))
+    from reverie.pipeline.config import choice
+
+    coordination = choice(algo.coordination)
+    states = choice(algo.states)
     if coordination != "none" and not cfg.env.keeper:
         raise ValueError(f"algo.coordination={coordination} needs env.keeper=true.")
     if states == "actions" and not 0 < algo.construct_frames < cfg.total_frames:

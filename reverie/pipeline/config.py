@@ -33,7 +33,22 @@ __all__ = [
     "LoggerConfig",
     "RunConfig",
     "register_schemas",
+    "choice",
 ]
+
+
+def choice(value: Any) -> str:
+    """The string of a config choice, whether Hydra gave it as an enum member or a plain string.
+
+    Structured configs turn enum-typed fields into :class:`~enum.Enum` members; YAML written by
+    hand, or read back with ``OmegaConf.to_container``, holds plain strings. Code that compares
+    or prints a choice goes through this.
+
+    Example:
+        >>> choice(CollectorBackend.ray), choice("ray")
+        ('ray', 'ray')
+    """
+    return str(value.value if isinstance(value, Enum) else value)
 
 
 # ---------------------------------------------------------------- env

@@ -16,6 +16,7 @@ from tensordict import TensorDict
 from reverie.envs.crafter import ACTIONS, CrafterEnv
 from reverie.envs.crafter_experts import CircleExpert, SurvivalExpert, WoodExpert
 from reverie.envs.metrics import ACHIEVEMENTS
+from reverie.pipeline.config import choice
 
 __all__ = [
     "EXPERTS",
@@ -162,7 +163,7 @@ def run_demonstrations(cfg, run_dir: str | os.PathLike) -> TensorDict:
     ``run_dir/demos`` once; a resumed run loads them from there.
     """
     algo = cfg.algo
-    task = str(getattr(algo.task, "value", algo.task))
+    task = choice(algo.task)
     if algo.demos is not None:
         folder = Path(algo.demos)
         if (folder / "meta.json").exists():

@@ -39,6 +39,7 @@ from reverie.modules.world_model import (
 )
 from reverie.pipeline import builders
 from reverie.pipeline.checkpoint import save_checkpoint
+from reverie.pipeline.config import choice
 from reverie.pipeline.demos import run_demonstrations
 from reverie.pipeline.evaluate import (
     eval_seed,
@@ -64,10 +65,6 @@ __all__ = [
 # what the replay buffer keeps of a transition: each frame once, as the next frame
 STORED = ["action", "is_init", ("next", "pixels"), ("next", "reward"), ("next", "terminated")]
 STORED += [("next", "done")]
-
-
-def _name(value) -> str:
-    return str(getattr(value, "value", value))
 
 
 def _env(cfg: DictConfig, seed: int, *, single: bool = False):
@@ -145,7 +142,7 @@ def build_dreamer(algo: DictConfig, action_spec, image_size: int = 64) -> Dreame
         The :class:`DreamerParts`; with AIL its ``discriminator``, ``disc_loss`` and
         ``optims["discriminator"]`` are set.
     """
-    ail = _name(algo.reward) == "ail"
+    ail = choice(algo.reward) == "ail"
     wm = WorldModel(
         num_actions=action_spec.shape[-1],
         size=algo.size,
@@ -196,7 +193,7 @@ def build_dreamer(algo: DictConfig, action_spec, image_size: int = 64) -> Dreame
     if ail:
         keys = ["deter", "stoch"] + (["action"] if algo.disc_action else [])
         n_actions = action_spec.shape[-1] if algo.disc_action else 0
-        per_action = n_actions and _name(algo.get("disc_head", "concat")) == "per_action"
+        per_action = n_actions and choice(algo.get("disc_head", "concat")) == "per_action"
         disc = make_discriminator(
             keys,
             wm.rssm.feature_size + (0 if per_action else n_actions),
@@ -211,7 +208,7 @@ def build_dreamer(algo: DictConfig, action_spec, image_size: int = 64) -> Dreame
         optims["discriminator"] = torch.optim.Adam(
             disc.parameters(), lr=algo.disc_lr, eps=eps, betas=betas
         )
-        parts.reward_fn = DiscriminatorReward(disc, formula=_name(algo.ail_reward))
+        parts.reward_fn = DiscriminatorReward(disc, formula=choice(algo.ail_reward))
     return parts
 
 
@@ -247,7 +244,7 @@ def expert_sequences(demos: TensorDict, *, first_step: bool) -> TensorDict:
 
 def expert_chunks(algo: DictConfig) -> int:
     """How many of a world-model batch's ``batch_size`` chunks come from the expert (AIL only)."""
-    if _name(algo.reward) != "ail":
+    if choice(algo.reward) != "ail":
         return 0
     return int(round(algo.expert_share * algo.batch_size))
 
@@ -294,7 +291,7 @@ def discriminator_negatives(
         count: how many samples.
         with_action: the samples carry the action taken next.
     """
-    kind = _name(kind)
+    kind = choice(kind)
     keys = ["deter", "stoch"] + (["action"] if with_action else [])
     dreamt = imagined[:, 1:].select(*keys).reshape(-1)
     if kind == "imagined":
@@ -441,7 +438,7 @@ def train_dreamer(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
         A summary: final frames, buffer size, last evaluation metrics and the file paths.
     """
     run_dir, algo = Path(run_dir), cfg.algo
-    ail = _name(algo.reward) == "ail"
+    ail = choice(algo.reward) == "ail"
     ckpt, frames = start_run(cfg)
 
     device = builders.learner_device(cfg.device)

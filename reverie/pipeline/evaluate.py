@@ -12,6 +12,7 @@ from tensordict.nn import TensorDictModuleBase
 from torchrl.envs import EnvBase, ExplorationType, set_exploration_type
 
 from reverie.envs.metrics import ACHIEVEMENTS, achievement_table, crafter_score
+from reverie.pipeline.config import choice
 
 __all__ = [
     "evaluate",
@@ -42,7 +43,7 @@ EXPLORATIONS = {"random": ExplorationType.RANDOM, "deterministic": ExplorationTy
 
 def exploration_type(name) -> ExplorationType:
     """The ``ExplorationType`` of an ``eval_exploration`` value: random or deterministic."""
-    name = str(getattr(name, "value", name))
+    name = choice(name)
     if name not in EXPLORATIONS:
         raise ValueError(f"Unknown eval_exploration {name!r}; allowed: {', '.join(EXPLORATIONS)}.")
     return EXPLORATIONS[name]
@@ -270,7 +271,7 @@ def evaluate_crafter_run(cfg, env: EnvBase, policy, *, before_episode=None):
     return crafter_evaluation(
         env,
         policy,
-        str(getattr(algo.task, "value", algo.task)),
+        choice(algo.task),
         episodes=cfg.eval_episodes,
         max_steps=cfg.eval_max_steps,
         exploration=algo.eval_exploration,

@@ -30,6 +30,7 @@ from reverie.pipeline.checkpoint import (
     has_checkpoint,
     load_checkpoint,
 )
+from reverie.pipeline.config import choice
 from reverie.pipeline.evaluate import eval_seed, evaluate, exploration_type
 
 __all__ = [
@@ -127,30 +128,30 @@ def parse_options(raw: Mapping[str, str]) -> dict[str, Any]:
     return out
 
 
-def _read(path: Path, choice: str) -> dict[str, Any]:
+def _read(path: Path, which: str) -> dict[str, Any]:
     try:
         return _load(path)
     except UnsafeCheckpointError:
         raise
     except Exception as err:  # torch.load raises many types for bytes that are no checkpoint
-        raise ValueError(f"checkpoint={choice}: {path} cannot be read ({_why(err)}).") from None
+        raise ValueError(f"checkpoint={which}: {path} cannot be read ({_why(err)}).") from None
 
 
-def choose_checkpoint(run_dir: Path, choice: str | None = None) -> tuple[dict[str, Any], Path]:
+def choose_checkpoint(run_dir: Path, which: str | None = None) -> tuple[dict[str, Any], Path]:
     """The checkpoint to evaluate and its file, loaded without running any code it carries.
 
     Args:
         run_dir: the run folder.
-        choice: ``None`` for the last checkpoint (``previous.pt`` if ``last.pt`` is damaged);
+        which: ``None`` for the last checkpoint (``previous.pt`` if ``last.pt`` is damaged);
             a file (a path, or a name in ``RUN_DIR/checkpoints``); or a frame count, matched
             against the frames of the run's checkpoints.
 
     Raises:
-        FileNotFoundError: no checkpoint, or none that ``choice`` names.
+        FileNotFoundError: no checkpoint, or none that ``which`` names.
         ValueError: the chosen file cannot be read.
     """
     folder = run_dir / "checkpoints"
-    if choice is None:
+    if which is None:
         if not has_checkpoint(run_dir):
             raise FileNotFoundError(
                 f"{run_dir} has no checkpoint to evaluate ({folder / CHECKPOINT_NAME} is missing)."
@@ -162,23 +163,23 @@ def choose_checkpoint(run_dir: Path, choice: str | None = None) -> tuple[dict[st
             warnings.warn(str(warning.message), stacklevel=2)
         fell_back = any(PREVIOUS_NAME in str(w.message) for w in caught)
         return state, folder / (PREVIOUS_NAME if fell_back else CHECKPOINT_NAME)
-    for path in (Path(choice), folder / choice):
+    for path in (Path(which), folder / which):
         if path.is_file():
-            return _read(path, choice), path
+            return _read(path, which), path
     files = sorted(folder.glob("*.pt")) if folder.is_dir() else []
-    if not choice.isdigit():
+    if not which.isdigit():
         raise FileNotFoundError(
-            f"checkpoint={choice!r} is neither a file nor a frame count; {run_dir}'s checkpoints "
+            f"checkpoint={which!r} is neither a file nor a frame count; {run_dir}'s checkpoints "
             f"are {[p.name for p in files] or 'none'}."
         )
     held = {}
     for path in files:
-        state = _read(path, choice)
-        if int(state.get("frames", -1)) == int(choice):
+        state = _read(path, which)
+        if int(state.get("frames", -1)) == int(which):
             return state, path
         held[path.name] = state.get("frames")
     raise FileNotFoundError(
-        f"checkpoint={choice}: no checkpoint of {run_dir} holds {choice} frames; "
+        f"checkpoint={which}: no checkpoint of {run_dir} holds {which} frames; "
         f"they hold {held or 'nothing (there are none)'}."
     )
 
@@ -266,7 +267,7 @@ def _rig(cfg: DictConfig, ckpt: dict) -> dict[str, Any]:
 
     algo = cfg.algo
     vae = None
-    if str(getattr(algo.reward, "value", algo.reward)) != "state":
+    if choice(algo.reward) != "state":
         vae = VAE(size=int(cfg.env.size), latent_dim=algo.latent_dim, depth=algo.vae_depth)
         _load_into(vae, ckpt, "vae", "rig")
     env, obs_keys, _ = build_rig_agent(cfg, vae, seed=eval_seed(cfg.seed), eval_mode=True)
@@ -302,7 +303,7 @@ def _qlearn(cfg: DictConfig, ckpt: dict) -> dict[str, Any]:
     partition = ckpt.get("partition")
     stage = stages.get(ckpt.get("stage_state", {}).get("stage"), final)
     name = algo.get("design", "grid")
-    design = design_state(str(getattr(name, "value", name)), cfg.env)
+    design = design_state(choice(name), cfg.env)
     if stage is not final and stage.name in ("goal", "keeper"):
         # as the loop evaluates: the goal table plays the final task alone until a coordinated
         # behaviour exists

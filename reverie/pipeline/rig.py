@@ -28,6 +28,7 @@ from reverie.modules.actor_critic import make_goal_actor, make_goal_critic
 from reverie.modules.vae import VAE
 from reverie.pipeline import builders
 from reverie.pipeline.checkpoint import load_checkpoint, save_checkpoint
+from reverie.pipeline.config import choice
 from reverie.pipeline.evaluate import eval_seed, evaluate_goals
 from reverie.pipeline.recorder import EpisodeStats
 from reverie.pipeline.runs import Schedule, StopFlag, crossed, open_run, run_summary, start_run
@@ -54,10 +55,6 @@ LATENT_VERSION = "latent_version"
 GOAL_PIXELS = (("goal", "pixels"), ("next", "goal", "pixels"))
 
 
-def _value(x):
-    return getattr(x, "value", x)
-
-
 def build_rig_agent(cfg: DictConfig, vae: VAE | None, *, seed: int, eval_mode: bool):
     """The env with RIG's transforms and the keys the agent reads.
 
@@ -68,12 +65,12 @@ def build_rig_agent(cfg: DictConfig, vae: VAE | None, *, seed: int, eval_mode: b
     """
     algo = cfg.algo
     base = builders.make_env(cfg.env, seed=seed)
-    if _value(algo.reward) == "state":
+    if choice(algo.reward) == "state":
         return base, ["state", GOAL_STATE], None
     sampler = LatentGoalSampler(vae, mode="image" if eval_mode else "prior")
-    var_keys = ["latent_var"] if _value(algo.metric) == "mahalanobis" else None
+    var_keys = ["latent_var"] if choice(algo.metric) == "mahalanobis" else None
     reward = LatentDistanceReward(
-        metric=_value(algo.metric), var_key="latent_var" if var_keys else None
+        metric=choice(algo.metric), var_key="latent_var" if var_keys else None
     )
     # the goal image is encoded once per episode by the sampler, not at every step
     encode = VAEEncode(vae, in_keys=["pixels"], var_keys=var_keys, version_key=LATENT_VERSION)
@@ -155,9 +152,9 @@ def _relabeler(algo: DictConfig, env, vae: VAE | None) -> GoalRelabel:
     return GoalRelabel(
         vae,
         fractions=list(algo.relabel),
-        metric=_value(algo.metric),
-        reward=_value(algo.reward),
-        cache=_value(algo.latent_cache) != "off",
+        metric=choice(algo.metric),
+        reward=choice(algo.reward),
+        cache=choice(algo.latent_cache) != "off",
         version_key=LATENT_VERSION,
         var_key="latent_var",
     )
@@ -193,7 +190,7 @@ def _vae_round(
         warmup=warmup,
         threshold=algo.collapse_threshold,
         check_every=algo.collapse_check_every,
-        action=_value(algo.collapse_action),
+        action=choice(algo.collapse_action),
         decay=algo.collapse_beta_decay,
     )
     logs = {"train/vae_restarts": fit["restarts"], "train/vae_active_dims": fit["active"]}
@@ -225,7 +222,7 @@ def train_rig(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
     """Train a RIG-family recipe into ``run_dir`` (resumable like every run)."""
     run_dir, algo = Path(run_dir), cfg.algo
     ckpt, frames = start_run(cfg)
-    oracle = _value(algo.reward) == "state"
+    oracle = choice(algo.reward) == "state"
     size = int(cfg.env.size)
     vae = None if oracle else VAE(size=size, latent_dim=algo.latent_dim, depth=algo.vae_depth)
 
@@ -275,7 +272,7 @@ def train_rig(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
 
     def refresh() -> None:
         # bulk: one batched pass over the stale rows now, instead of small ones when sampled
-        if _value(algo.latent_cache) == "bulk":
+        if choice(algo.latent_cache) == "bulk":
             relabel.refresh()
 
     def checkpoint() -> None:
@@ -543,7 +540,7 @@ def reach_goal_image(
 
     run_dir = Path(run_dir)
     cfg = OmegaConf.load(run_dir / "config.yaml") if cfg is None else cfg
-    if _value(cfg.algo.reward) == "state":
+    if choice(cfg.algo.reward) == "state":
         raise ValueError(f"{run_dir} is an oracle run on true states; it cannot read goal images.")
     image = load_goal_image(goal_image, int(cfg.env.size))
     ckpt = load_checkpoint(run_dir) if ckpt is None else ckpt

@@ -50,6 +50,7 @@ from reverie.modules.qtable import (
 )
 from reverie.pipeline import builders
 from reverie.pipeline.checkpoint import load_checkpoint, save_checkpoint
+from reverie.pipeline.config import choice
 from reverie.pipeline.evaluate import eval_seed, exploration_type
 from reverie.pipeline.recorder import EpisodeStats
 from reverie.pipeline.runs import Schedule, StopFlag, open_run, run_summary, start_run
@@ -101,10 +102,6 @@ DESIGNS: dict[str, dict[str, Any]] = {
         "fov": "env",
     },
 }
-
-
-def _str(value: Any) -> str:
-    return str(getattr(value, "value", value))
 
 
 @dataclass
@@ -186,11 +183,11 @@ class Stage:
 def plan_stages(cfg: DictConfig) -> list[Stage]:
     """The stages of a run, in order; their frames add up to ``total_frames``."""
     algo, total = cfg.algo, int(cfg.total_frames)
-    coordination = _str(algo.coordination)
+    coordination = choice(algo.coordination)
     if coordination == "none":
-        if _str(cfg.env.reward_mode) == "avoid":
+        if choice(cfg.env.reward_mode) == "avoid":
             return [Stage("keeper", total)]
-        if _str(algo.states) == "actions":
+        if choice(algo.states) == "actions":
             first = int(algo.construct_frames)
             return [Stage("grid", first), Stage("constructed", total - first)]
         return [Stage("main", total)]
@@ -417,7 +414,7 @@ def _behaviour(stage: Stage, tables: dict, num_actions: int, algo, partition, de
     if stage.name == "sum":
         return SumQ(q_goal, q_keeper), None, None
     if stage.name == "switch":
-        avoid, avoid_goal = _switch_masks(_str(algo.switch_rule), design)
+        avoid, avoid_goal = _switch_masks(choice(algo.switch_rule), design)
         return SwitchQ(q_goal, q_keeper, avoid=avoid, avoid_goal=avoid_goal), None, None
     q, new = combine_tables(q_goal, q_keeper, goal_rows=_occluded_rows(design))
     if "learn" in tables:
@@ -808,7 +805,7 @@ def train_qlearn(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
         tables,
         partition=ckpt.get("partition") if ckpt else None,
         saved=ckpt.get("stage_state", {}) if ckpt else {},
-        design=design_state(_str(algo.get("design", "grid")), cfg.env),
+        design=design_state(choice(algo.get("design", "grid")), cfg.env),
         frames=frames,
     )
     # the constructed states' partition is known only once its stage starts: rebuilt then
