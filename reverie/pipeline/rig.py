@@ -218,16 +218,27 @@ def _td3_round(td3: TD3Parts, rb, batch_keys, n: int, updates: int, algo, logs: 
     return updates
 
 
-def train_rig(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
-    """Train a RIG-family recipe into ``run_dir`` (resumable like every run)."""
+def train_rig(
+    cfg: DictConfig, run_dir: str | Path, *, agent: Callable | None = None
+) -> dict[str, Any]:
+    """Train a RIG-family recipe into ``run_dir`` (resumable like every run).
+
+    Args:
+        cfg: the composed run config.
+        run_dir: the run folder.
+        agent: builds the training and evaluation envs and the actor's input keys, with
+            :func:`build_rig_agent`'s signature and returns (the default). A seam for studies of
+            what the actor sees, e.g. ``benchmarks/rig_ceiling.py``.
+    """
     run_dir, algo = Path(run_dir), cfg.algo
+    agent = agent or build_rig_agent
     ckpt, frames = start_run(cfg)
     oracle = choice(algo.reward) == "state"
     size = int(cfg.env.size)
     vae = None if oracle else VAE(size=size, latent_dim=algo.latent_dim, depth=algo.vae_depth)
 
-    env, obs_keys, _ = build_rig_agent(cfg, vae, seed=cfg.seed + frames, eval_mode=False)
-    eval_env, _, _ = build_rig_agent(cfg, vae, seed=eval_seed(cfg.seed), eval_mode=True)
+    env, obs_keys, _ = agent(cfg, vae, seed=cfg.seed + frames, eval_mode=False)
+    eval_env, _, _ = agent(cfg, vae, seed=eval_seed(cfg.seed), eval_mode=True)
     td3 = build_td3(algo, env, obs_keys)
     actor, loss = td3.actor, td3.loss
     spec = env.full_action_spec["action"]

@@ -1,0 +1,225 @@
+"""What the RIG actor sees, against how well TD3 can reach goals from it (a ceiling check).
+
+Every view trains the ``oracle_reacher`` recipe: true goals (the fingertip's x, y), the true
+distance as reward, goal-conditioned TD3 at 1 update per env step. Only the actor's and critic's
+observation changes:
+
+- ``state``: the suite's state (joint angles, the hidden task target's offset, velocities), the
+  oracle as it is;
+- ``position``: the two joint angles only, no velocity (what one image can show);
+- ``pose``: cos and sin of the two joint angles, 4 numbers: a smooth 4-D code of the pose, the
+  shape a good 4-D VAE latent could have;
+- ``latent``: the latent mean of the current frame under a frozen VAE, pretrained as the RIG
+  recipe pretrains it (``algo.explore_frames`` random-policy frames, ``algo.vae_pretrain_steps``
+  steps of ``fit_vae`` with KL warm-up). ``--vae KEY=VALUE`` sets its ``algo`` keys
+  (``latent_dim``, ``beta``, ``vae_depth``...); several ``--vae`` give several latent views.
+
+If a view fails where ``pose`` succeeds, what is missing is in the representation, not in the
+task or the learner. It goes through ``train_rig``'s ``agent`` seam, with public transforms.
+
+    python benchmarks/rig_ceiling.py --seeds 0 --frames 15000 --views state position pose latent \
+        --vae latent_dim=4,beta=0.5 --vae latent_dim=8,beta=0.05
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import statistics
+import sys
+import time
+from datetime import date
+from pathlib import Path
+
+import torch
+from tensordict import TensorDict
+from torchrl.data import Unbounded
+from torchrl.envs import Compose, Transform
+from torchrl.envs.utils import RandomPolicy
+
+from reverie.losses.vae import VAELoss
+from reverie.modules.vae import VAE
+from reverie.pipeline import builders
+from reverie.pipeline.recorder import MetricsCSV
+from reverie.pipeline.rig import GOAL_STATE, fit_vae, train_rig
+from reverie.transforms.latent import VAEEncode
+
+VIEWS = ("state", "position", "pose", "latent")
+
+
+class PoseView(Transform):
+    """Write a view of the suite's ``state`` (the joint angles, or their cos and sin) as ``pose``.
+
+    Args:
+        position: the slice of ``state`` that holds the joint angles.
+        trig: write ``cos`` and ``sin`` of the angles instead of the angles.
+    """
+
+    def __init__(self, position: slice, *, trig: bool):
+        super().__init__(in_keys=["state"], out_keys=["pose"])
+        self.position, self.trig = position, trig
+
+    def _apply_transform(self, state: torch.Tensor) -> torch.Tensor:
+        q = state[..., self.position]
+        return torch.cat([q.cos(), q.sin()], -1) if self.trig else q.clone()
+
+    def _reset(self, tensordict, tensordict_reset):
+        return self._call(tensordict_reset)
+
+    def transform_observation_spec(self, observation_spec):
+        """Add the ``pose`` entry's spec."""
+        width = self.position.stop - self.position.start
+        shape = (*observation_spec["state"].shape[:-1], width * (2 if self.trig else 1))
+        observation_spec["pose"] = Unbounded(shape=shape, dtype=torch.float32)
+        return observation_spec
+
+
+def compose(overrides: list[str]):
+    """The run config of ``overrides``, composed as ``reverie train`` composes it."""
+    from hydra import compose as hydra_compose
+    from hydra import initialize_config_module
+
+    from reverie.pipeline.cli import _register
+
+    _register()
+    with initialize_config_module("reverie.recipes", version_base="1.3"):
+        return hydra_compose("config", overrides=overrides)
+
+
+def pretrain_vae(cfg, seed: int) -> tuple[VAE, dict]:
+    """A VAE pretrained as RIG pretrains it, on random-policy frames of the run's env."""
+    algo = cfg.algo
+    env = builders.make_env(cfg.env, seed=seed)
+    torch.manual_seed(seed)
+    frames = []
+    while sum(len(f) for f in frames) < algo.explore_frames:
+        ro = env.rollout(cfg.eval_max_steps, RandomPolicy(env.full_action_spec["action"]))
+        frames.append(ro["next", "pixels"])
+    env.close()
+    pixels = torch.cat(frames)[: algo.explore_frames]
+    vae = VAE(size=int(cfg.env.size), latent_dim=algo.latent_dim, depth=algo.vae_depth)
+    fit = fit_vae(
+        VAELoss(vae, beta=algo.beta),
+        torch.optim.Adam(vae.parameters(), lr=algo.vae_lr),
+        lambda n: TensorDict(pixels=pixels[torch.randint(len(pixels), (n,))], batch_size=[n]),
+        algo.vae_pretrain_steps,
+        beta=algo.beta,
+        batch_size=algo.vae_batch_size,
+        warmup=True,
+        threshold=algo.collapse_threshold,
+        check_every=algo.collapse_check_every,
+    )
+    vae.eval().requires_grad_(False)
+    return vae, {
+        "active_dims": fit["active"],
+        "spread": [round(float(s), 3) for s in fit["spread"]],
+    }
+
+
+def agent_for(view: str, vae: VAE | None):
+    """A ``train_rig`` agent builder whose actor sees ``view`` (true goals, true reward)."""
+
+    def agent(cfg, _vae, *, seed, eval_mode):
+        base = builders.make_env(cfg.env, seed=seed)
+        if view == "state":
+            return base, ["state", GOAL_STATE], None
+        if view == "latent":
+            return base.append_transform(Compose(VAEEncode(vae))), ["latent", GOAL_STATE], None
+        position = base.state_slices["position"]
+        env = base.append_transform(PoseView(position, trig=view == "pose"))
+        return env, ["pose", GOAL_STATE], None
+
+    return agent
+
+
+def run(view: str, vae_keys: str, seed: int, frames: int, out: Path) -> dict:
+    """Train one view and seed (unless its folder is finished) and read its evaluations."""
+    name = view if view != "latent" else f"latent[{vae_keys}]"
+    folder = "".join(c if c.isalnum() or c in "._" else "_" for c in name)
+    run_dir = out / folder / f"seed{seed}"
+    vae_info = None
+    if not (run_dir / "wall_seconds.txt").exists():
+        overrides = [
+            "recipe=oracle_reacher",
+            f"seed={seed}",
+            f"total_frames={frames}",
+            f"eval_every={max(frames // 10, 1)}",
+            f"checkpoint_every={frames}",
+            f"buffer.size={max(frames, 1000)}",
+            "logger.progress=false",
+            "logger.video=false",
+            f"run_dir={run_dir}",
+        ]
+        overrides += [f"algo.{kv}" for kv in vae_keys.split(",") if kv] if view == "latent" else []
+        cfg = compose(overrides)
+        t = time.perf_counter()
+        vae = None
+        if view == "latent":
+            vae, vae_info = pretrain_vae(cfg, seed)
+        run_dir.mkdir(parents=True, exist_ok=True)
+        train_rig(cfg, run_dir, agent=agent_for(view, vae))
+        (run_dir / "wall_seconds.txt").write_text(f"{time.perf_counter() - t:.1f}\n")
+        (run_dir / "vae.json").write_text(json.dumps(vae_info))
+    else:
+        vae_info = json.loads((run_dir / "vae.json").read_text())
+    rows = MetricsCSV(run_dir / "metrics.csv").rows
+    curve = [
+        (int(r["frames"]), float(r["eval/final_distance"]), float(r["eval/success_rate"]))
+        for r in rows
+        if r.get("eval/final_distance") not in (None, "")
+    ]
+    wall = float((run_dir / "wall_seconds.txt").read_text())
+    return {"view": name, "seed": seed, "curve": curve, "wall_s": wall, "vae": vae_info}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--seeds", type=int, nargs="+", default=[0])
+    parser.add_argument("--frames", type=int, default=15000)
+    parser.add_argument("--views", nargs="+", default=list(VIEWS), choices=VIEWS)
+    parser.add_argument("--vae", action="append", default=None, help="algo keys of a latent view")
+    parser.add_argument("--out", default="runs/bench_rig_ceiling")
+    parser.add_argument("--results", default="benchmarks/results/rig_ceiling.json")
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    jobs = [
+        (view, keys, seed)
+        for seed in args.seeds
+        for view in args.views
+        for keys in (args.vae or ["latent_dim=4,beta=0.5"] if view == "latent" else [""])
+    ]
+    command = " ".join(["python", Path(sys.argv[0]).as_posix(), *sys.argv[1:]])
+    results = []
+    for view, keys, seed in jobs:
+        results.append(run(view, keys, seed, args.frames, Path(args.out)))
+        r = results[-1]
+        print(
+            f"{r['view']} seed {seed}: final distance {r['curve'][-1][1]:.3f} m, success "
+            f"{r['curve'][-1][2]:.2f}, best {min(c[1] for c in r['curve']):.3f} m, "
+            f"{r['wall_s'] / 60:.1f} min",
+            flush=True,
+        )
+        summary: dict = {}
+        for res in results:
+            row = summary.setdefault(
+                res["view"], {"final_distance": [], "success": [], "mean_last3": []}
+            )
+            row["final_distance"].append(res["curve"][-1][1])
+            row["success"].append(res["curve"][-1][2])
+            row["mean_last3"].append(statistics.mean(c[1] for c in res["curve"][-3:]))
+        payload = {
+            "command": command,
+            "date": str(date.today()),
+            "machine": f"{platform.machine()} CPU, {os.cpu_count()} cores, 1 torch thread",
+            "budget": {"env_steps": args.frames, "seeds": args.seeds, "eval_goals": 8},
+            "summary": summary,
+            "runs": results,
+        }
+        Path(args.results).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.results).write_text(json.dumps(payload, indent=2))
+
+
+if __name__ == "__main__":
+    main()
