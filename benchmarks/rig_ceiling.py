@@ -12,7 +12,8 @@ observation changes:
 - ``latent``: the latent mean of the current frame under a frozen VAE, pretrained as the RIG
   recipe pretrains it (``algo.explore_frames`` random-policy frames, ``algo.vae_pretrain_steps``
   steps of ``fit_vae`` with KL warm-up). ``--vae KEY=VALUE`` sets its ``algo`` keys
-  (``latent_dim``, ``beta``, ``vae_depth``...); several ``--vae`` give several latent views.
+  (``latent_dim``, ``beta``, ``vae_depth``...) or, with a dot, any key (``env.size=64``);
+  several ``--vae`` give several latent views.
 
 If a view fails where ``pose`` succeeds, what is missing is in the representation, not in the
 task or the learner. It goes through ``train_rig``'s ``agent`` seam, with public transforms.
@@ -152,7 +153,9 @@ def run(view: str, vae_keys: str, seed: int, frames: int, out: Path) -> dict:
             "logger.video=false",
             f"run_dir={run_dir}",
         ]
-        overrides += [f"algo.{kv}" for kv in vae_keys.split(",") if kv] if view == "latent" else []
+        if view == "latent":  # algo keys, or any dotted key (env.size=64)
+            keys = [kv for kv in vae_keys.split(",") if kv]
+            overrides += [kv if "." in kv.split("=")[0] else f"algo.{kv}" for kv in keys]
         cfg = compose(overrides)
         t = time.perf_counter()
         vae = None
