@@ -15,6 +15,11 @@ observation changes:
   (``latent_dim``, ``beta``, ``vae_depth``...) or, with a dot, any key (``env.size=64``);
   several ``--vae`` give several latent views.
 
+``rig_image_goals`` is RIG itself (``rig_reacher``: latents, latent goals, the latent-distance
+reward, the VAE trained in the loop, the ``--vae`` keys) with the oracle's goals: every
+episode's goal is the latent of the env's own goal image (a reachable pose), never a prior
+draw, and replay relabels with rollout and future goals only (0.5 / 0.5).
+
 If a view fails where ``pose`` succeeds, what is missing is in the representation, not in the
 task or the learner. It goes through ``train_rig``'s ``agent`` seam, with public transforms.
 
@@ -44,10 +49,10 @@ from reverie.losses.vae import VAELoss
 from reverie.modules.vae import VAE
 from reverie.pipeline import builders
 from reverie.pipeline.recorder import MetricsCSV
-from reverie.pipeline.rig import GOAL_STATE, fit_vae, train_rig
+from reverie.pipeline.rig import GOAL_STATE, build_rig_agent, fit_vae, train_rig
 from reverie.transforms.latent import VAEEncode
 
-VIEWS = ("state", "position", "pose", "latent")
+VIEWS = ("state", "position", "pose", "latent", "rig_image_goals")
 
 
 class PoseView(Transform):
@@ -122,7 +127,9 @@ def pretrain_vae(cfg, seed: int) -> tuple[VAE, dict]:
 def agent_for(view: str, vae: VAE | None):
     """A ``train_rig`` agent builder whose actor sees ``view`` (true goals, true reward)."""
 
-    def agent(cfg, _vae, *, seed, eval_mode):
+    def agent(cfg, live_vae, *, seed, eval_mode):
+        if view == "rig_image_goals":  # the env's goal images in training too
+            return build_rig_agent(cfg, live_vae, seed=seed, eval_mode=True)
         base = builders.make_env(cfg.env, seed=seed)
         if view == "state":
             return base, ["state", GOAL_STATE], None
@@ -137,13 +144,14 @@ def agent_for(view: str, vae: VAE | None):
 
 def run(view: str, vae_keys: str, seed: int, frames: int, out: Path) -> dict:
     """Train one view and seed (unless its folder is finished) and read its evaluations."""
-    name = view if view != "latent" else f"latent[{vae_keys}]"
+    name = f"{view}[{vae_keys}]" if view in ("latent", "rig_image_goals") else view
     folder = "".join(c if c.isalnum() or c in "._" else "_" for c in name)
     run_dir = out / folder / f"seed{seed}"
     vae_info = None
     if not (run_dir / "wall_seconds.txt").exists():
+        image_goals = view == "rig_image_goals"
         overrides = [
-            "recipe=oracle_reacher",
+            "recipe=rig_reacher" if image_goals else "recipe=oracle_reacher",
             f"seed={seed}",
             f"total_frames={frames}",
             f"eval_every={max(frames // 10, 1)}",
@@ -153,7 +161,9 @@ def run(view: str, vae_keys: str, seed: int, frames: int, out: Path) -> dict:
             "logger.video=false",
             f"run_dir={run_dir}",
         ]
-        if view == "latent":  # algo keys, or any dotted key (env.size=64)
+        if image_goals:
+            overrides.append("algo.relabel=[0.5,0.5,0.0,0.0]")
+        if view in ("latent", "rig_image_goals"):  # algo keys, or any dotted key (env.size=64)
             keys = [kv for kv in vae_keys.split(",") if kv]
             overrides += [kv if "." in kv.split("=")[0] else f"algo.{kv}" for kv in keys]
         cfg = compose(overrides)
@@ -191,7 +201,9 @@ def main() -> None:
         (view, keys, seed)
         for seed in args.seeds
         for view in args.views
-        for keys in (args.vae or ["latent_dim=4,beta=0.5"] if view == "latent" else [""])
+        for keys in (
+            args.vae or ["latent_dim=4,beta=0.5"] if view in ("latent", "rig_image_goals") else [""]
+        )
     ]
     command = " ".join(["python", Path(sys.argv[0]).as_posix(), *sys.argv[1:]])
     results = []
