@@ -209,6 +209,7 @@ class RIGConfig:
     vae_every: int = 2000
     vae_steps: int = 50
     gamma: float = 0.99
+    reward_scale: float = 1.0
     tau: float = 0.005
     batch_size: int = 128
     utd: float = 1.0

@@ -148,6 +148,7 @@ def _relabeler(algo: DictConfig, env, vae: VAE | None) -> GoalRelabel:
             pixels_key="achieved_goal",
             latent_key="achieved_goal",
             goal_key=GOAL_STATE,
+            reward_scale=algo.reward_scale,
         )
     return GoalRelabel(
         vae,
@@ -157,6 +158,7 @@ def _relabeler(algo: DictConfig, env, vae: VAE | None) -> GoalRelabel:
         cache=choice(algo.latent_cache) != "off",
         version_key=LATENT_VERSION,
         var_key="latent_var",
+        reward_scale=algo.reward_scale,
     )
 
 

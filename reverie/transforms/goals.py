@@ -78,6 +78,9 @@ class GoalRelabel(Transform):
         version_key: the stored VAE version of each row's latents (``cache`` only).
         var_key: the stored encoder variance (``cache`` with ``"mahalanobis"`` only).
         generator: a torch generator for reproducible draws.
+        reward_scale: a factor on the recomputed reward (rlkit's ``reward_scale``). TD3's critic
+            must grow to about ``reward / (1 - gamma)``; latent distances of 1 to 4 per step put
+            that at -100 to -400, which a critic trained at lr 1e-3 reaches slowly.
 
     Example:
         >>> import torch
@@ -122,6 +125,7 @@ class GoalRelabel(Transform):
         version_key: NestedKey = "latent_version",
         var_key: NestedKey | None = None,
         generator: torch.Generator | None = None,
+        reward_scale: float = 1.0,
     ):
         fractions = [float(f) for f in fractions]
         if len(fractions) != 4 or min(fractions) < 0 or abs(sum(fractions) - 1.0) > 1e-6:
@@ -129,12 +133,14 @@ class GoalRelabel(Transform):
                 f"fractions must be 4 non-negative numbers for {RELABEL_SOURCES} summing to 1, "
                 f"got {fractions}."
             )
+        if not reward_scale > 0:
+            raise ValueError(f"reward_scale must be > 0, got {reward_scale}.")
         if reward not in ("latent", "pixel_mse"):
             raise ValueError(f"reward must be 'latent' or 'pixel_mse', got {reward!r}.")
         if cache and metric == "mahalanobis" and var_key is None:
             raise ValueError("GoalRelabel(cache=True, metric='mahalanobis') needs var_key.")
         super().__init__(in_keys=[pixels_key, ("next", pixels_key)], out_keys=[goal_key])
-        self.reward = reward
+        self.reward, self.reward_scale = reward, float(reward_scale)
         self.vae = vae
         self.register_buffer("fractions", torch.tensor(fractions))
         self.metric, self.max_future = metric, int(max_future)
@@ -325,7 +331,7 @@ class GoalRelabel(Transform):
         else:
             var = z_next_var if self.metric == "mahalanobis" else None
             reward = -latent_distance(z_next, goal, var, self.metric)
-        tensordict.set(("next", "reward"), reward)
+        tensordict.set(("next", "reward"), reward * self.reward_scale)
         tensordict.set("relabel_source", source)
         return tensordict
 

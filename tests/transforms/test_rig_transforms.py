@@ -213,3 +213,25 @@ def test_relabel_buffer_source_and_errors(vae):
     assert torch.all(goals < 200)
     with pytest.raises(ValueError, match="fractions"):
         GoalRelabel(vae, fractions=(0.5, 0.5, 0.5, 0))
+
+
+def test_relabel_reward_scale_multiplies_the_recomputed_reward():
+    vae = _PixelValueVAE(size=SIZE, latent_dim=2, depth=4)
+    batches = []
+    for scale in (1.0, 0.1):
+        gen = torch.Generator().manual_seed(3)
+        relabel = GoalRelabel(
+            vae, fractions=(0.1, 0.4, 0.5, 0.0), generator=gen, reward_scale=scale
+        )
+        rb = TensorDictReplayBuffer(storage=LazyTensorStorage(1000), batch_size=300)
+        rb.append_transform(relabel)
+        relabel.attach(rb)
+        rb.extend(_stored_trajectories(vae))
+        torch.manual_seed(4)  # the sampler's indices
+        batches.append(rb.sample())
+    one, tenth = batches
+    assert torch.equal(one["goal", "latent"], tenth["goal", "latent"])
+    assert (one["next", "reward"] < -0.5).float().mean() > 0.5  # not a trivially zero reward
+    assert torch.allclose(tenth["next", "reward"], 0.1 * one["next", "reward"])
+    with pytest.raises(ValueError, match="reward_scale must be > 0, got 0"):
+        GoalRelabel(vae, reward_scale=0)

@@ -17,6 +17,7 @@ vae_pretrain_steps: 1000  # VAE steps on the exploration images (KL warmed up ov
 vae_every: 2000  # frames between VAE fine-tuning rounds
 vae_steps: 50  # VAE steps per fine-tuning round
 gamma: 0.99  # discount
+reward_scale: 1.0  # factor on the relabelled reward (rlkit's reward_scale)
 tau: 0.005  # soft target update rate
 batch_size: 128  # transitions per TD3 step
 utd: 1.0  # TD3 updates per env step (rlkit uses 4; 0.2 was the pre-cache recipe)

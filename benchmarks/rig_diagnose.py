@@ -1,0 +1,148 @@
+"""What a finished RIG-family run on Visual Reacher learned, joint by joint.
+
+For each run folder (its last checkpoint, its config and its replay):
+
+- **Latent probes** (latent runs only): the VAE's latent means of 3000 stored frames, and how
+  well they locate each joint: the R² of a 5-nearest-neighbour regression (in latent space) of
+  cos and sin of the shoulder and the wrist, on held-out frames; the fingertip error of the
+  nearest latent neighbour.
+- **Greedy endings**: 24 goals (the env's own goal images, a seed apart from the run's
+  evaluation), the deterministic actor, 50 steps; where each episode ends: its final distance,
+  the share of episodes that end with the wrist folded against its limit (|wrist| > 2.6 rad;
+  the limit is 2.79), how many of those goals fold the other way, and the median shoulder and
+  wrist errors of the rest.
+- **Actions**: the share of the last 3000 replay actions at the bounds (|a| > 0.95).
+
+Runs made by ``reverie train`` (``build_rig_agent``'s envs), not ``rig_ceiling.py``'s views.
+
+    python benchmarks/rig_diagnose.py RUN_DIR [RUN_DIR ...] --json RESULTS.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from datetime import date
+from pathlib import Path
+
+import torch
+from omegaconf import OmegaConf
+from tensordict import TensorDict
+from torchrl.envs import ExplorationType, set_exploration_type
+
+from reverie.modules.vae import VAE
+from reverie.pipeline.checkpoint import load_checkpoint
+from reverie.pipeline.config import choice
+from reverie.pipeline.rig import build_rig_agent, build_td3
+
+WRIST_FOLDED = 2.6  # rad; reacher's wrist is limited to +-160 degrees (2.79 rad)
+
+
+def latent_probes(vae: VAE, replay: TensorDict, seed: int) -> dict:
+    """How well the VAE's latent means locate each joint and the fingertip (held-out frames)."""
+    gen = torch.Generator().manual_seed(seed)
+    rows = torch.randperm(len(replay), generator=gen)[:3000]
+    with torch.no_grad():
+        z = torch.cat(
+            [vae.encode(replay["pixels"][rows[i : i + 500]])[0] for i in range(0, 3000, 500)]
+        )
+    q = replay["state"][rows][:, :2]
+    target = torch.stack([q[:, 0].cos(), q[:, 0].sin(), q[:, 1].cos(), q[:, 1].sin()], -1)
+    tip = replay["achieved_goal"][rows]
+    fit, test = slice(0, 2000), slice(2000, 3000)
+    near = torch.cdist(z[test], z[fit]).topk(5, largest=False).indices
+    pred = target[fit][near].mean(1)
+    r2 = 1 - ((pred - target[test]) ** 2).mean(0) / target[test].var(0)
+    tip_error = (tip[fit][near[:, 0]] - tip[test]).norm(dim=-1).median()
+    names = ("shoulder_cos", "shoulder_sin", "wrist_cos", "wrist_sin")
+    return {
+        "knn_r2": {n: round(float(v), 3) for n, v in zip(names, r2)},
+        "nearest_latent_fingertip_error_m": round(float(tip_error), 4),
+    }
+
+
+def greedy_endings(cfg, vae, ckpt: dict, episodes: int, seed: int) -> dict:
+    """Where the deterministic actor's episodes end, joint by joint."""
+    env, keys, _ = build_rig_agent(cfg, vae, seed=seed, eval_mode=True)
+    td3 = build_td3(cfg.algo, env, keys)
+    td3.loss.load_state_dict(ckpt["loss"])
+    base = env.base_env if hasattr(env, "base_env") else env
+    env.set_seed(seed)
+    ends = []
+    with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
+        for _ in range(episodes):
+            ro = env.rollout(cfg.eval_max_steps, td3.actor, break_when_any_done=True)
+            last = ro[-1]["next"]
+            goal = torch.as_tensor(base.goal_sampler.qpos[0][:2], dtype=torch.float32)
+            q = last["state"][:2]
+            shoulder = float(torch.remainder(q[0] - goal[0] + math.pi, 2 * math.pi) - math.pi)
+            distance = float((last["achieved_goal"] - last["goal", "state"]).norm())
+            ends.append((distance, float(q[1]), float(goal[1]), abs(shoulder)))
+    env.close()
+    folded = [e for e in ends if abs(e[1]) > WRIST_FOLDED]
+    rest = sorted(ends, key=lambda e: abs(e[1] - e[2]))
+    rest = [e for e in rest if abs(e[1]) <= WRIST_FOLDED]
+
+    def median(values):
+        values = sorted(values)
+        return round(values[len(values) // 2], 3) if values else None
+
+    return {
+        "episodes": episodes,
+        "final_distance_mean": round(sum(e[0] for e in ends) / len(ends), 4),
+        "success": sum(e[0] < cfg.algo.success_threshold for e in ends) / len(ends),
+        "wrist_folded_share": len(folded) / len(ends),
+        "folded_with_goal_on_the_other_side": sum(e[1] * e[2] < 0 for e in folded),
+        "others_wrist_error_median_rad": median([abs(e[1] - e[2]) for e in rest]),
+        "others_shoulder_error_median_rad": median([e[3] for e in rest]),
+    }
+
+
+def diagnose(run_dir: Path, episodes: int, seed: int) -> dict:
+    """All three checks for one run folder."""
+    ckpt = load_checkpoint(run_dir)
+    cfg = OmegaConf.create(ckpt["config"])
+    algo = cfg.algo
+    replay = TensorDict.load_memmap(run_dir / "buffer")
+    vae = None
+    out: dict = {
+        "run": f"{run_dir.parent.name}/{run_dir.name}",
+        "frames": int(ckpt["frames"]),
+        "reward": choice(algo.reward),
+    }
+    if choice(algo.reward) != "state":
+        vae = VAE(size=int(cfg.env.size), latent_dim=algo.latent_dim, depth=algo.vae_depth)
+        vae.load_state_dict(ckpt["vae"])
+        vae.eval()
+        out["latent"] = latent_probes(vae, replay, seed)
+    out["endings"] = greedy_endings(cfg, vae, ckpt, episodes, seed)
+    actions = replay["action"][-3000:]
+    out["replay_actions_saturated"] = round(float((actions.abs() > 0.95).float().mean()), 3)
+    return out
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("runs", nargs="+", type=Path)
+    parser.add_argument("--episodes", type=int, default=24)
+    parser.add_argument("--seed", type=int, default=999)
+    parser.add_argument("--json", default=None)
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    results = []
+    for run_dir in args.runs:
+        results.append(diagnose(run_dir, args.episodes, args.seed))
+        print(json.dumps(results[-1]), flush=True)
+    if args.json:
+        payload = {
+            "command": " ".join(["python", Path(sys.argv[0]).as_posix(), *sys.argv[1:]]),
+            "date": str(date.today()),
+            "runs": results,
+        }
+        Path(args.json).write_text(json.dumps(payload, indent=2))
+
+
+if __name__ == "__main__":
+    main()
