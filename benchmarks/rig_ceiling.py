@@ -187,6 +187,31 @@ def run(view: str, vae_keys: str, seed: int, frames: int, out: Path) -> dict:
     return {"view": name, "seed": seed, "curve": curve, "wall_s": wall, "vae": vae_info}
 
 
+def plot(runs: list[dict], path: Path) -> None:
+    """Final distance against env steps, mean over seeds, one line per view."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 4.2))
+    for view in dict.fromkeys(r["view"] for r in runs):
+        mine = [r for r in runs if r["view"] == view]
+        length = min(len(r["curve"]) for r in mine)
+        steps = [mine[0]["curve"][i][0] for i in range(length)]
+        mean = [statistics.mean(r["curve"][i][1] for r in mine) for i in range(length)]
+        ax.plot(steps, mean, marker="o", ms=3, label=f"{view} ({len(mine)} seeds)")
+    ax.axhline(0.05, color="grey", lw=0.8, ls="--", label="success (0.05 m)")
+    ax.set_xlabel("env steps")
+    ax.set_ylabel("final distance to goal (m)")
+    ax.set_title("Reacher: what TD3 sees, against final distance (mean over seeds)")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=6)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--seeds", type=int, nargs="+", default=[0])
@@ -195,7 +220,14 @@ def main() -> None:
     parser.add_argument("--vae", action="append", default=None, help="algo keys of a latent view")
     parser.add_argument("--out", default="runs/bench_rig_ceiling")
     parser.add_argument("--results", default="benchmarks/results/rig_ceiling.json")
+    parser.add_argument("--replot", action="store_true", help="only plot the results file")
     args = parser.parse_args()
+    if args.replot:
+        plot(
+            json.loads(Path(args.results).read_text())["runs"],
+            Path(args.results).with_suffix(".png"),
+        )
+        return
     torch.set_num_threads(1)
     jobs = [
         (view, keys, seed)
@@ -234,6 +266,7 @@ def main() -> None:
         }
         Path(args.results).parent.mkdir(parents=True, exist_ok=True)
         Path(args.results).write_text(json.dumps(payload, indent=2))
+        plot(results, Path(args.results).with_suffix(".png"))
 
 
 if __name__ == "__main__":
