@@ -20,6 +20,12 @@ reward, the VAE trained in the loop, the ``--vae`` keys) with the oracle's goals
 episode's goal is the latent of the env's own goal image (a reachable pose), never a prior
 draw, and replay relabels with rollout and future goals only (0.5 / 0.5).
 
+``pose_goal`` asks for the exact pose, as a goal image does: the actor sees ``pose``, the goal
+is the goal pose's cos and sin, and the reward is minus the distance between the two codes
+(replay relabels in that space), so either elbow branch no longer reaches the goal. Its
+evaluation's ``final_distance`` is in those units; the fingertip's distance of the same greedy
+episodes is measured afterwards (``fingertip_distance`` in the results).
+
 If a view fails where ``pose`` succeeds, what is missing is in the representation, not in the
 task or the learner. It goes through ``train_rig``'s ``agent`` seam, with public transforms.
 
@@ -52,7 +58,7 @@ from reverie.pipeline.recorder import MetricsCSV
 from reverie.pipeline.rig import GOAL_STATE, build_rig_agent, fit_vae, train_rig
 from reverie.transforms.latent import VAEEncode
 
-VIEWS = ("state", "position", "pose", "latent", "rig_image_goals")
+VIEWS = ("state", "position", "pose", "latent", "rig_image_goals", "pose_goal")
 
 
 class PoseView(Transform):
@@ -80,6 +86,69 @@ class PoseView(Transform):
         shape = (*observation_spec["state"].shape[:-1], width * (2 if self.trig else 1))
         observation_spec["pose"] = Unbounded(shape=shape, dtype=torch.float32)
         return observation_spec
+
+
+class PoseGoal(Transform):
+    """Make the goal the goal pose's code, cos and sin of its joint angles.
+
+    ``achieved_goal`` and ``("goal", "state")`` become the codes of the current and the goal
+    angles; the fingertip goal moves to ``fingertip`` and ``("goal", "fingertip")``.
+
+    Args:
+        env: the reacher env with goals (its ``goal_sampler.qpos`` holds each goal's angles).
+    """
+
+    def __init__(self, env):
+        keys = ["achieved_goal", ("goal", "state")]
+        super().__init__(in_keys=keys, out_keys=keys)
+        self.env = env
+        self.position = env.state_slices["position"]
+
+    def _call(self, tensordict):
+        q = tensordict["state"][..., self.position]
+        goal = torch.as_tensor(self.env.goal_sampler.qpos[:, self.position], dtype=q.dtype)
+        goal = goal.reshape(q.shape)
+        tensordict["fingertip"] = tensordict["achieved_goal"]
+        tensordict["goal", "fingertip"] = tensordict["goal", "state"]
+        tensordict["achieved_goal"] = torch.cat([q.cos(), q.sin()], -1)
+        tensordict["goal", "state"] = torch.cat([goal.cos(), goal.sin()], -1)
+        return tensordict
+
+    def _reset(self, tensordict, tensordict_reset):
+        return self._call(tensordict_reset)
+
+    def transform_observation_spec(self, observation_spec):
+        """The goal entries take the pose code's width; the fingertip entries keep theirs."""
+        width = 2 * (self.position.stop - self.position.start)
+        batch = observation_spec["state"].shape[:-1]
+        observation_spec["fingertip"] = observation_spec["achieved_goal"].clone()
+        observation_spec["goal", "fingertip"] = observation_spec["goal", "state"].clone()
+        for key in self.in_keys:
+            observation_spec[key] = Unbounded(shape=(*batch, width), dtype=torch.float32)
+        return observation_spec
+
+
+def fingertip_distance(cfg, run_dir: Path, agent, episodes: int = 8) -> list[float]:
+    """The fingertip's final distance in greedy episodes of a ``pose_goal`` run's actor."""
+    from torchrl.envs import ExplorationType, set_exploration_type
+
+    from reverie.pipeline.checkpoint import load_checkpoint
+    from reverie.pipeline.evaluate import eval_seed
+    from reverie.pipeline.rig import build_td3
+
+    env, keys, _ = agent(cfg, None, seed=eval_seed(cfg.seed), eval_mode=True)
+    td3 = build_td3(cfg.algo, env, keys)
+    td3.loss.load_state_dict(load_checkpoint(run_dir)["loss"])
+    env.set_seed(cfg.seed + 7)  # the run's own evaluation goals
+    out = []
+    with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
+        for _ in range(episodes):
+            last = env.rollout(cfg.eval_max_steps, td3.actor, break_when_any_done=True)[-1]
+            out.append(
+                float((last["next", "fingertip"] - last["next", "goal", "fingertip"]).norm())
+            )
+    env.close()
+    return out
 
 
 def compose(overrides: list[str]):
@@ -136,7 +205,9 @@ def agent_for(view: str, vae: VAE | None):
         if view == "latent":
             return base.append_transform(Compose(VAEEncode(vae))), ["latent", GOAL_STATE], None
         position = base.state_slices["position"]
-        env = base.append_transform(PoseView(position, trig=view == "pose"))
+        env = base.append_transform(PoseView(position, trig=view != "position"))
+        if view == "pose_goal":
+            env = env.append_transform(PoseGoal(base))
         return env, ["pose", GOAL_STATE], None
 
     return agent
@@ -173,6 +244,10 @@ def run(view: str, vae_keys: str, seed: int, frames: int, out: Path) -> dict:
             vae, vae_info = pretrain_vae(cfg, seed)
         run_dir.mkdir(parents=True, exist_ok=True)
         train_rig(cfg, run_dir, agent=agent_for(view, vae))
+        if view == "pose_goal":
+            vae_info = {
+                "fingertip_distance": fingertip_distance(cfg, run_dir, agent_for(view, vae))
+            }
         (run_dir / "wall_seconds.txt").write_text(f"{time.perf_counter() - t:.1f}\n")
         (run_dir / "vae.json").write_text(json.dumps(vae_info))
     else:
