@@ -270,7 +270,8 @@ def plot(runs: list[dict], path: Path) -> None:
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(7, 4.2))
-    for view in dict.fromkeys(r["view"] for r in runs):
+    # pose_goal's evaluation is in pose-code units, not metres: it is left out
+    for view in dict.fromkeys(r["view"] for r in runs if r["view"] != "pose_goal"):
         mine = [r for r in runs if r["view"] == view]
         length = min(len(r["curve"]) for r in mine)
         steps = [mine[0]["curve"][i][0] for i in range(length)]
@@ -331,6 +332,12 @@ def main() -> None:
             row["final_distance"].append(res["curve"][-1][1])
             row["success"].append(res["curve"][-1][2])
             row["mean_last3"].append(statistics.mean(c[1] for c in res["curve"][-3:]))
+            tips = (res["vae"] or {}).get("fingertip_distance")
+            if tips:  # pose_goal: its final_distance is in pose-code units
+                row.setdefault("fingertip_distance", []).append(statistics.mean(tips))
+                row.setdefault("fingertip_success", []).append(
+                    sum(t < 0.05 for t in tips) / len(tips)
+                )
         payload = {
             "command": command,
             "date": str(date.today()),

@@ -5,7 +5,9 @@ For each run folder (its last checkpoint, its config and its replay):
 - **Latent probes** (latent runs only): the VAE's latent means of 3000 stored frames, and how
   well they locate each joint: the R² of a 5-nearest-neighbour regression (in latent space) of
   cos and sin of the shoulder and the wrist, on held-out frames; the fingertip error of the
-  nearest latent neighbour.
+  nearest latent neighbour; and each joint's weight in the latent distance, the median latent
+  distance between two frames where that joint moved by 0.15-0.3 rad and the other by less
+  than 0.05 rad.
 - **Greedy endings**: 24 goals (the env's own goal images, a seed apart from the run's
   evaluation), the deterministic actor, 50 steps; where each episode ends: its final distance,
   the share of episodes that end with the wrist folded against its limit (|wrist| > 2.6 rad;
@@ -57,9 +59,20 @@ def latent_probes(vae: VAE, replay: TensorDict, seed: int) -> dict:
     r2 = 1 - ((pred - target[test]) ** 2).mean(0) / target[test].var(0)
     tip_error = (tip[fit][near[:, 0]] - tip[test]).norm(dim=-1).median()
     names = ("shoulder_cos", "shoulder_sin", "wrist_cos", "wrist_sin")
+    # each joint's share of the latent distance: pairs of frames where one joint moved by
+    # 0.15-0.3 rad and the other by under 0.05 rad
+    delta = torch.remainder(q[:, None] - q[None] + math.pi, 2 * math.pi) - math.pi
+    moved, still = (delta.abs() > 0.15) & (delta.abs() < 0.3), delta.abs() < 0.05
+    gap = torch.cdist(z, z)
+    sensitivity = {}
+    for j, name in enumerate(("shoulder", "wrist")):
+        pairs = moved[..., j] & still[..., 1 - j]
+        sensitivity[name] = round(float(gap[pairs].median()), 3) if pairs.any() else None
+        sensitivity[f"{name}_pairs"] = int(pairs.sum()) // 2
     return {
         "knn_r2": {n: round(float(v), 3) for n, v in zip(names, r2)},
         "nearest_latent_fingertip_error_m": round(float(tip_error), 4),
+        "latent_distance_for_one_joint_moved_0.15_to_0.3_rad": sensitivity,
     }
 
 
