@@ -95,8 +95,7 @@ def greedy_endings(cfg, vae, ckpt: dict, episodes: int, seed: int) -> dict:
             ends.append((distance, float(q[1]), float(goal[1]), abs(shoulder)))
     env.close()
     folded = [e for e in ends if abs(e[1]) > WRIST_FOLDED]
-    rest = sorted(ends, key=lambda e: abs(e[1] - e[2]))
-    rest = [e for e in rest if abs(e[1]) <= WRIST_FOLDED]
+    rest = [e for e in ends if abs(e[1]) <= WRIST_FOLDED]
 
     def median(values):
         values = sorted(values)
