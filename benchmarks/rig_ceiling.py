@@ -26,6 +26,14 @@ is the goal pose's cos and sin, and the reward is minus the distance between the
 evaluation's ``final_distance`` is in those units; the fingertip's distance of the same greedy
 episodes is measured afterwards (``fingertip_distance`` in the results).
 
+Two views cross the actor's input with the goal space, to tell which half of RIG costs what:
+
+- ``latent_pose_goal``: the actor sees the frozen VAE's latent (as ``latent``), with the goal,
+  reward and relabelling of ``pose_goal``;
+- ``pose_latent_goal``: RIG as ``rig_image_goals`` (latent goals, the latent-distance reward,
+  the VAE trained in the loop), but the actor and critic read the pose code in place of the
+  current frame's latent.
+
 If a view fails where ``pose`` succeeds, what is missing is in the representation, not in the
 task or the learner. It goes through ``train_rig``'s ``agent`` seam, with public transforms.
 
@@ -58,7 +66,18 @@ from reverie.pipeline.recorder import MetricsCSV
 from reverie.pipeline.rig import GOAL_STATE, build_rig_agent, fit_vae, train_rig
 from reverie.transforms.latent import VAEEncode
 
-VIEWS = ("state", "position", "pose", "latent", "rig_image_goals", "pose_goal")
+VIEWS = (
+    "state",
+    "position",
+    "pose",
+    "latent",
+    "rig_image_goals",
+    "pose_goal",
+    "latent_pose_goal",
+    "pose_latent_goal",
+)
+LATENT_VIEWS = ("latent", "rig_image_goals", "latent_pose_goal", "pose_latent_goal")
+POSE_GOAL_VIEWS = ("pose_goal", "latent_pose_goal")
 
 
 class PoseView(Transform):
@@ -199,7 +218,15 @@ def agent_for(view: str, vae: VAE | None):
     def agent(cfg, live_vae, *, seed, eval_mode):
         if view == "rig_image_goals":  # the env's goal images in training too
             return build_rig_agent(cfg, live_vae, seed=seed, eval_mode=True)
+        if view == "pose_latent_goal":
+            env, _, sampler = build_rig_agent(cfg, live_vae, seed=seed, eval_mode=True)
+            position = env.base_env.state_slices["position"]
+            env = env.append_transform(PoseView(position, trig=True))
+            return env, ["pose", ("goal", "latent")], sampler
         base = builders.make_env(cfg.env, seed=seed)
+        if view == "latent_pose_goal":
+            env = base.append_transform(Compose(VAEEncode(vae), PoseGoal(base)))
+            return env, ["latent", GOAL_STATE], None
         if view == "state":
             return base, ["state", GOAL_STATE], None
         if view == "latent":
@@ -215,12 +242,12 @@ def agent_for(view: str, vae: VAE | None):
 
 def run(view: str, vae_keys: str, seed: int, frames: int, out: Path) -> dict:
     """Train one view and seed (unless its folder is finished) and read its evaluations."""
-    name = f"{view}[{vae_keys}]" if view in ("latent", "rig_image_goals") else view
+    name = f"{view}[{vae_keys}]" if view in LATENT_VIEWS else view
     folder = "".join(c if c.isalnum() or c in "._" else "_" for c in name)
     run_dir = out / folder / f"seed{seed}"
     vae_info = None
     if not (run_dir / "wall_seconds.txt").exists():
-        image_goals = view == "rig_image_goals"
+        image_goals = view in ("rig_image_goals", "pose_latent_goal")
         overrides = [
             "recipe=rig_reacher" if image_goals else "recipe=oracle_reacher",
             f"seed={seed}",
@@ -234,20 +261,19 @@ def run(view: str, vae_keys: str, seed: int, frames: int, out: Path) -> dict:
         ]
         if image_goals:
             overrides.append("algo.relabel=[0.5,0.5,0.0,0.0]")
-        if view in ("latent", "rig_image_goals"):  # algo keys, or any dotted key (env.size=64)
+        if view in LATENT_VIEWS:  # algo keys, or any dotted key (env.size=64)
             keys = [kv for kv in vae_keys.split(",") if kv]
             overrides += [kv if "." in kv.split("=")[0] else f"algo.{kv}" for kv in keys]
         cfg = compose(overrides)
         t = time.perf_counter()
         vae = None
-        if view == "latent":
+        if view in ("latent", "latent_pose_goal"):
             vae, vae_info = pretrain_vae(cfg, seed)
         run_dir.mkdir(parents=True, exist_ok=True)
         train_rig(cfg, run_dir, agent=agent_for(view, vae))
-        if view == "pose_goal":
-            vae_info = {
-                "fingertip_distance": fingertip_distance(cfg, run_dir, agent_for(view, vae))
-            }
+        if view in POSE_GOAL_VIEWS:
+            tips = fingertip_distance(cfg, run_dir, agent_for(view, vae))
+            vae_info = {**(vae_info or {}), "fingertip_distance": tips}
         (run_dir / "wall_seconds.txt").write_text(f"{time.perf_counter() - t:.1f}\n")
         (run_dir / "vae.json").write_text(json.dumps(vae_info))
     else:
@@ -270,8 +296,10 @@ def plot(runs: list[dict], path: Path) -> None:
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(7, 4.2))
-    # pose_goal's evaluation is in pose-code units, not metres: it is left out
-    for view in dict.fromkeys(r["view"] for r in runs if r["view"] != "pose_goal"):
+    # the pose-goal views evaluate in pose-code units, not metres: they are left out
+    for view in dict.fromkeys(
+        r["view"] for r in runs if r["view"].split("[")[0] not in POSE_GOAL_VIEWS
+    ):
         mine = [r for r in runs if r["view"] == view]
         length = min(len(r["curve"]) for r in mine)
         steps = [mine[0]["curve"][i][0] for i in range(length)]
@@ -310,7 +338,7 @@ def main() -> None:
         for seed in args.seeds
         for view in args.views
         for keys in (
-            args.vae or ["latent_dim=4,beta=0.5"] if view in ("latent", "rig_image_goals") else [""]
+            args.vae or ["latent_dim=4,beta=0.5"] if view in LATENT_VIEWS else [""]
         )
     ]
     command = " ".join(["python", Path(sys.argv[0]).as_posix(), *sys.argv[1:]])

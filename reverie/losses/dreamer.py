@@ -30,6 +30,47 @@ from reverie.modules.world_model import WorldModel
 __all__ = ["make_world_model_loss", "lambda_returns", "DreamerBehaviourLoss", "WorldModelReward"]
 
 
+def _direct_sampler(actor, deter_key: NestedKey, stoch_key: NestedKey, action_key: NestedKey):
+    """``(h, z) -> action``, sampled as ``actor`` samples but without building TensorDicts.
+
+    This applies to a two-part ``ProbabilisticActor`` (a TensorDictModule reading exactly
+    ``(deter, stoch)`` and writing its distribution's one parameter, then the probabilistic
+    module drawing ``action`` once) such as :func:`reverie.modules.make_dreamer_actor` builds.
+    The network is called on the tensors, and the same distribution is built and sampled as
+    the probabilistic module would under random exploration. Imagination calls the actor once
+    per step, and at the CPU recipe's size the TensorDict building and dispatch took about a
+    third of each call's time (0.7 ms against 0.4 ms).
+
+    Returns ``None`` for any other actor; imagination then calls it on a TensorDict.
+    """
+    from tensordict.nn import (
+        ProbabilisticTensorDictModule,
+        ProbabilisticTensorDictSequential,
+        TensorDictModule,
+    )
+
+    if not isinstance(actor, ProbabilisticTensorDictSequential) or len(actor.module) != 2:
+        return None
+    net, prob = actor.module
+    if type(net) is not TensorDictModule or not isinstance(prob, ProbabilisticTensorDictModule):
+        return None
+    if list(net.in_keys) != [deter_key, stoch_key] or list(net.out_keys) != list(prob.in_keys):
+        return None
+    if len(prob.in_keys) != 1 or list(prob.out_keys) != [action_key]:
+        return None
+    if prob.num_samples is not None or getattr(prob, "return_log_prob", False):
+        return None
+    (param,) = prob.dist_keys
+    param = param[-1] if isinstance(param, tuple) else param
+    module, kwargs = net.module, dict(prob.distribution_kwargs)
+
+    def sample(h: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
+        dist = prob.distribution_class(**{param: module(h, z)}, **kwargs)
+        return dist.rsample() if dist.has_rsample else dist.sample()
+
+    return sample
+
+
 def make_world_model_loss(
     world_model: WorldModel,
     *,
@@ -232,10 +273,14 @@ class DreamerBehaviourLoss(LossModule):
         h = start.get(keys.deter).reshape(-1, self.world_model.size.deter).detach()
         z = start.get(keys.stoch).reshape(h.shape[0], -1).detach()
         hs, zs, actions = [h], [z], []
+        direct = _direct_sampler(self.actor, keys.deter, keys.stoch, keys.action)
         with set_exploration_type(ExplorationType.RANDOM):
             for _ in range(self.horizon + 1):
-                td = TensorDict({keys.deter: h, keys.stoch: z}, batch_size=[h.shape[0]])
-                action = self.actor(td).get(keys.action).float()
+                if direct is not None:
+                    action = direct(h, z).float()
+                else:
+                    td = TensorDict({keys.deter: h, keys.stoch: z}, batch_size=[h.shape[0]])
+                    action = self.actor(td).get(keys.action).float()
                 actions.append(action)
                 if len(hs) > self.horizon:
                     break

@@ -7,6 +7,7 @@ import torch
 from tensordict import TensorDict
 from torchrl.data import OneHot
 
+from reverie.losses import dreamer as dreamer_loss
 from reverie.losses.dreamer import DreamerBehaviourLoss, WorldModelReward, lambda_returns
 from reverie.modules.world_model import WorldModel, make_dreamer_actor, make_dreamer_critic
 
@@ -47,6 +48,29 @@ def test_imagine_rolls_the_actor_out_in_the_model():
     assert torch.all(imagined["continue"][:, 0] == 1)
     assert torch.all(imagined["action"].sum(-1) == 1)
     assert not imagined["deter"].requires_grad  # REINFORCE: no gradient through the model
+
+
+def test_imagination_samples_the_actor_directly_as_its_tensordict_call_does(monkeypatch):
+    _, actor, _, loss, start = _parts()
+    with torch.no_grad():  # a policy far from uniform, so that a wrong distribution shows
+        for p in actor.parameters():
+            p.add_(torch.randn_like(p))
+    assert dreamer_loss._direct_sampler(actor, "deter", "stoch", "action") is not None
+    torch.manual_seed(1)
+    direct = loss.imagine(start)
+    monkeypatch.setattr(dreamer_loss, "_direct_sampler", lambda *args: None)
+    torch.manual_seed(1)
+    through_tensordicts = loss.imagine(start)
+    assert torch.equal(direct["action"], through_tensordicts["action"])
+    assert torch.equal(direct["stoch"], through_tensordicts["stoch"])
+    assert direct["action"].argmax(-1).unique().numel() > 1
+
+
+def test_an_actor_of_another_shape_is_called_on_tensordicts():
+    _, actor, _, _, _ = _parts()
+    assert dreamer_loss._direct_sampler(actor, "h", "stoch", "action") is None
+    assert dreamer_loss._direct_sampler(actor, "deter", "stoch", "act") is None
+    assert dreamer_loss._direct_sampler(actor.module[0], "deter", "stoch", "action") is None
 
 
 def test_losses_train_actor_and_critic_only_and_leave_the_slow_critic():
