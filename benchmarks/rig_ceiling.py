@@ -337,9 +337,7 @@ def main() -> None:
         (view, keys, seed)
         for seed in args.seeds
         for view in args.views
-        for keys in (
-            args.vae or ["latent_dim=4,beta=0.5"] if view in LATENT_VIEWS else [""]
-        )
+        for keys in (args.vae or ["latent_dim=4,beta=0.5"] if view in LATENT_VIEWS else [""])
     ]
     command = " ".join(["python", Path(sys.argv[0]).as_posix(), *sys.argv[1:]])
     results = []
