@@ -1,15 +1,17 @@
 #!/usr/bin/env bash
 # Kill -9 a run mid-way, resume it, and compare it with uninterrupted runs (issue 15, item 5).
 #
-# Runs dqn_crafter_cpu (real Crafter) for FRAMES frames: seeds 0, 1 and 2 uninterrupted, and
+# Runs RECIPE (dqn_crafter_cpu, on real Crafter, by default) for FRAMES frames: seeds 0, 1 and 2 uninterrupted, and
 # seed 0 again, killed with SIGKILL once it has logged KILL frames (between two checkpoints),
 # then resumed with the same command plus resume=. benchmarks/kill_resume.py checks the folders:
 # no metrics row twice, the buffer holding exactly the checkpoint's frames, and the resumed
-# run's final evaluation against the spread of the uninterrupted seeds. It writes
-# benchmarks/results/kill_resume.json.
+# run's final evaluation (the metrics.csv column METRIC) against the spread of the uninterrupted
+# seeds. It writes benchmarks/results/NAME.json.
 #
 # Usage: benchmarks/kill_resume.sh [OUT_DIR]
 #   FRAMES=20000 EVERY=5000 KILL=12500 EPISODES=8 PY=.venv/bin/python
+#   RECIPE=dqn_crafter_cpu METRIC=eval/crafter_score NAME=kill_resume
+#   EXTRA="key=value ..." (more overrides for every run)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 OUT=${1:-runs/kill_resume}
@@ -18,9 +20,13 @@ FRAMES=${FRAMES:-20000}
 EVERY=${EVERY:-5000}
 KILL=${KILL:-12500}
 EPISODES=${EPISODES:-8}
-common=(recipe=dqn_crafter_cpu "total_frames=$FRAMES" "eval_every=$EVERY"
+RECIPE=${RECIPE:-dqn_crafter_cpu}
+METRIC=${METRIC:-eval/crafter_score}
+NAME=${NAME:-kill_resume}
+read -r -a extra <<<"${EXTRA:-}"
+common=("recipe=$RECIPE" "total_frames=$FRAMES" "eval_every=$EVERY"
   "checkpoint_every=$EVERY" "eval_episodes=$EPISODES" logger.progress=false
-  logger.video=false threads=1)
+  logger.video=false threads=1 "${extra[@]}")
 train() { "$PY" -m reverie.pipeline.cli train "${common[@]}" "$@"; }
 
 mkdir -p "$OUT"
@@ -49,4 +55,5 @@ wait "$pid" 2>/dev/null || true
 train seed=0 "run_dir=$OUT/killed" "resume=$OUT/killed" >"$OUT/resumed.log" 2>&1
 wait
 "$PY" benchmarks/kill_resume.py --compare "$OUT" --frames "$FRAMES" --kill "$KILL" \
-  --command "benchmarks/kill_resume.sh (FRAMES=$FRAMES EVERY=$EVERY KILL=$KILL EPISODES=$EPISODES)"
+  --metric "$METRIC" --name "$NAME" --command "benchmarks/kill_resume.sh (RECIPE=$RECIPE \
+FRAMES=$FRAMES EVERY=$EVERY KILL=$KILL EPISODES=$EPISODES EXTRA=${EXTRA:-})"
