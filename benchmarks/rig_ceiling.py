@@ -63,7 +63,7 @@ from reverie.losses.vae import VAELoss
 from reverie.modules.vae import VAE
 from reverie.pipeline import builders
 from reverie.pipeline.recorder import MetricsCSV
-from reverie.pipeline.rig import GOAL_STATE, build_rig_agent, fit_vae, train_rig
+from reverie.pipeline.rig import GOAL_STATE, build_rig_agent, build_vae, fit_vae, train_rig
 from reverie.transforms.latent import VAEEncode
 
 VIEWS = (
@@ -193,7 +193,7 @@ def pretrain_vae(cfg, seed: int) -> tuple[VAE, dict]:
         frames.append(ro["next", "pixels"])
     env.close()
     pixels = torch.cat(frames)[: algo.explore_frames]
-    vae = VAE(size=int(cfg.env.size), latent_dim=algo.latent_dim, depth=algo.vae_depth)
+    vae = build_vae(cfg)
     fit = fit_vae(
         VAELoss(vae, beta=algo.beta),
         torch.optim.Adam(vae.parameters(), lr=algo.vae_lr),

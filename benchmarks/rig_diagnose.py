@@ -37,7 +37,7 @@ from torchrl.envs import ExplorationType, set_exploration_type
 from reverie.modules.vae import VAE
 from reverie.pipeline.checkpoint import load_checkpoint
 from reverie.pipeline.config import choice
-from reverie.pipeline.rig import build_rig_agent, build_td3
+from reverie.pipeline.rig import build_rig_agent, build_td3, build_vae
 
 WRIST_FOLDED = 2.6  # rad; reacher's wrist is limited to +-160 degrees (2.79 rad)
 
@@ -118,14 +118,13 @@ def diagnose(run_dir: Path, episodes: int, seed: int) -> dict:
     cfg = OmegaConf.create(ckpt["config"])
     algo = cfg.algo
     replay = TensorDict.load_memmap(run_dir / "buffer")
-    vae = None
+    vae = build_vae(cfg)
     out: dict = {
         "run": f"{run_dir.parent.name}/{run_dir.name}",
         "frames": int(ckpt["frames"]),
         "reward": choice(algo.reward),
     }
-    if choice(algo.reward) != "state":
-        vae = VAE(size=int(cfg.env.size), latent_dim=algo.latent_dim, depth=algo.vae_depth)
+    if vae is not None:
         vae.load_state_dict(ckpt["vae"])
         vae.eval()
         out["latent"] = latent_probes(vae, replay, seed)

@@ -50,13 +50,12 @@ def build(cfg, new: bool, scratch: str):
 
     from reverie.losses.vae import VAELoss
     from reverie.modules.actor_critic import make_goal_actor, make_goal_critic
-    from reverie.modules.vae import VAE
-    from reverie.pipeline.rig import LATENT_VERSION, build_rig_agent, build_td3
+    from reverie.pipeline.rig import LATENT_VERSION, build_rig_agent, build_td3, build_vae
     from reverie.transforms.goals import GoalRelabel
 
     algo = cfg.algo
     torch.manual_seed(0)
-    vae = VAE(size=cfg.env.size, latent_dim=algo.latent_dim, depth=algo.vae_depth)
+    vae = build_vae(cfg)
     env, keys, _ = build_rig_agent(cfg, vae, seed=0, eval_mode=False)
     spec = env.full_action_spec["action"]
     if new:

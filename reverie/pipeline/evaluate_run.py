@@ -262,13 +262,11 @@ def _bc(cfg: DictConfig, ckpt: dict) -> dict[str, Any]:
 def _rig(cfg: DictConfig, ckpt: dict) -> dict[str, Any]:
     from torchrl.envs.utils import RandomPolicy
 
-    from reverie.modules.vae import VAE
-    from reverie.pipeline.rig import build_rig_agent, build_td3, evaluate_rig_run
+    from reverie.pipeline.rig import build_rig_agent, build_td3, build_vae, evaluate_rig_run
 
     algo = cfg.algo
-    vae = None
-    if choice(algo.reward) != "state":
-        vae = VAE(size=int(cfg.env.size), latent_dim=algo.latent_dim, depth=algo.vae_depth)
+    vae = build_vae(cfg)
+    if vae is not None:
         _load_into(vae, ckpt, "vae", "rig")
     env, obs_keys, _ = build_rig_agent(cfg, vae, seed=eval_seed(cfg.seed), eval_mode=True)
     if algo.random_policy:

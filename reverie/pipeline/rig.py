@@ -39,6 +39,7 @@ from reverie.transforms.rewards import LatentDistanceReward
 __all__ = [
     "train_rig",
     "build_rig_agent",
+    "build_vae",
     "evaluate_rig_run",
     "fit_vae",
     "build_td3",
@@ -53,6 +54,17 @@ __all__ = [
 GOAL_STATE = ("goal", "state")
 LATENT_VERSION = "latent_version"
 GOAL_PIXELS = (("goal", "pixels"), ("next", "goal", "pixels"))
+
+
+def build_vae(cfg: DictConfig) -> VAE | None:
+    """The run's VAE, untrained, sized by ``cfg.env.size`` and the ``algo`` node.
+
+    Returns ``None`` for the state oracle (``algo.reward=state``), which has no VAE.
+    """
+    algo = cfg.algo
+    if choice(algo.reward) == "state":
+        return None
+    return VAE(size=int(cfg.env.size), latent_dim=algo.latent_dim, depth=algo.vae_depth)
 
 
 def build_rig_agent(cfg: DictConfig, vae: VAE | None, *, seed: int, eval_mode: bool):
@@ -235,9 +247,7 @@ def train_rig(
     run_dir, algo = Path(run_dir), cfg.algo
     agent = agent or build_rig_agent
     ckpt, frames = start_run(cfg)
-    oracle = choice(algo.reward) == "state"
-    size = int(cfg.env.size)
-    vae = None if oracle else VAE(size=size, latent_dim=algo.latent_dim, depth=algo.vae_depth)
+    vae = build_vae(cfg)
 
     env, obs_keys, _ = agent(cfg, vae, seed=cfg.seed + frames, eval_mode=False)
     eval_env, _, _ = agent(cfg, vae, seed=eval_seed(cfg.seed), eval_mode=True)
@@ -557,7 +567,7 @@ def reach_goal_image(
         raise ValueError(f"{run_dir} is an oracle run on true states; it cannot read goal images.")
     image = load_goal_image(goal_image, int(cfg.env.size))
     ckpt = load_checkpoint(run_dir) if ckpt is None else ckpt
-    vae = VAE(size=int(cfg.env.size), latent_dim=cfg.algo.latent_dim, depth=cfg.algo.vae_depth)
+    vae = build_vae(cfg)
     vae.load_state_dict(ckpt["vae"])
     env, obs_keys, sampler = build_rig_agent(cfg, vae, seed=cfg.seed + 2_000_003, eval_mode=True)
     spec = env.full_action_spec["action"]
