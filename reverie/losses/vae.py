@@ -81,7 +81,7 @@ class VAELoss(LossModule):
         mean, var = self.vae.encode(pixels)
         z = mean + var.sqrt() * torch.randn_like(mean)
         recon = self.vae.decode(z)
-        target = pixels.float().div(255.0)
+        target = self.vae.target(pixels)  # the image, through the VAE's blur if it has one
         rec = (recon - target).pow(2).flatten(-3).sum(-1).mean()
         kl_dim = 0.5 * (var + mean.pow(2) - 1.0 - var.log()).flatten(0, -2).mean(0)
         kl_floored = torch.maximum(kl_dim, self.free_bits).sum()

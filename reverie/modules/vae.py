@@ -2,10 +2,12 @@
 
 The encoder maps uint8 ``pixels`` (..., H, W, 3) to the latent mean ``latent`` and variance
 ``latent_var``; the decoder maps a latent to ``reconstruction``, float (..., H, W, 3) in [0, 1].
+With ``blur`` the VAE sees, and reconstructs, its images through a fixed Gaussian blur.
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 import torch
@@ -13,7 +15,7 @@ from tensordict.nn import TensorDictModule
 from tensordict.utils import NestedKey
 from torch import nn
 
-__all__ = ["ConvEncoder", "ConvDecoder", "VAE"]
+__all__ = ["ConvEncoder", "ConvDecoder", "GaussianBlur", "VAE"]
 
 _SIZES = (48, 64)
 
@@ -23,6 +25,56 @@ def _check_size(size: int) -> None:
         raise ValueError(f"VAE image size must be one of {_SIZES}, got {size}.")
 
 
+class GaussianBlur(nn.Module):
+    """A fixed, separable Gaussian blur of float images ``(N, C, H, W)``; edges are replicated.
+
+    Thin objects (a reacher's links are about 2 px wide at 48 px) stop overlapping after a small
+    move, and past that every squared pixel error is about the same: the error, and a VAE
+    trained on it, then cannot tell a near miss from a far one. Blurred, the two images keep
+    overlapping over a wider move, so the error keeps growing with it.
+
+    Args:
+        sigma: the kernel's standard deviation in pixels; 0 is the identity. The kernel reaches
+            ``ceil(3 * sigma)`` pixels each way.
+
+    Example:
+        >>> import torch
+        >>> blur = GaussianBlur(1.5)
+        >>> x = torch.zeros(1, 3, 11, 11)
+        >>> x[..., 5, 5] = 1.0  # one lit pixel, 5 px from every edge
+        >>> y = blur(x)
+        >>> round(float(y.sum() / 3), 4), bool(y[..., 5, 5].max() < 1)  # spread, none lost
+        (1.0, True)
+    """
+
+    def __init__(self, sigma: float = 0.0):
+        super().__init__()
+        if not sigma >= 0:
+            raise ValueError(f"blur sigma must be >= 0 pixels, got {sigma}.")
+        self.sigma = float(sigma)
+        self.radius = math.ceil(3 * self.sigma)
+        taps = torch.arange(-self.radius, self.radius + 1, dtype=torch.float32)
+        kernel = torch.exp(-(taps**2) / (2 * self.sigma**2)) if self.sigma else taps.eq(0).float()
+        # not part of the state: it follows from sigma, so checkpoints stay as they were
+        self.register_buffer("kernel", kernel / kernel.sum(), persistent=False)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """Blur ``x`` ``(N, C, H, W)``; with ``sigma == 0`` return it as it is."""
+        if not self.sigma:
+            return x
+        c, r = x.shape[1], self.radius
+        k = self.kernel.to(x.dtype)
+        x = nn.functional.pad(x, (r, r, 0, 0), mode="replicate")
+        x = nn.functional.conv2d(x, k.view(1, 1, 1, -1).expand(c, 1, 1, -1), groups=c)
+        x = nn.functional.pad(x, (0, 0, r, r), mode="replicate")
+        return nn.functional.conv2d(x, k.view(1, 1, -1, 1).expand(c, 1, -1, 1), groups=c)
+
+
+def _as_float(pixels: torch.Tensor) -> torch.Tensor:
+    """uint8 ``(..., H, W, 3)`` as float ``(N, 3, H, W)`` in [0, 1]."""
+    return pixels.reshape(-1, *pixels.shape[-3:]).permute(0, 3, 1, 2).float().div(255.0)
+
+
 class ConvEncoder(nn.Module):
     """Four stride-2 convs and a linear layer to the mean and log-variance of ``q(z | x)``.
 
@@ -30,11 +82,14 @@ class ConvEncoder(nn.Module):
         size: image size, 48 or 64.
         latent_dim: size of ``z``.
         depth: channels of the first conv (doubled at each layer).
+        blur: the standard deviation, in pixels, of a Gaussian blur applied to the input
+            (0: none; see :class:`GaussianBlur`).
     """
 
-    def __init__(self, *, size: int = 48, latent_dim: int = 4, depth: int = 16):
+    def __init__(self, *, size: int = 48, latent_dim: int = 4, depth: int = 16, blur: float = 0.0):
         super().__init__()
         _check_size(size)
+        self.blur = GaussianBlur(blur)
         chans = [3, depth, depth * 2, depth * 4, depth * 8]
         self.convs = nn.ModuleList(
             nn.Conv2d(chans[i], chans[i + 1], 4, stride=2, padding=1) for i in range(4)
@@ -45,7 +100,7 @@ class ConvEncoder(nn.Module):
     def forward(self, pixels: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Return ``(mean, variance)`` of the posterior for uint8 ``pixels``."""
         batch = pixels.shape[:-3]
-        x = pixels.reshape(-1, *pixels.shape[-3:]).permute(0, 3, 1, 2).float().div(255.0)
+        x = self.blur(_as_float(pixels))
         for conv in self.convs:
             x = torch.relu(conv(x))
         mean, logvar = self.head(x.flatten(1)).chunk(2, -1)
@@ -94,6 +149,9 @@ class VAE(nn.Module):
         size: image size, 48 or 64.
         latent_dim: size of ``z`` (RIG uses 4 to 16).
         depth: conv width.
+        blur: the standard deviation, in pixels, of a fixed Gaussian blur through which the
+            encoder sees its images and against which the decoder is trained (:meth:`target`);
+            0: none.
         pixels_key: where the encoder reads images.
         latent_keys: where the encoder writes the mean and the variance.
         sample_key: where a reparameterised sample of ``z`` is written for the decoder.
@@ -116,16 +174,17 @@ class VAE(nn.Module):
         size: int = 48,
         latent_dim: int = 4,
         depth: int = 16,
+        blur: float = 0.0,
         pixels_key: NestedKey = "pixels",
         latent_keys: Sequence[NestedKey] = ("latent", "latent_var"),
         sample_key: NestedKey = "latent_sample",
         reconstruction_key: NestedKey = "reconstruction",
     ):
         super().__init__()
-        self.size, self.latent_dim = size, latent_dim
+        self.size, self.latent_dim, self.blur = size, latent_dim, float(blur)
         self.version = 0
         self.encoder = TensorDictModule(
-            ConvEncoder(size=size, latent_dim=latent_dim, depth=depth),
+            ConvEncoder(size=size, latent_dim=latent_dim, depth=depth, blur=blur),
             in_keys=[pixels_key],
             out_keys=list(latent_keys),
         )
@@ -156,6 +215,14 @@ class VAE(nn.Module):
     def decode(self, z: torch.Tensor) -> torch.Tensor:
         """An image in [0, 1] for latent ``z``."""
         return self.decoder.module(z)
+
+    def target(self, pixels: torch.Tensor) -> torch.Tensor:
+        """What the decoder is trained to give back for uint8 ``pixels`` ``(..., H, W, 3)``.
+
+        The image as float in [0, 1], of the same shape, through the encoder's blur.
+        """
+        x = self.encoder.module.blur(_as_float(pixels)).permute(0, 2, 3, 1)
+        return x.reshape(pixels.shape)
 
     def sample_prior(self, *shape: int, generator: torch.Generator | None = None) -> torch.Tensor:
         """Draw latents from the prior N(0, I)."""

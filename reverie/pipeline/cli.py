@@ -296,7 +296,7 @@ def _validate_rig(cfg: DictConfig) -> None:
             f"algo.utd (TD3 updates per env step) must be > 0, got {algo.utd}; "
             f"the random baseline sets algo.random_policy=true instead."
         )
-    for key in ("free_bits", "collapse_threshold"):
+    for key in ("free_bits", "collapse_threshold", "vae_blur"):
         if algo[key] < 0:
             raise ValueError(f"algo.{key} must be >= 0, got {algo[key]}.")
     if not 0 < algo.collapse_beta_decay <= 1:

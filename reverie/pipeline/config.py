@@ -202,6 +202,7 @@ class RIGConfig:
     latent_dim: int = 4
     beta: float = 0.5
     vae_depth: int = 16
+    vae_blur: float = 0.0
     vae_batch_size: int = 64
     vae_lr: float = 2e-3
     explore_frames: int = 2000

@@ -64,7 +64,12 @@ def build_vae(cfg: DictConfig) -> VAE | None:
     algo = cfg.algo
     if choice(algo.reward) == "state":
         return None
-    return VAE(size=int(cfg.env.size), latent_dim=algo.latent_dim, depth=algo.vae_depth)
+    return VAE(
+        size=int(cfg.env.size),
+        latent_dim=algo.latent_dim,
+        depth=algo.vae_depth,
+        blur=algo.get("vae_blur", 0.0),  # runs from before the key have no blur
+    )
 
 
 def build_rig_agent(cfg: DictConfig, vae: VAE | None, *, seed: int, eval_mode: bool):

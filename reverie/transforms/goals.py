@@ -319,14 +319,15 @@ class GoalRelabel(Transform):
             goal[mask] = self._stored_latents(idx, prefix)
             if goal_images is not None:
                 pix = storage_column(self._buffer, _under(prefix, self.pixels_key))[idx]
-                goal_images[mask] = pix.float() / 255.0
+                goal_images[mask] = self.vae.target(pix)
 
         tensordict.set(self.latent_key, z)
         tensordict.set(("next", self.latent_key), z_next)
         tensordict.set(self.goal_key, goal)
         tensordict.set(("next", self.goal_key), goal)
         if self.reward == "pixel_mse":
-            x_next = tensordict.get(("next", self.pixels_key)).float() / 255.0
+            # the images as the decoder gives them back (through the VAE's blur, if any)
+            x_next = self.vae.target(tensordict.get(("next", self.pixels_key)))
             reward = -(x_next - goal_images).pow(2).flatten(-3).mean(-1, keepdim=True)
         else:
             var = z_next_var if self.metric == "mahalanobis" else None

@@ -50,6 +50,7 @@ def test_a_non_numeric_utd_fails_at_composition():
         ("algo.collapse_check_every=0", "collapse_check_every"),
         ("algo.collapse_threshold=-0.1", "collapse_threshold"),
         ("algo.free_bits=-1", "free_bits"),
+        ("algo.vae_blur=-0.5", "vae_blur"),
     ],
 )
 def test_bad_guard_settings_name_the_key(override, key):

@@ -10,6 +10,7 @@ relabel: [0.1, 0.4, 0.5, 0.0]  # goal sources in replay: rollout, future, prior,
 latent_dim: 4  # VAE latent size
 beta: 0.5  # weight of the KL term (2.5 collapsed the posterior on reacher)
 vae_depth: 16  # VAE conv width
+vae_blur: 0.0  # std (pixels) of a Gaussian blur the VAE sees and reconstructs its images through (0: none)
 vae_batch_size: 64  # images per VAE step
 vae_lr: 0.002  # VAE learning rate
 explore_frames: 2000  # frames of the random exploration policy first
