@@ -7,7 +7,10 @@ For each run folder (its last checkpoint, its config and its replay):
   cos and sin of the shoulder and the wrist, on held-out frames; the fingertip error of the
   nearest latent neighbour; and each joint's weight in the latent distance, the median latent
   distance between two frames where that joint moved by 0.15-0.3 rad and the other by less
-  than 0.05 rad.
+  than 0.05 rad; and the **wrist profile**: for pairs of frames with the same shoulder angle
+  (within 0.15 rad), the median latent distance per band of wrist error, and the rank
+  correlation of the two. A reward that pays for the wrist must keep growing with its error;
+  one that flattens or falls past some error cannot pull a far-off wrist back.
 - **Greedy endings**: 24 goals (the env's own goal images, a seed apart from the run's
   evaluation), the deterministic actor, 50 steps; where each episode ends: its final distance,
   the share of episodes that end with the wrist folded against its limit (|wrist| > 2.6 rad;
@@ -70,9 +73,48 @@ def latent_probes(vae: VAE, replay: TensorDict, seed: int) -> dict:
         sensitivity[name] = round(float(gap[pairs].median()), 3) if pairs.any() else None
         sensitivity[f"{name}_pairs"] = int(pairs.sum()) // 2
     return {
+        "wrist_profile": wrist_profile(z, q),
         "knn_r2": {n: round(float(v), 3) for n, v in zip(names, r2)},
         "nearest_latent_fingertip_error_m": round(float(tip_error), 4),
         "latent_distance_for_one_joint_moved_0.15_to_0.3_rad": sensitivity,
+    }
+
+
+WRIST_BANDS = ((0.0, 0.25), (0.25, 0.5), (0.5, 1.0), (1.0, 1.5), (1.5, 2.0), (2.0, 2.5), (2.5, 4.0))
+
+
+def _ranks(x: torch.Tensor) -> torch.Tensor:
+    return x.argsort().argsort().float()
+
+
+def wrist_profile(z: torch.Tensor, q: torch.Tensor, goals: int = 300) -> dict:
+    """The latent distance against the wrist error, between frames of the same shoulder angle.
+
+    Each of the first ``goals`` frames is a goal; the frames whose shoulder is within 0.15 rad
+    of its shoulder are compared with it.
+    """
+    errors, distances, rank_corr = [], [], []
+    for g in range(min(goals, len(q))):
+        delta = torch.remainder(q - q[g] + math.pi, 2 * math.pi) - math.pi
+        same = delta[:, 0].abs() < 0.15
+        same[g] = False
+        if int(same.sum()) < 20:
+            continue
+        error, distance = delta[same, 1].abs(), (z[same] - z[g]).norm(dim=-1)
+        errors.append(error)
+        distances.append(distance)
+        pair = torch.stack([_ranks(error), _ranks(distance)])
+        rank_corr.append(float(torch.corrcoef(pair)[0, 1]))
+    error, distance = torch.cat(errors), torch.cat(distances)
+    bands = {}
+    for low, high in WRIST_BANDS:
+        inside = (error >= low) & (error < high)
+        if inside.any():
+            bands[f"{low}-{high}"] = round(float(distance[inside].median()), 3)
+    return {
+        "median_latent_distance_by_wrist_error_rad": bands,
+        "rank_correlation_median": round(sorted(rank_corr)[len(rank_corr) // 2], 3),
+        "goals": len(rank_corr),
     }
 
 
