@@ -290,27 +290,13 @@ def _check_launcher(args: list[str]) -> None:
 
 
 def _validate_rig(cfg: DictConfig) -> None:
-    algo = cfg.algo
-    if not algo.utd > 0:
-        raise ValueError(
-            f"algo.utd (TD3 updates per env step) must be > 0, got {algo.utd}; "
-            f"the random baseline sets algo.random_policy=true instead."
-        )
-    for key in ("free_bits", "collapse_threshold", "vae_blur"):
-        if algo[key] < 0:
-            raise ValueError(f"algo.{key} must be >= 0, got {algo[key]}.")
-    if not 0 < algo.collapse_beta_decay <= 1:
-        raise ValueError(
-            f"algo.collapse_beta_decay must be in (0, 1], got {algo.collapse_beta_decay}."
-        )
-    if algo.collapse_check_every < 1:
-        raise ValueError(
-            f"algo.collapse_check_every must be >= 1, got {algo.collapse_check_every}."
-        )
+    from reverie.pipeline.config import RIGConfig
+
+    RIGConfig.check(cfg.algo)
 
 
 def _validate_dreamer(cfg: DictConfig) -> None:
-    from reverie.modules.world_model import WORLD_MODEL_SIZES
+    from reverie.pipeline.config import DreamerConfig
 
     algo = cfg.algo
     if cfg.collector.workers != 1:
@@ -318,51 +304,11 @@ def _validate_dreamer(cfg: DictConfig) -> None:
             f"collector.workers must be 1 for dreamer (its policy filters frames through the "
             f"live world model), got {cfg.collector.workers}."
         )
-    if algo.size not in WORLD_MODEL_SIZES:
-        raise ValueError(
-            f"algo.size={algo.size!r} is unknown; allowed: {', '.join(WORLD_MODEL_SIZES)}."
-        )
+    DreamerConfig.check(algo)
     if cfg.env.name != "crafter":
         raise ValueError(f"env.name must be crafter for dreamer, got {cfg.env.name!r}.")
     if cfg.env.size % 16:
         raise ValueError(f"env.size must be a multiple of 16 for dreamer, got {cfg.env.size}.")
-    for key in ("batch_length", "horizon", "updates_per_batch", "demo_episodes"):
-        if algo[key] < 1:
-            raise ValueError(f"algo.{key} must be >= 1, got {algo[key]}.")
-    if algo.gradient_penalty < 0:
-        raise ValueError(f"algo.gradient_penalty must be >= 0, got {algo.gradient_penalty}.")
-    if algo.imagine_starts is not None and algo.imagine_starts < 1:
-        raise ValueError(f"algo.imagine_starts must be >= 1 or null, got {algo.imagine_starts}.")
-    if not 0 <= algo.expert_share < 1:
-        raise ValueError(f"algo.expert_share must be in [0, 1), got {algo.expert_share}.")
-    if not 0 <= algo.disc_action_negatives <= 1:
-        raise ValueError(
-            f"algo.disc_action_negatives must be in [0, 1], got {algo.disc_action_negatives}."
-        )
-    if algo.disc_action_negatives and not algo.disc_action:
-        raise ValueError(
-            f"algo.disc_action_negatives={algo.disc_action_negatives} needs algo.disc_action=true: "
-            "a discriminator that sees no action cannot be shown another one."
-        )
-    if algo.disc_head == "per_action" and not algo.disc_action:
-        raise ValueError(
-            "algo.disc_head=per_action needs algo.disc_action=true: it scores the action taken; "
-            "allowed without it: concat."
-        )
-    if not 0 <= algo.reward_share < 1:
-        raise ValueError(f"algo.reward_share must be in [0, 1), got {algo.reward_share}.")
-    if algo.reward_share and algo.reward == "ail":
-        raise ValueError(
-            f"algo.reward_share={algo.reward_share} needs algo.reward=env: an imitation "
-            "learner stores no reward to sample around."
-        )
-    from reverie.pipeline.dreamer import expert_chunks
-
-    if algo.batch_size - expert_chunks(algo) < 1:
-        raise ValueError(
-            f"algo.batch_size ({algo.batch_size}) leaves no chunk of the agent's own replay "
-            f"beside the expert's share (algo.expert_share={algo.expert_share})."
-        )
     streams = cfg.env.get("num_envs") or 1
     if cfg.buffer.size < algo.batch_length * streams or cfg.buffer.size % streams:
         raise ValueError(
@@ -385,23 +331,9 @@ def _validate_qlearn(cfg: DictConfig) -> None:
             f"collector.workers must be 1 for qlearn (the table learns online), "
             f"got {cfg.collector.workers}."
         )
-    if not 0.0 < algo.alpha <= 1.0:
-        raise ValueError(f"algo.alpha must be in (0, 1], got {algo.alpha}.")
-    for key in ("gamma", "keeper_gamma"):
-        if not 0.0 <= algo[key] <= 1.0:
-            raise ValueError(f"algo.{key} must be in [0, 1], got {algo[key]}.")
-    for key in ("max_repeats", "lem_window", "replay_batch", "n_steps"):
-        if algo[key] < 1:
-            raise ValueError(f"algo.{key} must be >= 1, got {algo[key]}.")
-    for key in ("replay_size", "replay_updates", "demo_trials", "demo_updates"):
-        if algo[key] < 0:
-            raise ValueError(f"algo.{key} must be >= 0, got {algo[key]}.")
-    if not 0.0 <= algo.lem_start <= algo.lem_end <= 1.0 or algo.lem_step <= 0:
-        raise ValueError(
-            f"Need 0 <= algo.lem_start <= algo.lem_end <= 1 and algo.lem_step > 0, got "
-            f"lem_start={algo.lem_start}, lem_end={algo.lem_end}, lem_step={algo.lem_step}."
-        )
-    from reverie.pipeline.config import choice
+    from reverie.pipeline.config import QLearnConfig, choice
+
+    QLearnConfig.check(algo)
 
     coordination = choice(algo.coordination)
     states = choice(algo.states)

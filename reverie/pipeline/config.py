@@ -3,6 +3,12 @@
 Each group file in ``reverie/recipes/<group>/`` names its schema in its defaults list, so a key
 that the schema lacks, or a value of the wrong type, stops the run before any work starts and
 Hydra's message names the key.
+
+The learner schemas also carry their cross-field checks (``check``): a value that the type
+allows but the learner cannot use (a negative blur, ``lem_start > lem_end``) raises a
+``ValueError`` naming the key. ``__post_init__`` runs them on every instance built in Python,
+and ``reverie train`` runs them on the composed node (:func:`reverie.pipeline.cli.validate`,
+which adds the checks that span several groups).
 """
 
 from __future__ import annotations
@@ -49,6 +55,25 @@ def choice(value: Any) -> str:
         ('ray', 'ray')
     """
     return str(value.value if isinstance(value, Enum) else value)
+
+
+def _range_checks(node: Any, **bounds: str) -> None:
+    """Raise naming the first of ``node``'s keys that is outside its range.
+
+    Each keyword is ``key="kind"``: ``nonneg`` (>= 0), ``one`` (>= 1), ``unit`` (in [0, 1]) or
+    ``share`` (in [0, 1)).
+    """
+    tests = {
+        "nonneg": (lambda v: v >= 0, "must be >= 0"),
+        "one": (lambda v: v >= 1, "must be >= 1"),
+        "unit": (lambda v: 0 <= v <= 1, "must be in [0, 1]"),
+        "share": (lambda v: 0 <= v < 1, "must be in [0, 1)"),
+    }
+    for key, kind in bounds.items():
+        value = getattr(node, key)
+        ok, says = tests[kind]
+        if not ok(value):
+            raise ValueError(f"algo.{key} {says}, got {value}.")
 
 
 # ---------------------------------------------------------------- env
@@ -231,6 +256,24 @@ class RIGConfig:
     eval_goals: int = 8
     random_policy: bool = False
 
+    def __post_init__(self) -> None:
+        self.check(self)
+
+    @staticmethod
+    def check(algo: Any) -> None:
+        """Refuse values the types allow but RIG cannot use (``algo`` is this node)."""
+        if not algo.utd > 0:
+            raise ValueError(
+                f"algo.utd (TD3 updates per env step) must be > 0, got {algo.utd}; "
+                f"the random baseline sets algo.random_policy=true instead."
+            )
+        _range_checks(algo, free_bits="nonneg", collapse_threshold="nonneg", vae_blur="nonneg")
+        if not 0 < algo.collapse_beta_decay <= 1:
+            raise ValueError(
+                f"algo.collapse_beta_decay must be in (0, 1], got {algo.collapse_beta_decay}."
+            )
+        _range_checks(algo, collapse_check_every="one")
+
 
 class CrafterTask(str, Enum):
     """The thesis's Crafter tasks."""
@@ -347,6 +390,55 @@ class DreamerConfig:
     eval_exploration: EvalExploration = EvalExploration.random
     eval_greedy: bool = True
 
+    def __post_init__(self) -> None:
+        self.check(self)
+
+    @staticmethod
+    def check(algo: Any) -> None:
+        """Refuse values the types allow but Dreamer cannot use (``algo`` is this node)."""
+        from reverie.modules.world_model import WORLD_MODEL_SIZES
+
+        if algo.size not in WORLD_MODEL_SIZES:
+            raise ValueError(
+                f"algo.size={algo.size!r} is unknown; allowed: {', '.join(WORLD_MODEL_SIZES)}."
+            )
+        _range_checks(
+            algo,
+            batch_length="one",
+            horizon="one",
+            updates_per_batch="one",
+            demo_episodes="one",
+            gradient_penalty="nonneg",
+        )
+        if algo.imagine_starts is not None and algo.imagine_starts < 1:
+            raise ValueError(
+                f"algo.imagine_starts must be >= 1 or null, got {algo.imagine_starts}."
+            )
+        _range_checks(algo, expert_share="share", disc_action_negatives="unit")
+        if algo.disc_action_negatives and not algo.disc_action:
+            raise ValueError(
+                f"algo.disc_action_negatives={algo.disc_action_negatives} needs "
+                "algo.disc_action=true: a discriminator that sees no action cannot be shown "
+                "another one."
+            )
+        if choice(algo.disc_head) == "per_action" and not algo.disc_action:
+            raise ValueError(
+                "algo.disc_head=per_action needs algo.disc_action=true: it scores the action "
+                "taken; allowed without it: concat."
+            )
+        _range_checks(algo, reward_share="share")
+        ail = choice(algo.reward) == "ail"
+        if algo.reward_share and ail:
+            raise ValueError(
+                f"algo.reward_share={algo.reward_share} needs algo.reward=env: an imitation "
+                "learner stores no reward to sample around."
+            )
+        if algo.batch_size - (round(algo.expert_share * algo.batch_size) if ail else 0) < 1:
+            raise ValueError(
+                f"algo.batch_size ({algo.batch_size}) leaves no chunk of the agent's own replay "
+                f"beside the expert's share (algo.expert_share={algo.expert_share})."
+            )
+
 
 class Coordination(str, Enum):
     """How the tabular family combines a shooting table with a keeper-avoiding one."""
@@ -418,6 +510,29 @@ class QLearnConfig:
     demo_updates: int = 8
     eval_exploration: EvalExploration = EvalExploration.deterministic
     eval_greedy: bool = True
+
+    def __post_init__(self) -> None:
+        self.check(self)
+
+    @staticmethod
+    def check(algo: Any) -> None:
+        """Refuse values the types allow but Q-learning cannot use (``algo`` is this node)."""
+        if not 0.0 < algo.alpha <= 1.0:
+            raise ValueError(f"algo.alpha must be in (0, 1], got {algo.alpha}.")
+        _range_checks(algo, gamma="unit", keeper_gamma="unit")
+        _range_checks(algo, max_repeats="one", lem_window="one", replay_batch="one", n_steps="one")
+        _range_checks(
+            algo,
+            replay_size="nonneg",
+            replay_updates="nonneg",
+            demo_trials="nonneg",
+            demo_updates="nonneg",
+        )
+        if not 0.0 <= algo.lem_start <= algo.lem_end <= 1.0 or algo.lem_step <= 0:
+            raise ValueError(
+                f"Need 0 <= algo.lem_start <= algo.lem_end <= 1 and algo.lem_step > 0, got "
+                f"lem_start={algo.lem_start}, lem_end={algo.lem_end}, lem_step={algo.lem_step}."
+            )
 
 
 # ---------------------------------------------------------------- collector, buffer, logger

@@ -150,3 +150,23 @@ def test_a_schema_and_its_yaml_give_the_same_defaults(home):
     assert not differ, f"{home}: schema default vs YAML value: {differ}"
     # and the YAML sets every key the schema has: one place to read the defaults
     assert set(defaults) <= set(values) | {"name"}, sorted(set(defaults) - set(values))
+
+
+@pytest.mark.parametrize(
+    "schema, values, key",
+    [
+        ("RIGConfig", {"vae_blur": -1.0}, "vae_blur"),
+        ("RIGConfig", {"utd": 0.0}, "utd"),
+        ("DreamerConfig", {"disc_head": "per_action"}, "disc_head"),
+        ("DreamerConfig", {"expert_share": 1.0}, "expert_share"),
+        ("QLearnConfig", {"lem_start": 0.5, "lem_end": 0.2}, "lem_start"),
+        ("QLearnConfig", {"n_steps": 0}, "n_steps"),
+    ],
+)
+def test_a_schema_built_in_python_checks_itself(schema, values, key):
+    from reverie.pipeline import config
+
+    cls = getattr(config, schema)
+    cls()  # the defaults pass
+    with pytest.raises(ValueError, match=key):
+        cls(**values)
