@@ -37,6 +37,8 @@ _EXPORTS = {
     "make_dreamer_actor": "world_model",
     "make_dreamer_critic": "world_model",
     "WorldModelPolicy": "world_model",
+    "RecurrentWorldModelPolicy": "world_model",
+    "rssm_state_primer": "world_model",
 }
 __all__ = sorted(_EXPORTS)
 __getattr__, __dir__ = lazy_exports(__name__, _EXPORTS)

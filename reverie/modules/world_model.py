@@ -45,6 +45,8 @@ __all__ = [
     "make_dreamer_actor",
     "make_dreamer_critic",
     "WorldModelPolicy",
+    "RecurrentWorldModelPolicy",
+    "rssm_state_primer",
 ]
 
 
@@ -621,4 +623,95 @@ class WorldModelPolicy(TensorDictModuleBase):
         tensordict.set("stoch", z)
         tensordict = self.actor(tensordict)
         self._state = (h, z, tensordict.get("action").float())
+        return tensordict
+
+
+def rssm_state_primer(deter: int, stoch: int, actions: int):
+    """A ``TensorDictPrimer`` of :class:`RecurrentWorldModelPolicy`'s state keys, zero at reset.
+
+    Args:
+        deter: size of ``h``.
+        stoch: size of the flat ``z`` (``stoch * classes``).
+        actions: size of the one-hot action.
+    """
+    from torchrl.data import Composite, Unbounded
+    from torchrl.envs import TensorDictPrimer
+
+    sizes = (deter, stoch, actions)
+    specs = {k: Unbounded(shape=(n,)) for k, n in zip(RecurrentWorldModelPolicy.STATE_KEYS, sizes)}
+    return TensorDictPrimer(Composite(specs), expand_specs=True)
+
+
+class RecurrentWorldModelPolicy(TensorDictModuleBase):
+    """:class:`WorldModelPolicy` with its model state in the tensordict, by TorchRL's convention.
+
+    It reads the previous step's state from ``rssm_deter``, ``rssm_stoch`` and
+    ``rssm_action`` and writes the new one under ``("next", ...)``, where the env's step carries
+    it to the next call, as torchrl's ``LSTMModule`` does with its hidden state. The state
+    then lives with each env of each worker process, so any collector can run the policy,
+    ``MultiSyncCollector`` and Ray workers included. The env needs the primer of
+    :meth:`make_tensordict_primer` (which zeroes the state at every reset) and torchrl's
+    ``InitTracker``. Where ``is_init`` is set, the model restarts from its learned initial
+    state. With the same random draws it acts exactly as :class:`WorldModelPolicy` does.
+
+    Args:
+        world_model: the live :class:`WorldModel`; training updates are seen at once.
+        actor: the actor from :func:`make_dreamer_actor`.
+
+    Example:
+        >>> from torchrl.envs import InitTracker, TransformedEnv, Compose
+        >>> from reverie.envs import make_env
+        >>> wm = WorldModel(num_actions=17, size="tiny", image_size=32)
+        >>> env = make_env("crafter", size=32, seed=0)
+        >>> policy = RecurrentWorldModelPolicy(wm, make_dreamer_actor(env.action_spec, wm.size))
+        >>> env = TransformedEnv(env, Compose(InitTracker(), policy.make_tensordict_primer()))
+        >>> env.rollout(3, policy)["next", "rssm_deter"].shape
+        torch.Size([3, 64])
+    """
+
+    STATE_KEYS = ("rssm_deter", "rssm_stoch", "rssm_action")
+
+    def __init__(self, world_model: WorldModel, actor: ProbabilisticActor):
+        super().__init__()
+        self.world_model, self.actor = world_model, actor
+        self.in_keys = ["pixels", "is_init", *self.STATE_KEYS]
+        self.out_keys = ["action", "deter", "stoch", *(("next", k) for k in self.STATE_KEYS)]
+
+    def make_tensordict_primer(self):
+        """The ``TensorDictPrimer`` that gives every reset env a zero model state."""
+        wm = self.world_model
+        return rssm_state_primer(wm.size.deter, wm.size.stoch * wm.size.classes, wm.num_actions)
+
+    @torch.no_grad()
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        """Write ``action``, the model state, and the next call's state under ``next``."""
+        wm = self.world_model
+        home = tensordict.device
+        device = wm.rssm.initial_deter.device
+        if home != device:  # envs step on the CPU; the model may live on a GPU
+            out = self(tensordict.to(device))
+            return tensordict.update(out.select(*self.out_keys).to(home))
+        missing = [k for k in self.STATE_KEYS if k not in tensordict.keys()]
+        if missing:
+            raise KeyError(
+                f"RecurrentWorldModelPolicy reads its model state from {missing}, which the "
+                "input lacks: add policy.make_tensordict_primer() (and torchrl's InitTracker) "
+                "to the env."
+            )
+        batch = tensordict.shape
+        is_init = tensordict.get("is_init").reshape(*batch, 1).bool()
+        h0, z0 = wm.rssm.initial(batch)
+        h, z, action = (tensordict.get(k) for k in self.STATE_KEYS)
+        # as WorldModelPolicy: the frame in hand is the previous action's outcome, and an
+        # episode's first frame is not encoded
+        rssm = wm.rssm
+        h = rssm.cell(h, z, action)
+        embed = rssm.post_embed(wm.encoder(tensordict.get("pixels")))
+        z = rssm.sample(rssm.post_out(rssm.post_deter(h) + embed))
+        h, z = torch.where(is_init, h0, h), torch.where(is_init, z0, z)
+        tensordict.set("deter", h)
+        tensordict.set("stoch", z)
+        tensordict = self.actor(tensordict)
+        for key, value in zip(self.STATE_KEYS, (h, z, tensordict.get("action").float())):
+            tensordict.set(("next", key), value)
         return tensordict

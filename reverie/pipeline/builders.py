@@ -88,6 +88,7 @@ def make_collector(
     total_frames: int,
     init_random_frames: int = 0,
     seed: int = 0,
+    stack_workers: bool = False,
 ) -> BaseCollector:
     """Build torchrl's ``Collector``, ``MultiSyncCollector`` or ``RayCollector``.
 
@@ -102,6 +103,9 @@ def make_collector(
         total_frames: frames to collect before the iterator stops.
         init_random_frames: frames taken with a uniform random policy first.
         seed: collector seed (each worker's env gets its own offset of it).
+        stack_workers: a ``MultiSyncCollector`` stacks its workers' batches on a first
+            dimension, ``(workers, ...)``, as ``RayCollector`` does, instead of concatenating
+            them; a sequence learner then keeps each worker's frames a stream of their own.
     """
     workers = int(collector_cfg.workers)
     if workers < 1:
@@ -127,7 +131,8 @@ def make_collector(
     if workers == 1:
         collector = Collector(env_fns[0], policy, **common)
     else:
-        collector = MultiSyncCollector(list(env_fns[:workers]), policy, cat_results=-1, **common)
+        cat = "stack" if stack_workers else -1
+        collector = MultiSyncCollector(list(env_fns[:workers]), policy, cat_results=cat, **common)
     collector.set_seed(seed)
     return collector
 

@@ -212,11 +212,12 @@ def _validate_collector(cfg: DictConfig) -> None:
             f"({_NO_RAY[cfg.algo.name]}); allowed: local."
         )
     if cfg.algo.name == "dreamer" and collector.workers != 1:
-        # each actor would keep its policy's recurrent state right, but the replay reads one
-        # stream per env of env.num_envs, and a second worker would be a stream it does not know
+        # the local backend's worker processes are tested with Dreamer's replay streams; several
+        # Ray actors, whose batches reach the loop stacked the same way, are not yet
         raise ValueError(
-            f"collector.workers must be 1 for dreamer with collector.backend=ray too, got "
-            f"{collector.workers}; env.num_envs batches more envs inside the one worker."
+            f"collector.workers must be 1 for dreamer with collector.backend=ray, got "
+            f"{collector.workers}; allowed: several workers with collector.backend=local, or "
+            f"env.num_envs to batch more envs inside the one Ray worker."
         )
     try:
         import ray  # noqa: F401
@@ -299,26 +300,24 @@ def _validate_dreamer(cfg: DictConfig) -> None:
     from reverie.pipeline.config import DreamerConfig
 
     algo = cfg.algo
-    if cfg.collector.workers != 1:
-        raise ValueError(
-            f"collector.workers must be 1 for dreamer (its policy filters frames through the "
-            f"live world model), got {cfg.collector.workers}."
-        )
     DreamerConfig.check(algo)
     if cfg.env.name != "crafter":
         raise ValueError(f"env.name must be crafter for dreamer, got {cfg.env.name!r}.")
     if cfg.env.size % 16:
         raise ValueError(f"env.size must be a multiple of 16 for dreamer, got {cfg.env.size}.")
-    streams = cfg.env.get("num_envs") or 1
+    from reverie.pipeline.dreamer import replay_streams
+
+    streams = replay_streams(cfg)  # one per env of each worker
+    named = f"collector.workers x env.num_envs ({streams})"
     if cfg.buffer.size < algo.batch_length * streams or cfg.buffer.size % streams:
         raise ValueError(
-            f"buffer.size ({cfg.buffer.size}) must be a multiple of env.num_envs ({streams}) "
-            f"holding one sequence of algo.batch_length ({algo.batch_length}) per env."
+            f"buffer.size ({cfg.buffer.size}) must be a multiple of {named} "
+            f"holding one sequence of algo.batch_length ({algo.batch_length}) per stream."
         )
     if cfg.collector.frames_per_batch % streams:
         raise ValueError(
             f"collector.frames_per_batch ({cfg.collector.frames_per_batch}) must be a multiple "
-            f"of env.num_envs ({streams})."
+            f"of {named}."
         )
 
 

@@ -17,6 +17,7 @@ the transitions are stored, and the reward head is not trained.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -32,10 +33,12 @@ from reverie.losses.ail import DiscriminatorLoss
 from reverie.losses.dreamer import DreamerBehaviourLoss, WorldModelReward, make_world_model_loss
 from reverie.modules.discriminator import make_discriminator
 from reverie.modules.world_model import (
+    RecurrentWorldModelPolicy,
     WorldModel,
     WorldModelPolicy,
     make_dreamer_actor,
     make_dreamer_critic,
+    rssm_state_primer,
 )
 from reverie.pipeline import builders
 from reverie.pipeline.checkpoint import save_checkpoint
@@ -74,6 +77,46 @@ def _env(cfg: DictConfig, seed: int, *, single: bool = False):
     return builders.make_env(env_cfg, seed=seed, transforms=[InitTracker()])
 
 
+def _collect_env(env_cfg: dict, seed: int, state: tuple[int, int, int]):
+    """A collection env: ``InitTracker`` and the policy's model-state primer (picklable)."""
+    return builders.make_env(
+        env_cfg, seed=seed, transforms=[InitTracker(), rssm_state_primer(*state)]
+    )
+
+
+def replay_streams(cfg: DictConfig) -> int:
+    """The replay's interleaved streams: one per env of each collector worker."""
+    return int(cfg.collector.workers) * int(cfg.env.get("num_envs") or 1)
+
+
+def time_major(data: TensorDict) -> TensorDict:
+    """A collected batch as flat time-major rows: row ``t * S + s`` is step ``t`` of stream ``s``.
+
+    The batch is ``(steps,)`` from one env, ``(envs, steps)`` from a batched env, and
+    ``(workers, steps)`` or ``(workers, envs, steps)`` with the workers stacked; every leading
+    dimension is a stream, as :func:`replay_streams` counts them.
+
+    Example:
+        >>> import torch
+        >>> batch = TensorDict(step=torch.arange(6).reshape(2, 3), batch_size=[2, 3])
+        >>> time_major(batch)["step"].tolist()  # two streams of 3 steps, interleaved
+        [0, 3, 1, 4, 2, 5]
+    """
+    if data.ndim == 1:
+        return data
+    return data.reshape(-1, data.shape[-1]).transpose(0, 1).contiguous().reshape(-1)
+
+
+def collect_env_factories(cfg: DictConfig, wm: WorldModel, seed: int) -> list:
+    """One picklable env builder per collector worker, each with the policy's state primer."""
+    state = (wm.size.deter, wm.size.stoch * wm.size.classes, wm.num_actions)
+    env_cfg = OmegaConf.to_container(cfg.env, resolve=True, enum_to_str=True)
+    return [
+        functools.partial(_collect_env, env_cfg, seed, state)
+        for _ in range(int(cfg.collector.workers))
+    ]
+
+
 def make_eval_env(cfg: DictConfig):
     """The evaluation env of a dreamer run: one Crafter world on the run's evaluation seed."""
     return _env(cfg, eval_seed(cfg.seed), single=True)
@@ -97,7 +140,8 @@ class DreamerParts:
         actor: the policy on model states.
         behaviour: the actor-critic loss in imagination; it holds the critic and slow critic.
         model_loss: the world-model loss.
-        policy: the actor acting in the env, filtering observations through the model.
+        policy: the actor acting in the env, filtering observations through the model, with
+            its model state in the tensordict (collection envs need its primer).
         reward_fn: what rewards imagined states: the model's reward head, or
             ``DiscriminatorReward`` (AIL).
         optims: ``model`` and ``behaviour``; with AIL also ``discriminator``.
@@ -109,7 +153,7 @@ class DreamerParts:
     actor: Any
     behaviour: DreamerBehaviourLoss
     model_loss: Any
-    policy: WorldModelPolicy
+    policy: RecurrentWorldModelPolicy
     reward_fn: Any
     optims: dict[str, torch.optim.Optimizer] = field(default_factory=dict)
     discriminator: Any = None
@@ -186,7 +230,7 @@ def build_dreamer(algo: DictConfig, action_spec, image_size: int = 64) -> Dreame
         actor=actor,
         behaviour=behaviour,
         model_loss=model_loss,
-        policy=WorldModelPolicy(wm, actor),
+        policy=RecurrentWorldModelPolicy(wm, actor),
         reward_fn=None if ail else WorldModelReward(wm),
         optims=optims,
     )
@@ -448,7 +492,7 @@ def train_dreamer(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
     wm, behaviour = parts.world_model, parts.behaviour
     policy, optims = parts.policy, parts.optims
     eval_policy = WorldModelPolicy(wm, parts.actor)
-    seq, streams = algo.batch_length, int(cfg.env.get("num_envs") or 1)
+    seq, streams = algo.batch_length, replay_streams(cfg)
     # the expert's share of a world-model batch; without one, a whole batch for the discriminator
     n_expert = expert_chunks(algo)
     builders.check_buffer_room(eval_env.fake_tensordict(), cfg.buffer.size, run_dir / "buffer")
@@ -481,11 +525,12 @@ def train_dreamer(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
     config, logger, recorder = open_run(cfg, run_dir, ckpt, frames)
     collector = builders.make_collector(
         cfg.collector,
-        [lambda: _env(cfg, cfg.seed + frames)],
+        collect_env_factories(cfg, wm, cfg.seed + frames),
         policy,
         total_frames=max(cfg.total_frames - frames, 0),
         init_random_frames=max(algo.init_random_frames - frames, 0),
         seed=cfg.seed + frames,
+        stack_workers=True,
     )
     stats, train_logs = EpisodeStats(), {}
 
@@ -532,9 +577,7 @@ def train_dreamer(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
         with StopFlag() as stop:
             for data in collector:
                 stats.update(data)
-                if data.ndim == 2:  # (envs, steps) -> time-major rows, one stream per env
-                    data = data.transpose(0, 1).contiguous()
-                data = data.reshape(-1).select(*STORED)
+                data = time_major(data).select(*STORED)
                 data.set("action", data.get("action").bool())
                 if ail:
                     # the env's reward never reaches an imitation learner
@@ -552,6 +595,7 @@ def train_dreamer(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
                         # a step can leave NaN weights behind a finite loss: imagination says so
                         except FloatingPointError as err:
                             raise schedule.fail(str(err), frames) from None
+                    collector.update_policy_weights_()  # worker processes act on the new ones
                 schedule.check(train_logs, frames)  # a NaN stops the run before a checkpoint
                 schedule.after_batch(before, frames, lambda: {**train_logs, **stats.pop()})
                 if stop.requested:

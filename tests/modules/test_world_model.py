@@ -11,6 +11,7 @@ from torchrl.envs import InitTracker, TransformedEnv
 from reverie.envs.crafter import CrafterEnv
 from reverie.losses.dreamer import make_world_model_loss
 from reverie.modules.world_model import (
+    RecurrentWorldModelPolicy,
     RunningStandardize,
     WorldModel,
     WorldModelPolicy,
@@ -99,6 +100,48 @@ def test_policy_acts_in_crafter_and_restarts_on_new_episodes():
     for t in torch.nonzero(starts).reshape(-1):
         assert torch.allclose(ro["deter"][t], h0)
     assert not torch.allclose(ro["deter"][1], h0)
+    env.close()
+
+
+def test_the_state_in_the_tensordict_gives_the_module_state_s_actions():
+    from torchrl.envs import Compose
+
+    torch.manual_seed(0)
+    wm = WorldModel(num_actions=17, size="tiny", image_size=32)
+    actor = make_dreamer_actor(CrafterEnv(size=32).action_spec, wm.size)
+    with torch.no_grad():  # a policy far from uniform, so that a wrong state shows in its actions
+        for p in [*wm.parameters(), *actor.parameters()]:
+            p.add_(0.3 * torch.randn_like(p))
+    recurrent = RecurrentWorldModelPolicy(wm, actor)
+    rollouts = []
+    for policy, transforms in [
+        (WorldModelPolicy(wm, actor), InitTracker()),
+        (recurrent, Compose(InitTracker(), recurrent.make_tensordict_primer())),
+    ]:
+        env = TransformedEnv(CrafterEnv(size=32, length=80, seed=3), transforms)
+        torch.manual_seed(1)
+        rollouts.append(env.rollout(200, policy, break_when_any_done=False))
+        env.close()
+    module, tensordict = rollouts
+    assert module["is_init"].sum() >= 3  # episodes of 80 steps: the state restarts twice
+    assert module["action"].float().argmax(-1).unique().numel() > 3
+    assert torch.equal(module["action"], tensordict["action"])
+    assert torch.equal(module["deter"], tensordict["deter"])
+    # the state travels through the env's step: the next call reads what this one wrote
+    carried = ~tensordict["is_init"][1:].reshape(-1)
+    assert torch.equal(
+        tensordict["rssm_deter"][1:][carried], tensordict["next", "rssm_deter"][:-1][carried]
+    )
+
+
+def test_a_recurrent_policy_without_its_primer_fails_naming_it():
+    wm = WorldModel(num_actions=17, size="tiny", image_size=32)
+    policy = RecurrentWorldModelPolicy(
+        wm, make_dreamer_actor(CrafterEnv(size=32).action_spec, wm.size)
+    )
+    env = TransformedEnv(CrafterEnv(size=32, seed=0), InitTracker())
+    with pytest.raises(KeyError, match=r"make_tensordict_primer\(\)"):
+        env.rollout(2, policy)
     env.close()
 
 

@@ -63,6 +63,19 @@ def test_dreamer_ail_wood_trains_evaluates_and_resumes(tmp_path):
     assert (run / "achievements.csv").exists() and list((run / "videos").glob("*.mp4"))
 
 
+def test_dreamer_collects_from_two_worker_processes_one_stream_per_env(tmp_path):
+    run = tmp_path / "run"
+    # 2 worker processes x env.num_envs=2: four streams of 48 steps, episodes of 100
+    _train("recipe=dreamer_crafter", "collector.workers=2", "total_frames=192", f"run_dir={run}")
+    ckpt = torch.load(run / "checkpoints" / "last.pt", weights_only=False)
+    assert ckpt["frames"] == 192 and ckpt["buffer"]["len"] == 192
+    rows = MetricsCSV(run / "metrics.csv").rows
+    assert [int(r["frames"]) for r in rows if r.get("loss/actor")] == [128, 192]
+    # time-major rows, t * 4 + stream: each stream starts its episode at t = 0 and goes on
+    starts = TensorDict.load_memmap(run / "buffer")["is_init"][:192].reshape(48, 4)
+    assert starts[0].all() and not starts[1:].any()
+
+
 def test_dreamer_crafter_learns_the_reward_head(tmp_path):
     run = tmp_path / "run"
     _train("recipe=dreamer_crafter", "total_frames=192", f"run_dir={run}")
@@ -89,17 +102,17 @@ def _weights(run):
 
 def test_dreamer_ail_never_uses_the_env_reward(tmp_path, monkeypatch):
     """The same seed with the env's reward shifted and scaled trains the very same weights."""
-    make = dreamer._env
+    make = dreamer._collect_env
     runs = {}
     for name, scale in [("plain", None), ("scaled", -100.0)]:
         if scale is not None:
 
-            def scaled_env(cfg, seed, make=make, scale=scale, **kw):
-                env = make(cfg, seed, **kw)
+            def scaled_env(env_cfg, seed, state, make=make, scale=scale):
+                env = make(env_cfg, seed, state)
                 env.append_transform(RewardScaling(loc=5.0, scale=scale))
                 return env
 
-            monkeypatch.setattr(dreamer, "_env", scaled_env)
+            monkeypatch.setattr(dreamer, "_collect_env", scaled_env)
         runs[name] = tmp_path / name
         # demos from the same seed in both runs
         cfg = _cfg(runs[name], "total_frames=256", "threads=1")
@@ -139,7 +152,10 @@ def test_reward_share_marks_exactly_the_rewarded_rows(tmp_path):
 @pytest.mark.parametrize(
     "override, message",
     [
-        ("collector.workers=2", "collector.workers must be 1 for dreamer"),
+        (
+            "collector.workers=2 collector.frames_per_batch=66",
+            "must be a multiple of collector.workers x env.num_envs \\(4\\)",
+        ),
         ("algo.size=huge", "algo.size='huge' is unknown"),
         ("env.size=40", "multiple of 16"),
         ("algo.horizon=0", "algo.horizon must be >= 1"),
