@@ -22,7 +22,6 @@ reported.
 from __future__ import annotations
 
 import argparse
-import functools
 import json
 import os
 import platform
@@ -93,16 +92,17 @@ def sync_costs(out: str) -> None:
             cfg = compose("config", overrides=overrides)
         probe = dreamer._env(cfg, 0, single=True)
         parts = dreamer.build_dreamer(cfg.algo, probe.action_spec, image_size=px)
-        cases.append((f"dreamer size={size} ({px} px)", parts.policy, 1, cfg))
+        fns = dreamer.collect_env_factories(cfg, parts.world_model, 1)[:1]  # with the primer
+        cases.append((f"dreamer size={size} ({px} px)", parts.policy, 1, fns))
     rows = []
     for name, policy, workers, env_cfg in cases:
         cfg = OmegaConf.structured(
             CollectorConfig(frames_per_batch=64, workers=workers, backend="ray")
         )
-        if isinstance(env_cfg, list):
+        if isinstance(env_cfg[0], dict):  # env configs: one factory per worker
             fns = [builders.env_factory(e, seed=i) for i, e in enumerate(env_cfg)]
         else:
-            fns = [functools.partial(dreamer._env, env_cfg, 1)]
+            fns = env_cfg
         collector = builders.make_collector(cfg, fns, policy, total_frames=64)
         times = []
         for _ in range(10):
