@@ -211,14 +211,6 @@ def _validate_collector(cfg: DictConfig) -> None:
             f"collector.backend=ray is not allowed for {cfg.algo.name} "
             f"({_NO_RAY[cfg.algo.name]}); allowed: local."
         )
-    if cfg.algo.name == "dreamer" and collector.workers != 1:
-        # the local backend's worker processes are tested with Dreamer's replay streams; several
-        # Ray actors, whose batches reach the loop stacked the same way, are not yet
-        raise ValueError(
-            f"collector.workers must be 1 for dreamer with collector.backend=ray, got "
-            f"{collector.workers}; allowed: several workers with collector.backend=local, or "
-            f"env.num_envs to batch more envs inside the one Ray worker."
-        )
     try:
         import ray  # noqa: F401
     except ImportError:

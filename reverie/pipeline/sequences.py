@@ -133,11 +133,23 @@ class SequenceSampler(Sampler):
         return pos - k * s
 
     def state_dict(self) -> dict[str, Any]:
-        """The write cursor and the marked rows, for checkpoints."""
-        return {"cursor": self._cursor, "marked": self._marked.tolist()}
+        """The write cursor, the marked rows and the stream count, for checkpoints."""
+        return {"cursor": self._cursor, "marked": self._marked.tolist(), "streams": self.streams}
 
     def load_state_dict(self, state_dict: dict[str, Any]) -> None:
-        """Restore the write cursor and the marked rows (none in states saved before marks)."""
+        """Restore the write cursor and the marked rows (none in states saved before marks).
+
+        Raises:
+            ValueError: the state was saved with another number of streams, so the stored
+                rows are interleaved otherwise than this sampler would read them.
+        """
+        saved = state_dict.get("streams")  # states saved before the count was kept: as now
+        if saved is not None and int(saved) != self.streams:
+            raise ValueError(
+                f"The replay was stored as {saved} interleaved streams and this sampler reads "
+                f"{self.streams}: resume with the same collector.workers and env.num_envs "
+                f"(their product is the stream count)."
+            )
         self._cursor = int(state_dict["cursor"])
         self._marked = torch.tensor(state_dict.get("marked", []), dtype=torch.long)
 

@@ -211,7 +211,7 @@ def test_sequence_sampler_never_crosses_the_write_cursor():
         seen_wrap |= (19, 100) in pairs
     assert seen_wrap  # chunks do run across the storage's end, where time goes on
     state = rb.sampler.state_dict()
-    assert state == {"cursor": 7, "marked": []}
+    assert state == {"cursor": 7, "marked": [], "streams": 1}
 
 
 def test_sequence_sampler_follows_one_env_of_a_time_major_batch():
@@ -270,7 +270,7 @@ def test_sequence_sampler_forgets_overwritten_marks_and_never_crosses_the_cursor
         assert not torch.any((chunks[:, :-1] == 106) & (chunks[:, 1:] == 7))
         assert sum(8 in c for c in chunks.tolist()) >= 4
     state = rb.sampler.state_dict()
-    assert state == {"cursor": 7, "marked": [8]}
+    assert state == {"cursor": 7, "marked": [8], "streams": 1}
     fresh = SequenceSampler(4, marked_share=0.5)
     fresh.load_state_dict(state)
     assert fresh.marked.tolist() == [8]
@@ -278,3 +278,8 @@ def test_sequence_sampler_forgets_overwritten_marks_and_never_crosses_the_cursor
     assert fresh.marked.numel() == 0
     with pytest.raises(ValueError, match="marked_share must be in \\[0, 1\\), got 1.0"):
         SequenceSampler(4, marked_share=1.0)
+    # a replay stored as one stream is not read as two (other collector workers on resume)
+    with pytest.raises(
+        ValueError, match="stored as 1 interleaved streams and this sampler reads 2"
+    ):
+        SequenceSampler(4, streams=2).load_state_dict(state)

@@ -62,13 +62,6 @@ def test_ray_collection_where_it_cannot_work_is_refused(tmp_path, capsys, overri
     assert not run.exists()
 
 
-def test_dreamer_keeps_one_worker_with_ray(tmp_path, capsys):
-    pytest.importorskip("ray")
-    run = tmp_path / "run"
-    line = _refused(capsys, ["train", "recipe=dreamer_crafter", "collector=ray", f"run_dir={run}"])
-    assert "collector.workers must be 1 for dreamer with collector.backend=ray" in line
-
-
 @pytest.mark.skipif(shutil.which("srun") is not None, reason="Slurm is here")
 def test_a_slurm_sweep_without_slurm_is_refused_before_hydra_makes_a_folder(
     tmp_path, capsys, monkeypatch

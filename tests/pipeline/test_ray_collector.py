@@ -179,15 +179,14 @@ def test_ray_init_config_starts_a_local_ray_big_enough_or_joins_the_address():
     assert builders.ray_init_config(auto) == {"address": "auto"}
 
 
-def test_dreamer_through_one_ray_worker_trains_and_resumes(tmp_path, local_ray):
+def test_dreamer_through_two_ray_workers_trains_and_resumes(tmp_path, local_ray):
     run = tmp_path / "run"
-    # env.num_envs=2: a batched env inside the one worker, as Dreamer allows with Ray
+    # two Ray actors, each with its own model state in the tensordict: two replay streams
     common = [
         "recipe=dreamer_crafter",
         "collector=ray",
-        "collector.workers=1",
+        "collector.workers=2",
         "collector.frames_per_batch=64",
-        "env.num_envs=2",
         "env.size=32",
         "env.length=100",
         "algo.size=tiny",
@@ -210,6 +209,9 @@ def test_dreamer_through_one_ray_worker_trains_and_resumes(tmp_path, local_ray):
     assert ckpt["frames"] == 256 and ckpt["buffer"]["len"] == 256
     rows = MetricsCSV(run / "metrics.csv").rows
     assert [int(r["frames"]) for r in rows if r.get("loss/actor")] == [128, 192, 256]
+    # time-major rows, t * 2 + worker: each worker's episode starts at t = 0 and goes on
+    starts = TensorDict.load_memmap(run / "buffer")["is_init"][:192].reshape(96, 2)
+    assert starts[0].all() and not starts[1:].any()
 
 
 def _ray_collector_pids() -> list[int]:
