@@ -181,12 +181,14 @@ def test_ray_init_config_starts_a_local_ray_big_enough_or_joins_the_address():
 
 def test_dreamer_through_two_ray_workers_trains_and_resumes(tmp_path, local_ray):
     run = tmp_path / "run"
-    # two Ray actors, each with its own model state in the tensordict: two replay streams
+    # two Ray actors of 2 envs each, every env with its own model state in the tensordict:
+    # four replay streams
     common = [
         "recipe=dreamer_crafter",
         "collector=ray",
         "collector.workers=2",
         "collector.frames_per_batch=64",
+        "env.num_envs=2",
         "env.size=32",
         "env.length=100",
         "algo.size=tiny",
@@ -209,8 +211,8 @@ def test_dreamer_through_two_ray_workers_trains_and_resumes(tmp_path, local_ray)
     assert ckpt["frames"] == 256 and ckpt["buffer"]["len"] == 256
     rows = MetricsCSV(run / "metrics.csv").rows
     assert [int(r["frames"]) for r in rows if r.get("loss/actor")] == [128, 192, 256]
-    # time-major rows, t * 2 + worker: each worker's episode starts at t = 0 and goes on
-    starts = TensorDict.load_memmap(run / "buffer")["is_init"][:192].reshape(96, 2)
+    # time-major rows, t * 4 + stream: each stream's episode starts at t = 0 and goes on
+    starts = TensorDict.load_memmap(run / "buffer")["is_init"][:192].reshape(48, 4)
     assert starts[0].all() and not starts[1:].any()
 
 
