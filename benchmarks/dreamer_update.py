@@ -44,10 +44,9 @@ ALLOC = {
 
 
 def _reverie_update(args: argparse.Namespace, kernel: int, ail: bool):
-    from hydra import compose, initialize_config_module
     from torchrl.data import OneHot
 
-    from reverie.pipeline.cli import _register
+    from reverie.pipeline.cli import compose_run_config
     from reverie.pipeline.dreamer import build_dreamer, dreamer_update, expert_chunks
 
     sys.path.insert(0, str(HERE))
@@ -55,9 +54,7 @@ def _reverie_update(args: argparse.Namespace, kernel: int, ail: bool):
 
     # the recipe's own settings (AIL's discriminator sees the action), then the sizes timed
     recipe = "dreamer_ail_wood" if ail else "dreamer_crafter"
-    _register()
-    with initialize_config_module("reverie.recipes", version_base="1.3"):
-        algo = compose("config", overrides=[f"recipe={recipe}"]).algo
+    algo = compose_run_config([f"recipe={recipe}"]).algo
     algo.size, algo.kernel, algo.horizon = args.size, kernel, args.horizon
     algo.imagine_starts = args.imagine_starts or None
     algo.reward = "ail" if ail else "env"

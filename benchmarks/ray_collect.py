@@ -75,22 +75,17 @@ def collect(backend: str, workers: int, policy, frames: int, batch: int, seed: i
 
 def sync_costs(out: str) -> None:
     """Time one weight update per policy: DQN's two sizes to 2 workers, Dreamer's to 1."""
-    from hydra import compose, initialize_config_module
-
     from reverie.pipeline import dreamer
-    from reverie.pipeline.cli import _register
+    from reverie.pipeline.cli import compose_run_config
 
     env = builders.make_env(ENV, seed=0)
     algo = OmegaConf.load(RECIPES / "algo" / "dqn.yaml")
     algo.pop("defaults")
     cases = [("dqn_crafter (64 px)", builders.make_dqn(algo, env)[1], 2, [ENV] * 2)]
     cases.append(("dqn_crafter_cpu (64 px)", dqn_policy(env), 2, [ENV] * 2))
-    _register()
     for size, px in [("tiny", 32), ("cpu", 64)]:
-        overrides = ["recipe=dreamer_crafter", f"algo.size={size}", f"env.size={px}"]
-        with initialize_config_module("reverie.recipes", version_base="1.3"):
-            cfg = compose("config", overrides=overrides)
-        probe = dreamer._env(cfg, 0, single=True)
+        cfg = compose_run_config(["recipe=dreamer_crafter", f"algo.size={size}", f"env.size={px}"])
+        probe = dreamer.make_eval_env(cfg)
         parts = dreamer.build_dreamer(cfg.algo, probe.action_spec, image_size=px)
         fns = dreamer.collect_env_factories(cfg, parts.world_model, 1)[:1]  # with the primer
         cases.append((f"dreamer size={size} ({px} px)", parts.policy, 1, fns))

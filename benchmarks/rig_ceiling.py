@@ -172,14 +172,9 @@ def fingertip_distance(cfg, run_dir: Path, agent, episodes: int = 8) -> list[flo
 
 def compose(overrides: list[str]):
     """The run config of ``overrides``, composed as ``reverie train`` composes it."""
-    from hydra import compose as hydra_compose
-    from hydra import initialize_config_module
+    from reverie.pipeline.cli import compose_run_config
 
-    from reverie.pipeline.cli import _register
-
-    _register()
-    with initialize_config_module("reverie.recipes", version_base="1.3"):
-        return hydra_compose("config", overrides=overrides)
+    return compose_run_config(overrides)
 
 
 def pretrain_vae(cfg, seed: int) -> tuple[VAE, dict]:

@@ -31,9 +31,8 @@ from datetime import date
 from pathlib import Path
 
 import torch
-from hydra import compose, initialize_config_module
 
-from reverie.pipeline.cli import _register
+from reverie.pipeline.cli import compose_run_config
 
 
 def build(cfg, new: bool, scratch: str):
@@ -201,9 +200,7 @@ def main() -> None:
     parser.add_argument("--json", default=None, help="also write the figures here")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
-    _register()
-    with initialize_config_module("reverie.recipes", version_base="1.3"):
-        cfg = compose("config", overrides=["recipe=rig_reacher"])
+    cfg = compose_run_config(["recipe=rig_reacher"])
     runs = {}
     for name, new, utd in (("before", False, 0.2), ("after", True, args.utd)):
         with tempfile.TemporaryDirectory() as tmp:

@@ -51,14 +51,13 @@ import time
 from pathlib import Path
 
 import torch
-from hydra import compose, initialize_config_module
 from omegaconf import DictConfig
 from tensordict.nn import TensorDictSequential
 from torchrl.envs import ExplorationType
 
 from reverie.modules.qtable import BoltzmannPolicy, QTable
 from reverie.pipeline.checkpoint import load_checkpoint
-from reverie.pipeline.cli import _register, validate
+from reverie.pipeline.cli import compose_run_config, validate
 from reverie.pipeline.evaluate import eval_seed
 from reverie.pipeline.recorder import MetricsCSV
 from reverie.pipeline.tabular import BALL_GOAL, evaluate_soccer, make_soccer_env, train_qlearn
@@ -86,9 +85,7 @@ TABLE2 = ("only_q_g", "sum", "switch", "learn", "learn_nolem")
 
 
 def _compose(recipe: str, overrides: list[str], *, check: bool = True) -> DictConfig:
-    _register()
-    with initialize_config_module("reverie.recipes", version_base="1.3"):
-        cfg = compose("config", overrides=[f"recipe={recipe}", *overrides])
+    cfg = compose_run_config([f"recipe={recipe}", *overrides])
     if check:  # sum and switch play with no budget of their own, which the CLI refuses
         validate(cfg)
     return cfg

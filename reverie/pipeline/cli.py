@@ -27,7 +27,7 @@ from pathlib import Path
 
 from omegaconf import DictConfig, OmegaConf
 
-__all__ = ["main", "list_recipes", "validate", "refuse", "USER_ERRORS"]
+__all__ = ["main", "list_recipes", "compose_run_config", "validate", "refuse", "USER_ERRORS"]
 
 USAGE = """usage: reverie COMMAND [ARGS]
 
@@ -107,6 +107,23 @@ def _register() -> None:
     register_schemas()
     if not OmegaConf.has_resolver("reverie_run_dir"):
         OmegaConf.register_new_resolver("reverie_run_dir", _run_dir, use_cache=True)
+
+
+def compose_run_config(overrides: list[str]) -> DictConfig:
+    """The run config of ``overrides``, composed as ``reverie train`` composes it.
+
+    For scripts that build a recipe's parts themselves (the benchmarks): the schemas and the
+    packaged recipes are registered, nothing is validated or run.
+
+    Example:
+        >>> compose_run_config(["recipe=rig_reacher", "algo.utd=4"]).algo.utd
+        4.0
+    """
+    from hydra import compose, initialize_config_module
+
+    _register()
+    with initialize_config_module("reverie.recipes", version_base="1.3"):
+        return compose("config", overrides=list(overrides))
 
 
 def _describe(path: Path) -> str:
