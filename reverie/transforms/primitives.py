@@ -22,6 +22,7 @@ from torchrl.data import Bounded
 from torchrl.envs import Transform
 
 from reverie._shim import complete_done
+from reverie.envs.arrays import ArrayStepEnv, ArrayStepTransform
 
 __all__ = ["RepeatUntilStateChange", "MergeStates"]
 
@@ -144,26 +145,23 @@ class RepeatUntilStateChange(Transform):
     def _array_path(self, parent) -> list | None:
         """The base env and transforms of the numpy path, or ``None`` where one lacks it.
 
-        The numpy path needs a base env with ``step_arrays`` and ``pack_arrays`` (as
-        :class:`~reverie.envs.soccer.SoccerShootEnv` has) and, before this transform, only
-        transforms with ``step_arrays`` (:class:`~reverie.transforms.vision.DiscretizeState`,
-        :class:`MergeStates`), all on string keys.
+        The numpy path (:mod:`reverie.envs.arrays`) needs an
+        :class:`~reverie.envs.arrays.ArrayStepEnv` base env (as
+        :class:`~reverie.envs.soccer.SoccerShootEnv` is) and, before this transform, only
+        :class:`~reverie.envs.arrays.ArrayStepTransform` transforms
+        (:class:`~reverie.transforms.vision.DiscretizeState`, :class:`MergeStates`), all on
+        string keys.
         """
-        cached = self.__dict__.get("_arrays_of")
-        if cached is not None and cached[0] is parent:
-            return cached[1]
+        # looked up once per action, not per primitive: a few microseconds, so not cached
         base, transforms = parent.base_env, list(parent.transform)
         keys = [*self.in_keys, *self.any_keys, parent.reward_key, *parent.done_keys]
         ok = (
             (parent.device is None or parent.device.type == "cpu")
-            and hasattr(base, "step_arrays")
-            and hasattr(base, "pack_arrays")
-            and all(hasattr(t, "step_arrays") for t in transforms)
+            and isinstance(base, ArrayStepEnv)
+            and all(isinstance(t, ArrayStepTransform) for t in transforms)
             and all(isinstance(k, str) for k in keys)
         )
-        path = [base, transforms] if ok else None
-        self.__dict__["_arrays_of"] = (parent, path)
-        return path
+        return [base, transforms] if ok else None
 
     def _repeat_arrays(self, tensordict, next_tensordict, path, before, ends):
         """The repeats on numpy arrays: one tensordict at the end instead of one per primitive.

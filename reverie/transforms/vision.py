@@ -462,11 +462,12 @@ class DiscretizeState(Transform):
             memory_key = memory_key or f"{out}_last_x"
         self.memory_key = memory_key
         # the bounds, per sub-state digit, in image units
+        bins = {}
         for o in BLOB_OBJECTS:
-            self.register_buffer(f"_position_{o}", torch.tensor(positions[o]))
-            self.register_buffer(f"_size_{o}", torch.tensor(sizes[o]))
-        self.register_buffer("orientation_bounds", torch.tensor(orientation_bounds))
-        self.register_buffer("alignment_bounds", torch.tensor(alignment_bounds))
+            bins[f"_position_{o}"] = positions[o]
+            bins[f"_size_{o}"] = sizes[o]
+        bins["orientation_bounds"] = orientation_bounds
+        bins["alignment_bounds"] = alignment_bounds
         # per-object sub-state names, in-view ones first; dims: the names of each in-view digit
         self.dims: dict[str, tuple[tuple[str, ...], ...]] = {}
         self.substates: dict[str, tuple[tuple[str, ...], ...]] = {}
@@ -498,7 +499,13 @@ class DiscretizeState(Transform):
         for index, combo in enumerate(self._combos):
             lookup[sum(s * k for s, k in zip(combo, strides))] = index
         self._strides = strides
-        self.register_buffer("_lookup", torch.tensor(lookup))
+        bins["_lookup"] = lookup
+        # constants of the design, as numpy arrays of torch's dtypes (float32 bounds, int64
+        # lookup), and as lists for the one-env path: the index is a couple of dozen
+        # operations on a few numbers, in numpy about a microsecond each, in torch several,
+        # once per primitive step
+        self._bins = {k: torch.tensor(v).numpy() for k, v in bins.items()}
+        self._bins["lists"] = {k: v.tolist() for k, v in self._bins.items()}
 
     @property
     def num_states(self) -> int:
@@ -546,25 +553,11 @@ class DiscretizeState(Transform):
             if names not in self.substates[o]:
                 raise ValueError(f"{names!r} is not a sub-state of {o!r}: {self.substates[o]}.")
             flat += self.substates[o].index(names) * stride
-        return int(self._lookup[flat])
+        return int(self._bins["_lookup"][flat])
 
     def _tables(self) -> dict[str, np.ndarray]:
-        # the index is a couple of dozen operations on a few numbers: in numpy each costs about
-        # a microsecond, in torch several, and it runs once per primitive step. The numpy
-        # copies of the constant buffers are dropped whenever the buffers move or are loaded.
-        tables = self.__dict__.get("_numpy_tables")
-        if tables is None:
-            tables = {n: b.detach().cpu().numpy().copy() for n, b in self.named_buffers()}
-            self.__dict__["_numpy_tables"] = tables
-        return tables
-
-    def _apply(self, *args, **kwargs):
-        self.__dict__["_numpy_tables"] = None
-        return super()._apply(*args, **kwargs)
-
-    def _load_from_state_dict(self, *args, **kwargs):
-        self.__dict__["_numpy_tables"] = None
-        return super()._load_from_state_dict(*args, **kwargs)
+        """The design's bounds and lookup table (constants set at construction)."""
+        return self._bins
 
     def _memory(self, blobs: torch.Tensor, previous: torch.Tensor | None) -> torch.Tensor:
         memory = self._memory_np(self._tables(), _numpy(blobs), _numpy(previous))
@@ -682,9 +675,7 @@ class DiscretizeState(Transform):
 
     def _scalar(self, t, blobs: list[float], previous: list[float] | None):
         """The memory and state index of one blob vector, as :meth:`_index_np` computes them."""
-        lists = t.get("lists")
-        if lists is None:
-            lists = t["lists"] = {k: v.tolist() for k, v in t.items() if k != "lists"}
+        lists = t["lists"]
         half = math.tan(math.radians(self.fov[0]) / 2) if self.fov is not None else None
         memory, flat = [], 0
         for k, (name, stride) in enumerate(zip(self.objects, self._strides)):

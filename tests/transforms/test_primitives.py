@@ -181,9 +181,9 @@ def test_the_repeats_match_primitives_stepped_one_by_one(keeper):
             *states(), RepeatUntilStateChange(in_keys=watched, max_repeats=cap, any_keys=flags)
         ),
     )
-    assert env.transform[-1]._array_path(env.transform[-1].parent) is not None
+    assert env.transform[-1]._array_path(env.transform[-1].parent) is not None  # numpy path
     ref = TransformedEnv(soccer(), Compose(*states()))
-    actions = torch.randint(0, 9, (60,), generator=torch.Generator().manual_seed(0))
+    actions = torch.randint(0, 9, (200,), generator=torch.Generator().manual_seed(0))
     td, td_ref, counts = env.reset(), ref.reset(), []
     for a in actions.tolist():
         action = env.action_spec.encode(torch.tensor(a))

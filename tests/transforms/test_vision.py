@@ -182,14 +182,18 @@ def test_state_index_of_hand_made_blobs():
     assert both.shape == (2,) and both.dtype == torch.int64
 
 
-def test_state_index_follows_bounds_that_are_loaded_or_moved():
-    # the index runs on numpy copies of the buffers: they must not go stale
+def test_the_bounds_are_the_design_s_constants():
+    # the bounds and the lookup are fixed at construction: no state to load, nothing a move
+    # changes, as the sub-state names that follow from them cannot change either
     ball = blobs(ball_present=1, ball_x=0.2, ball_size=0.05, goal_present=1, goal_size=0.5)
-    ds = DiscretizeState()
-    assert ds.decode(int(ds.state_index(ball)))["ball"] == ("centre", "small")
-    ds.load_state_dict(DiscretizeState(position_bounds=(-0.5, 0.1)).state_dict())
+    assert DiscretizeState().decode(int(DiscretizeState().state_index(ball)))["ball"] == (
+        "centre",
+        "small",
+    )
+    ds = DiscretizeState(position_bounds=(-0.5, 0.1))
     assert ds.decode(int(ds.state_index(ball)))["ball"] == ("right", "small")
-    ds = ds.to(torch.float64).to(torch.float32)  # a move rebuilds them from the buffers
+    assert ds.state_dict() == {}
+    ds = ds.to(torch.float64).to(torch.float32)
     assert ds.decode(int(ds.state_index(ball)))["ball"] == ("right", "small")
     # replay samples of any batch shape, and memory, still index as in the env
     batch = torch.stack([ball, blobs(goal_present=1, goal_size=0.5)]).expand(3, 2, -1)
