@@ -216,9 +216,9 @@ HAND_GAIN = 3.0  # desired ball bearing per unit of misalignment (chosen on star
 HIDDEN_GOAL = (110.0, 2.0)
 
 
-def _centres(bounds: torch.Tensor, spread: float) -> np.ndarray:
+def _centres(bounds: np.ndarray, spread: float) -> np.ndarray:
     """A value for each bin of ``bounds``: the middle, and ``spread`` beyond the outer ones."""
-    b = bounds.numpy().astype(float)
+    b = np.asarray(bounds, dtype=float)
     return np.concatenate([[b[0] - spread], (b[1:] + b[:-1]) / 2, [b[-1] + spread]])
 
 
@@ -278,16 +278,16 @@ def geometric_table(states: DiscretizeState, env: dict) -> np.ndarray:
     half_x, half_y = math.tan(math.radians(fov_x) / 2), math.tan(math.radians(fov_y) / 2)
 
     def bearings(name):  # image x -> degrees
-        b = np.degrees(np.arctan(getattr(states, f"_position_{name}").numpy() * half_x))
+        b = np.degrees(np.arctan(states.bounds("position", name) * half_x))
         return _middles(b, -fov_x / 2, fov_x / 2)
 
     def heights(name):  # height fraction -> degrees
-        b = np.degrees(2 * np.arctan(getattr(states, f"_size_{name}").numpy() * half_y))
+        b = np.degrees(2 * np.arctan(states.bounds("size", name) * half_y))
         return _middles(b, 0.6 * b[0], 1.5 * b[-1])
 
     ball_at, ball_size = bearings("ball"), heights("ball")
     goal_at, goal_size = bearings("goal"), heights("goal")
-    aligned = states.alignment_bounds.numpy().astype(float)
+    aligned = states.bounds("alignment").astype(float)
     if states.fov is None:  # half the difference of x, as degrees about the centre
         aligned = np.degrees(np.arctan(2 * aligned * half_x))
     aligned = _middles(aligned, 1.5 * aligned[0], 1.5 * aligned[-1])
@@ -338,10 +338,11 @@ def swing_table(states: DiscretizeState, gain: float = HAND_GAIN) -> np.ndarray:
       half a bin of where it is wanted, turns on the spot when more than three bins off, and
       turns while driving in between. Aligned and centred, it pushes.
     """
-    ball_x = states._position_ball
+    ball_x = states.bounds("position", "ball")
     ball_at = _centres(ball_x, 0.25)  # image x
-    goal_at = _centres(states._position_goal, 0.25)
-    aligned_at = _centres(states.alignment_bounds, float(states.alignment_bounds[-1]) * 0.5)
+    goal_at = _centres(states.bounds("position", "goal"), 0.25)
+    aligned = states.bounds("alignment")
+    aligned_at = _centres(aligned, float(aligned[-1]) * 0.5)
     reach = float(ball_x[-1]) + 0.2
     if states.fov is not None:  # the alignment's degrees as image x
         half = math.tan(math.radians(states.fov[0]) / 2)

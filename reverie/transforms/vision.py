@@ -555,6 +555,28 @@ class DiscretizeState(Transform):
             flat += self.substates[o].index(names) * stride
         return int(self._bins["_lookup"][flat])
 
+    def bounds(self, kind: str, obj: str | None = None) -> np.ndarray:
+        """A copy of the design's bin boundaries, as the state index reads them.
+
+        Args:
+            kind: ``"position"`` or ``"size"`` (of ``obj``), ``"orientation"`` (the goal's) or
+                ``"alignment"``.
+            obj: the object, for ``position`` and ``size`` (``ball``, ``goal``, ``keeper``).
+
+        Example:
+            >>> DiscretizeState(position_bounds=(-0.2, 0.2)).bounds("position", "ball")
+            array([-0.2,  0.2], dtype=float32)
+        """
+        if kind in ("position", "size"):
+            if obj not in BLOB_OBJECTS:
+                raise ValueError(f"bounds({kind!r}) needs obj, one of {BLOB_OBJECTS}; got {obj!r}.")
+            return self._bins[f"_{kind}_{obj}"].copy()
+        if kind in ("orientation", "alignment"):
+            return self._bins[f"{kind}_bounds"].copy()
+        raise ValueError(
+            f"Unknown bounds kind {kind!r}; allowed: position, size, orientation, alignment."
+        )
+
     def _tables(self) -> dict[str, np.ndarray]:
         """The design's bounds and lookup table (constants set at construction)."""
         return self._bins
