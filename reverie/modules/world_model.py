@@ -600,30 +600,48 @@ class WorldModelPolicy(TensorDictModuleBase):
     @torch.no_grad()
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         """Write ``action`` (and the model state) for the frames in ``tensordict``."""
-        wm = self.world_model
-        home = tensordict.device
-        device = wm.rssm.initial_deter.device
-        if home != device:  # envs step on the CPU; the model may live on a GPU
-            out = self(tensordict.to(device))
-            return tensordict.update(out.select(*self.out_keys).to(home))
-        batch = tensordict.shape
-        is_init = tensordict.get("is_init").reshape(*batch, 1).bool()
-        h0, z0 = wm.rssm.initial(batch)
+        moved = _on_model_device(self, tensordict)
+        if moved is not None:
+            return moved
+        wm, batch = self.world_model, tensordict.shape
         if self._state is None or self._state[0].shape[:-1] != batch:
-            self._state = (h0, z0, torch.zeros(*batch, wm.num_actions, device=device))
-        h, z, action = self._state
-        # the frame in hand is the outcome of the previous action; an episode's first frame
-        # is not encoded, exactly as the training filter starts from the initial state
-        rssm = wm.rssm
-        h = rssm.cell(h, z, action)
-        embed = rssm.post_embed(wm.encoder(tensordict.get("pixels")))
-        z = rssm.sample(rssm.post_out(rssm.post_deter(h) + embed))
-        h, z = torch.where(is_init, h0, h), torch.where(is_init, z0, z)
-        tensordict.set("deter", h)
-        tensordict.set("stoch", z)
-        tensordict = self.actor(tensordict)
-        self._state = (h, z, tensordict.get("action").float())
+            h0, z0 = wm.rssm.initial(batch)
+            self._state = (h0, z0, torch.zeros(*batch, wm.num_actions, device=h0.device))
+        tensordict = _filter_and_act(self, tensordict, *self._state)
+        action = tensordict.get("action").float()
+        self._state = (tensordict.get("deter"), tensordict.get("stoch"), action)
         return tensordict
+
+
+def _on_model_device(policy, tensordict: TensorDictBase) -> TensorDictBase | None:
+    """Run ``policy`` where its world model lives and bring its outputs home; ``None`` if there.
+
+    Envs step on the CPU, and the model may live on a GPU.
+    """
+    home = tensordict.device
+    if home == policy.world_model.rssm.initial_deter.device:
+        return None
+    out = policy(tensordict.to(policy.world_model.rssm.initial_deter.device))
+    return tensordict.update(out.select(*policy.out_keys).to(home))
+
+
+def _filter_and_act(policy, tensordict: TensorDictBase, h, z, action) -> TensorDictBase:
+    """Filter the frames of ``tensordict`` from the state ``(h, z)`` after ``action``, then act.
+
+    The frame in hand is the outcome of the previous action; an episode's first frame
+    (``is_init``) is not encoded, exactly as the training filter starts from the initial
+    state. Writes ``deter``, ``stoch`` and the actor's ``action``.
+    """
+    wm, batch = policy.world_model, tensordict.shape
+    is_init = tensordict.get("is_init").reshape(*batch, 1).bool()
+    h0, z0 = wm.rssm.initial(batch)
+    rssm = wm.rssm
+    h = rssm.cell(h, z, action)
+    embed = rssm.post_embed(wm.encoder(tensordict.get("pixels")))
+    z = rssm.sample(rssm.post_out(rssm.post_deter(h) + embed))
+    tensordict.set("deter", torch.where(is_init, h0, h))
+    tensordict.set("stoch", torch.where(is_init, z0, z))
+    return policy.actor(tensordict)
 
 
 def rssm_state_primer(deter: int, stoch: int, actions: int):
@@ -685,12 +703,9 @@ class RecurrentWorldModelPolicy(TensorDictModuleBase):
     @torch.no_grad()
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         """Write ``action``, the model state, and the next call's state under ``next``."""
-        wm = self.world_model
-        home = tensordict.device
-        device = wm.rssm.initial_deter.device
-        if home != device:  # envs step on the CPU; the model may live on a GPU
-            out = self(tensordict.to(device))
-            return tensordict.update(out.select(*self.out_keys).to(home))
+        moved = _on_model_device(self, tensordict)
+        if moved is not None:
+            return moved
         missing = [k for k in self.STATE_KEYS if k not in tensordict.keys()]
         if missing:
             raise KeyError(
@@ -698,20 +713,9 @@ class RecurrentWorldModelPolicy(TensorDictModuleBase):
                 "input lacks: add policy.make_tensordict_primer() (and torchrl's InitTracker) "
                 "to the env."
             )
-        batch = tensordict.shape
-        is_init = tensordict.get("is_init").reshape(*batch, 1).bool()
-        h0, z0 = wm.rssm.initial(batch)
-        h, z, action = (tensordict.get(k) for k in self.STATE_KEYS)
-        # as WorldModelPolicy: the frame in hand is the previous action's outcome, and an
-        # episode's first frame is not encoded
-        rssm = wm.rssm
-        h = rssm.cell(h, z, action)
-        embed = rssm.post_embed(wm.encoder(tensordict.get("pixels")))
-        z = rssm.sample(rssm.post_out(rssm.post_deter(h) + embed))
-        h, z = torch.where(is_init, h0, h), torch.where(is_init, z0, z)
-        tensordict.set("deter", h)
-        tensordict.set("stoch", z)
-        tensordict = self.actor(tensordict)
-        for key, value in zip(self.STATE_KEYS, (h, z, tensordict.get("action").float())):
+        state = (tensordict.get(k) for k in self.STATE_KEYS)
+        tensordict = _filter_and_act(self, tensordict, *state)
+        new = (tensordict.get("deter"), tensordict.get("stoch"), tensordict.get("action").float())
+        for key, value in zip(self.STATE_KEYS, new):
             tensordict.set(("next", key), value)
         return tensordict
