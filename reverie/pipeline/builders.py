@@ -10,6 +10,7 @@ import copy
 import functools
 import itertools
 import os
+import queue
 import shutil
 from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
@@ -24,6 +25,7 @@ from torchrl.data import LazyMemmapStorage, ReplayBuffer
 from torchrl.envs import Compose, EnvBase, Transform, TransformedEnv
 from torchrl.modules import EGreedyModule, QValueActor
 from torchrl.objectives import DQNLoss, SoftUpdate
+from torchrl.weight_update import SharedMemWeightSyncScheme
 
 from reverie import envs
 from reverie.modules.encoders import PixelQNetwork
@@ -34,6 +36,7 @@ __all__ = [
     "env_factory",
     "make_collector",
     "make_ray_collector",
+    "WatchedWeightSyncScheme",
     "ray_init_config",
     "make_replay_buffer",
     "buffer_cost",
@@ -132,9 +135,68 @@ def make_collector(
         collector = Collector(env_fns[0], policy, **common)
     else:
         cat = "stack" if stack_workers else -1
-        collector = MultiSyncCollector(list(env_fns[:workers]), policy, cat_results=cat, **common)
+        # a policy without weights (a random one) has nothing to send, as in torchrl
+        scheme = WatchedWeightSyncScheme() if isinstance(policy, torch.nn.Module) else None
+        collector = MultiSyncCollector(
+            list(env_fns[:workers]),
+            policy,
+            cat_results=cat,
+            weight_sync_schemes={"policy": scheme} if scheme is not None else None,
+            **common,
+        )
+        if scheme is not None:
+            scheme.watch(collector.procs)
     collector.set_seed(seed)
     return collector
+
+
+class WatchedWeightSyncScheme(SharedMemWeightSyncScheme):
+    """torchrl's shared-memory weight sync, whose wait for the workers' replies watches them.
+
+    After an update the learner waits for every worker's acknowledgement, and torchrl's wait
+    has no end: a worker killed meanwhile (by the OOM killer, say) would hold the run forever.
+    Here the wait polls each reply once a second and, once :meth:`watch` has been given the
+    collector's worker processes, raises ``RuntimeError`` as soon as one of them has died;
+    :func:`~reverie.pipeline.runs.sync_weights` turns that into an error naming the worker.
+    """
+
+    def __init__(self, *args, poll_s: float = 1.0, **kwargs):
+        super().__init__(*args, **kwargs)
+        self.poll_s = poll_s
+        self._procs: Sequence[Any] = ()
+
+    def watch(self, procs: Sequence[Any]) -> None:
+        """Watch ``procs`` (the collector's worker processes) while waiting for replies."""
+        self._procs = procs
+
+    def __getstate__(self) -> dict[str, Any]:
+        state = super().__getstate__() if hasattr(super(), "__getstate__") else self.__dict__
+        return {**state, "_procs": ()}  # processes stay in the learner's process
+
+    def _wait_for_ack(self, worker_ids: int | Sequence[int] | None = None, timeout=None) -> None:
+        if not self._procs:
+            return super()._wait_for_ack(worker_ids, timeout)
+        if worker_ids is None:
+            targets = list(self._ack_queues)
+        elif isinstance(worker_ids, int):
+            targets = [worker_ids]
+        else:
+            targets = list(worker_ids)
+        for index in targets:
+            while True:
+                try:
+                    self._ack_queues[index].get(timeout=self.poll_s)
+                    break
+                except queue.Empty:
+                    dead = [
+                        f"{i} (exit code {p.exitcode})"
+                        for i, p in enumerate(self._procs)
+                        if p.exitcode not in (None, 0)
+                    ]
+                    if dead:
+                        raise RuntimeError(
+                            f"env worker {', '.join(dead)} died before acknowledging new weights"
+                        ) from None
 
 
 def _backend(collector_cfg: Any) -> str:

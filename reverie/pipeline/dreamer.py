@@ -50,7 +50,16 @@ from reverie.pipeline.evaluate import (
     write_achievement_table,
 )
 from reverie.pipeline.recorder import EpisodeStats
-from reverie.pipeline.runs import Schedule, StopFlag, open_run, run_summary, start_run
+from reverie.pipeline.runs import (
+    Schedule,
+    StopFlag,
+    close_collector,
+    open_run,
+    run_summary,
+    start_run,
+    sync_weights,
+    watch_workers,
+)
 from reverie.pipeline.sequences import SequenceSampler
 from reverie.transforms.rewards import DiscriminatorReward
 
@@ -575,7 +584,7 @@ def train_dreamer(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
     finished = False
     try:
         with StopFlag() as stop:
-            for data in collector:
+            for data in watch_workers(collector, schedule.where):
                 stats.update(data)
                 data = time_major(data).select(*STORED)
                 data.set("action", data.get("action").bool())
@@ -595,14 +604,14 @@ def train_dreamer(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
                         # a step can leave NaN weights behind a finite loss: imagination says so
                         except FloatingPointError as err:
                             raise schedule.fail(str(err), frames) from None
-                    collector.update_policy_weights_()  # worker processes act on the new ones
+                    sync_weights(collector, schedule.where)  # worker processes act on the new ones
                 schedule.check(train_logs, frames)  # a NaN stops the run before a checkpoint
                 schedule.after_batch(before, frames, lambda: {**train_logs, **stats.pop()})
                 if stop.requested:
                     break
             finished = schedule.finish(frames)
     finally:
-        collector.shutdown()
+        close_collector(collector)
         eval_env.close()
         plot = recorder.close(title=run_dir.name)
     return run_summary(

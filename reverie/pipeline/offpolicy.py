@@ -23,6 +23,7 @@ from reverie.pipeline.runs import (
     open_run,
     run_summary,
     start_run,
+    sync_weights,
     watch_workers,
 )
 
@@ -116,7 +117,7 @@ def train_dqn(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
                             torch.nn.utils.clip_grad_norm_(loss.parameters(), clip)
                         optim.step()
                         target.step()
-                    collector.update_policy_weights_()
+                    sync_weights(collector, schedule.where)
                     train_logs["loss/dqn"] = out["loss"].item()
                 train_logs["train/epsilon"] = float(greedy.eps)
 

@@ -31,7 +31,16 @@ from reverie.pipeline.checkpoint import load_checkpoint, save_checkpoint
 from reverie.pipeline.config import choice
 from reverie.pipeline.evaluate import eval_seed, evaluate_goals
 from reverie.pipeline.recorder import EpisodeStats
-from reverie.pipeline.runs import Schedule, StopFlag, crossed, open_run, run_summary, start_run
+from reverie.pipeline.runs import (
+    Schedule,
+    StopFlag,
+    close_collector,
+    crossed,
+    open_run,
+    run_summary,
+    start_run,
+    watch_workers,
+)
 from reverie.transforms.goals import GoalRelabel, StateGoalSpace
 from reverie.transforms.latent import LatentGoalSampler, VAEEncode
 from reverie.transforms.rewards import LatentDistanceReward
@@ -333,7 +342,7 @@ def train_rig(
     schedule = Schedule(cfg, recorder, run_eval, checkpoint, frames, run_dir)
     try:
         with StopFlag() as stop:
-            for data in collector:
+            for data in watch_workers(collector, schedule.where):
                 stats.update(data)
                 # the env's goal images are for evaluation; replay relabels from latents
                 rb.extend(data.reshape(-1).exclude(*GOAL_PIXELS))
@@ -358,7 +367,7 @@ def train_rig(
                     break
             finished = schedule.finish(frames)
     finally:
-        collector.shutdown()
+        close_collector(collector)
         plot = recorder.close(title=run_dir.name)
     return run_summary(
         run_dir,

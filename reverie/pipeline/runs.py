@@ -30,6 +30,7 @@ __all__ = [
     "WorkerCrashError",
     "StopFlag",
     "watch_workers",
+    "sync_weights",
     "close_collector",
 ]
 
@@ -137,18 +138,45 @@ def watch_workers(collector, where: Callable[[], str]):
         except StopIteration:
             return
         except Exception as err:
-            ray_worker = _dead_ray_worker(collector, err)
-            if ray_worker is not None:
-                raise WorkerCrashError(f"{ray_worker} of the collector died; {where()}") from err
-            dead = _dead_workers(collector)
-            if not dead:
+            crash = _crash_error(collector, err, where)
+            if crash is err:
                 raise
-            # torchrl terminates the others (SIGTERM) once it sees one dead: name that one
-            dead = [(i, p) for i, p in dead if p.exitcode != -signal.SIGTERM] or dead
-            _stop_workers(collector)
-            names = ", ".join(_describe_worker(i, p) for i, p in dead)
-            raise WorkerCrashError(f"{names} of the collector died; {where()}") from err
+            raise crash from err
         yield data
+
+
+def sync_weights(collector, where: Callable[[], str]) -> None:
+    """``collector.update_policy_weights_()``, naming a worker that died meanwhile.
+
+    As in :func:`watch_workers`, the remaining workers are stopped and the error names the dead
+    one.
+
+    Args:
+        collector: a torchrl collector.
+        where: a callable giving the run's state, for the message.
+    """
+    try:
+        collector.update_policy_weights_()
+    except Exception as err:
+        crash = _crash_error(collector, err, where)
+        if crash is err:
+            raise
+        raise crash from err
+
+
+def _crash_error(collector, err: Exception, where: Callable[[], str]) -> Exception:
+    """The error to raise for ``err``: a :class:`WorkerCrashError` when a worker died."""
+    ray_worker = _dead_ray_worker(collector, err)
+    if ray_worker is not None:
+        return WorkerCrashError(f"{ray_worker} of the collector died; {where()}")
+    dead = _dead_workers(collector)
+    if not dead:
+        return err
+    # torchrl terminates the others (SIGTERM) once it sees one dead: name that one
+    dead = [(i, p) for i, p in dead if p.exitcode != -signal.SIGTERM] or dead
+    _stop_workers(collector)
+    names = ", ".join(_describe_worker(i, p) for i, p in dead)
+    return WorkerCrashError(f"{names} of the collector died; {where()}")
 
 
 def close_collector(collector) -> None:

@@ -1,5 +1,10 @@
 from __future__ import annotations
 
+import os
+import signal
+import time
+from pathlib import Path
+
 import pytest
 import torch
 from omegaconf import OmegaConf
@@ -7,7 +12,8 @@ from tensordict import TensorDict
 from torchrl.envs.utils import RandomPolicy
 
 from reverie._shim import buffer_state, reopen_buffer
-from reverie.pipeline import builders
+from reverie.pipeline import builders, cli
+from reverie.pipeline.runs import WorkerCrashError, close_collector, sync_weights, watch_workers
 
 DMC = OmegaConf.create({"name": "dmc", "domain": "reacher", "task": "easy", "size": 32})
 
@@ -25,6 +31,36 @@ def test_single_and_multi_process_collectors():
         assert [b.numel() for b in batches] == [40, 40]
         assert batches[0]["pixels"].dtype == torch.uint8
         assert batches[0]["pixels"].shape[-3:] == (32, 32, 3)
+
+
+@pytest.mark.slow
+def test_a_worker_killed_between_batches_is_named_by_the_next_weight_sync():
+    # torchrl's wait for the workers' acknowledgements has no end: a dead worker held the run
+    crafter = {"name": "crafter", "size": 32, "length": 30}
+    env = builders.make_env(crafter, seed=0)
+    algo = OmegaConf.load(Path(cli.__file__).parent.parent / "recipes" / "algo" / "dqn.yaml")
+    algo.pop("defaults")
+    algo.depth, algo.hidden = 8, 32
+    policy = builders.make_dqn(algo, env)[1]
+    cfg = OmegaConf.create({"frames_per_batch": 40, "workers": 2})
+    fns = [builders.env_factory(crafter, seed=i) for i in range(2)]
+    collector = builders.make_collector(cfg, fns, policy, total_frames=400, seed=0)
+    try:
+        stream = watch_workers(collector, lambda: "at the test's batch 1")
+        next(stream)
+        sync_weights(collector, lambda: "at the test's batch 1")  # both alive: acknowledged
+        victim = collector.procs[1]
+        os.kill(victim.pid, signal.SIGKILL)
+        victim.join(30)
+        start = time.monotonic()
+        with pytest.raises(WorkerCrashError) as err:
+            sync_weights(collector, lambda: "at the test's batch 1")
+        assert time.monotonic() - start < 30
+        assert f"env worker 1 (pid {victim.pid}, killed by signal 9)" in str(err.value)
+        assert str(err.value).endswith("at the test's batch 1")
+        assert not collector.procs[0].is_alive()  # the other one is stopped, not orphaned
+    finally:
+        close_collector(collector)
 
 
 def test_collector_rejects_bad_worker_count():
