@@ -72,11 +72,18 @@ G95 = ["algo.gamma=0.95"]
 #: action-based states: the grid for half the budget, then its cells merged by their greedy
 #: action and learned again (construct_frames is set from --actions)
 ACTIONS = ["algo.states=actions"]
+#: the recipe's additions as of 2026-12-18 (the variant recipe_now)
+NOW = [*DEMOS, *RELATIVE, "algo.n_steps=30", *BALL_IN, *G95]
+#: half the training trials finished by the true-state controller after a roll-in of up to 60
+#: learner actions (AggreVaTe's roll-in/roll-out, algo.handover_share)
+HANDOVER = ["algo.handover_share=0.5", "algo.handover_actions=60"]
 #: variant -> Hydra overrides of the recipe
 VARIANTS = {
     "recipe": [],  # the recipe before 2026-12-18 (BASE)
     # the recipe now: everything below that the 2026-12-18 probes kept
-    "recipe_now": [*DEMOS, *RELATIVE, "algo.n_steps=30", *BALL_IN, *G95],
+    "recipe_now": NOW,
+    "handover": [*NOW, *HANDOVER],
+    "actions_handover": [*NOW, *HANDOVER, *ACTIONS],
     # a temperature on the scale of the values' gaps (0.001-0.01 at 20k actions)
     "cold": COLD,
     "cold_alpha_0.3": [*COLD, "algo.alpha=0.3"],

@@ -20,6 +20,7 @@ _EXPORTS = {
     "PixelQNetwork": "encoders",
     "make_pixel_policy": "encoders",
     "one_hot_actor": "encoders",
+    "Handover": "handover",
     "QTable": "qtable",
     "BoltzmannPolicy": "qtable",
     "SumQ": "qtable",

@@ -508,6 +508,8 @@ class QLearnConfig:
     n_steps: int = 8
     demo_trials: int = 0
     demo_updates: int = 8
+    handover_share: float = 0.0
+    handover_actions: int = 60
     eval_exploration: EvalExploration = EvalExploration.deterministic
     eval_greedy: bool = True
 
@@ -527,7 +529,9 @@ class QLearnConfig:
             replay_updates="nonneg",
             demo_trials="nonneg",
             demo_updates="nonneg",
+            handover_actions="nonneg",
         )
+        _range_checks(algo, handover_share="unit")
         if not 0.0 <= algo.lem_start <= algo.lem_end <= 1.0 or algo.lem_step <= 0:
             raise ValueError(
                 f"Need 0 <= algo.lem_start <= algo.lem_end <= 1 and algo.lem_step > 0, got "

@@ -35,11 +35,19 @@ from omegaconf import DictConfig, OmegaConf
 from tensordict import TensorDict
 from tensordict.nn import TensorDictSequential
 from torchrl.data import LazyTensorStorage, ReplayBuffer
-from torchrl.envs import EnvBase, ExplorationType, Transform, set_exploration_type
+from torchrl.envs import (
+    EnvBase,
+    ExplorationType,
+    StepCounter,
+    Transform,
+    set_exploration_type,
+)
 
 from reverie._shim import zero_unfilled
 from reverie.envs.soccer import FOVY, camera_fov
+from reverie.envs.soccer_controller import ShootController
 from reverie.losses.tabular_q import TabularQLoss, multi_step
+from reverie.modules.handover import Handover
 from reverie.modules.qtable import (
     BoltzmannPolicy,
     QTable,
@@ -254,6 +262,7 @@ def make_soccer_env(
     partition: torch.Tensor | None = None,
     lem: EasyMissions | None = None,
     design: dict | None = None,
+    count_steps: bool = False,
     **overrides,
 ) -> EnvBase:
     """The soccer env with the transforms of a tabular behaviour.
@@ -272,6 +281,8 @@ def make_soccer_env(
         lem: an :class:`EasyMissions` curriculum to append.
         design: keywords of the ball-goal :class:`DiscretizeState` (its state design), beside
             the defaults (the paper's grid).
+        count_steps: append torchrl's ``StepCounter``: the trial's action count in
+            ``step_count`` (what :class:`~reverie.modules.handover.Handover` reads).
         **overrides: env keywords that replace ``env_cfg``'s.
     """
     kwargs = {**builders._as_dict(env_cfg), **overrides}
@@ -284,6 +295,8 @@ def make_soccer_env(
     )
     if lem is not None:
         transforms.append(lem)
+    if count_steps:
+        transforms.append(StepCounter())
     return builders.make_env(kwargs, seed=seed, transforms=transforms)
 
 
@@ -492,8 +505,6 @@ def demonstrations(
     Returns:
         The transitions, and how many of the trials scored.
     """
-    from reverie.envs.soccer_controller import ShootController
-
     controller, base, batches, scored = ShootController(), env.base_env, [], 0
     max_actions = max_actions or int(base.time_limit)  # an action is at least one step
     env.set_seed(seed)
@@ -737,7 +748,24 @@ def train_stage(run: _Run, stage: Stage, end: int, stop: StopFlag) -> None:
         run.eval_env = run.final_env()
     # the stage's env but for its seed and curriculum: the demonstrations play it too
     stage_env = {**stage.env_kwargs(algo, run.partition, run.design), **stage.overrides}
-    env = make_soccer_env(cfg.env, stage.keys, seed=cfg.seed + run.frames, lem=lem, **stage_env)
+    handover = float(algo.get("handover_share", 0.0)) if stage.shooting else 0.0
+    env = make_soccer_env(
+        cfg.env,
+        stage.keys,
+        seed=cfg.seed + run.frames,
+        lem=lem,
+        count_steps=handover > 0,
+        **stage_env,
+    )
+    behaviour = policy
+    if handover > 0:  # the controller finishes a share of the trials (AggreVaTe's roll-outs)
+        behaviour = Handover(
+            policy,
+            ShootController(),
+            share=handover,
+            max_roll_in=int(algo.handover_actions),
+            seed=cfg.seed + run.frames + 5_000_011,
+        )
     updates = None
     if learned is not None:
         visits = tables.get(f"{stage.name}_visits", torch.zeros(learned.num_states))
@@ -748,7 +776,7 @@ def train_stage(run: _Run, stage: Stage, end: int, stop: StopFlag) -> None:
             updates.demos = demos
         updates.held = _unplain(run.saved.get("held")) if resumed else None
     collector = builders.make_collector(
-        cfg.collector, [env], policy, total_frames=end - run.frames, seed=cfg.seed + run.frames
+        cfg.collector, [env], behaviour, total_frames=end - run.frames, seed=cfg.seed + run.frames
     )
     logs, stats = run.train_logs, run.stats
     # a NaN stops the run before a checkpoint, or the next action, takes it
@@ -765,6 +793,8 @@ def train_stage(run: _Run, stage: Stage, end: int, stop: StopFlag) -> None:
             logs["train/primitive_steps"] += float(nxt["repeats"].sum())
             if ended.any():
                 logs["train/success_rate"] = float(nxt["scored"].reshape(-1)[ended].float().mean())
+            if "handover" in data.keys():  # the share of actions the controller took
+                logs["train/handover_share"] = float(data["handover"].float().mean())
             # loss, backward, step: one exact tabular update per distinct pair
             if updates is not None:
                 updates(data, logs)

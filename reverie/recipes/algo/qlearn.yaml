@@ -36,5 +36,7 @@ replay_updates: 8  # replayed batches per collected batch (about 50 replays per 
 n_steps: 8  # steps per update target (n-step returns); 1: the paper's one-step update
 demo_trials: 0  # trials of the true-state controller kept in a replay of their own per shooting stage (0: none)
 demo_updates: 8  # demonstration batches replayed per collected batch, when demo_trials > 0
+handover_share: 0.0  # shooting stages: share of training trials the true-state controller finishes after a random roll-in (AggreVaTe); 0: none
+handover_actions: 60  # the most learner actions before such a handover
 eval_exploration: deterministic  # evaluation trials: deterministic is greedy (the paper's); random samples the Boltzmann policy at the schedule's final temperature
 eval_greedy: true  # with eval_exploration=random, also play greedily, logged under names ending in _greedy
