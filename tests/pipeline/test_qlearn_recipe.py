@@ -193,6 +193,20 @@ def test_demonstrations_reach_the_table(tmp_path):
     assert float(shown[0]["train/demo_transitions"]) > 8
 
 
+def test_handed_over_trials_reach_the_log_and_a_bad_share_is_refused(tmp_path):
+    run = tmp_path / "run"
+    args = ["recipe=qlearn_shoot", "total_frames=40", "eval_every=0", "checkpoint_every=40"]
+    _train(*args, "algo.handover_share=1.0", "algo.handover_actions=2", f"run_dir={run}")
+    shares = [
+        float(r["train/handover_share"])
+        for r in MetricsCSV(run / "metrics.csv").rows
+        if r.get("train/handover_share") not in (None, "")
+    ]
+    assert shares and max(shares) > 0.3  # every trial is handed over by its third action
+    out = _train(*args, "algo.handover_share=1.5", f"run_dir={tmp_path / 'bad'}", ok=False)
+    assert out.returncode == 2 and "algo.handover_share must be in [0, 1], got 1.5" in out.stderr
+
+
 def test_a_negative_demo_budget_is_refused():
     from hydra import compose, initialize_config_module
 
