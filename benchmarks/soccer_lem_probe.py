@@ -84,6 +84,9 @@ VARIANTS = {
     "recipe_now": NOW,
     "handover": [*NOW, *HANDOVER],
     "actions_handover": [*NOW, *HANDOVER, *ACTIONS],
+    # a trial that ends without a goal (the robot off the field) costs 1 (a goal pays 3)
+    "failpen": [*NOW, "algo.failure_penalty=1.0"],
+    "actions_failpen": [*NOW, "algo.failure_penalty=1.0", *ACTIONS],
     # a temperature on the scale of the values' gaps (0.001-0.01 at 20k actions)
     "cold": COLD,
     "cold_alpha_0.3": [*COLD, "algo.alpha=0.3"],

@@ -509,6 +509,7 @@ class QLearnConfig:
     demo_trials: int = 0
     demo_updates: int = 8
     handover_share: float = 0.0
+    failure_penalty: float = 0.0
     handover_actions: int = 60
     eval_exploration: EvalExploration = EvalExploration.deterministic
     eval_greedy: bool = True
@@ -530,6 +531,7 @@ class QLearnConfig:
             demo_trials="nonneg",
             demo_updates="nonneg",
             handover_actions="nonneg",
+            failure_penalty="nonneg",
         )
         _range_checks(algo, handover_share="unit")
         if not 0.0 <= algo.lem_start <= algo.lem_end <= 1.0 or algo.lem_step <= 0:

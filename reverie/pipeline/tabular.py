@@ -78,6 +78,7 @@ __all__ = [
     "evaluate_qlearn",
     "final_boltzmann",
     "demonstrations",
+    "penalise_failures",
 ]
 
 BALL_GOAL, KEEPER = "discrete_state", "keeper_state"
@@ -485,6 +486,7 @@ def demonstrations(
     gamma: float,
     n_steps: int,
     max_actions: int | None = None,
+    failure_penalty: float = 0.0,
 ) -> tuple[TensorDict, int]:
     """The true-state controller's trials on a stage's env, as that stage's n-step transitions.
 
@@ -501,6 +503,8 @@ def demonstrations(
         gamma: the discount of the n-step returns.
         n_steps: steps per return (:func:`~reverie.losses.tabular_q.multi_step`).
         max_actions: the action cap of one trial; ``None``: the env's own time limit ends it.
+        failure_penalty: subtracted from the reward of a trial's last step when it ends
+            without a goal (:func:`penalise_failures`), as the learner sees its own.
 
     Returns:
         The transitions, and how many of the trials scored.
@@ -512,8 +516,26 @@ def demonstrations(
         base.set_mission(i / max(trials - 1, 1))
         rollout = env.rollout(max_actions, controller, break_when_any_done=True)
         scored += int(rollout["next", "scored"].any())
+        penalise_failures(rollout, failure_penalty)
         batches.append(multi_step(rollout, gamma=gamma, n_steps=n_steps))
     return torch.cat(batches), scored
+
+
+def penalise_failures(data: TensorDict, penalty: float) -> TensorDict:
+    """Subtract ``penalty`` from the reward of each step that ends a trial without a goal.
+
+    A failure is a true end (``terminated``) without ``scored``: the robot, or with the ball
+    free to leave the field, the ball, off it. The time limit (``truncated``) is no failure. The
+    camera state does not show the field's line, so the same state can be safe or one action
+    from the line; with rewards that are never negative, the end there is worth 0 as a far
+    state is, and a greedy table cannot tell them apart. In place; ``penalty`` 0 leaves it.
+    """
+    if penalty:
+        nxt = data.get("next")
+        failed = nxt.get("terminated") & ~nxt.get("scored")
+        reward = nxt.get("reward")
+        nxt.set("reward", reward - penalty * failed.reshape(reward.shape).to(reward.dtype))
+    return data
 
 
 def _demo_replay(data: TensorDict, keys: list, batch: int) -> ReplayBuffer:
@@ -540,6 +562,7 @@ def _stage_demos(
         seed=seed,
         gamma=float(loss.gamma),
         n_steps=int(algo.n_steps),
+        failure_penalty=float(algo.get("failure_penalty", 0.0)),
     )
     env.close()
     recorder.log(
@@ -684,6 +707,8 @@ class _Updates:
         if self.stage.name == "learn" and algo.collision_penalty:
             penalty = nxt["collision"].float() * float(algo.collision_penalty)
             nxt.set("reward", nxt["reward"] - penalty.reshape(nxt["reward"].shape))
+        if self.stage.shooting:
+            penalise_failures(data, float(algo.get("failure_penalty", 0.0)))
         batch, self.held = _windows(data, self.held, gamma=self.gamma, n=int(algo.n_steps))
         if batch.shape[0]:  # empty while the first windows still fill
             out = _tabular_step(loss, optim, batch)

@@ -38,5 +38,6 @@ demo_trials: 0  # trials of the true-state controller kept in a replay of their 
 demo_updates: 8  # demonstration batches replayed per collected batch, when demo_trials > 0
 handover_share: 0.0  # shooting stages: share of training trials the true-state controller finishes after a random roll-in (AggreVaTe); 0: none
 handover_actions: 60  # the most learner actions before such a handover
+failure_penalty: 0.0  # shooting stages: subtracted from the reward when a trial ends without a goal (off the field; not the time limit)
 eval_exploration: deterministic  # evaluation trials: deterministic is greedy (the paper's); random samples the Boltzmann policy at the schedule's final temperature
 eval_greedy: true  # with eval_exploration=random, also play greedily, logged under names ending in _greedy
