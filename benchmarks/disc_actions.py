@@ -38,17 +38,17 @@ from omegaconf import OmegaConf
 from tensordict import TensorDict
 from torchrl.data import OneHot
 
-from reverie.envs.crafter import ACTIONS
-from reverie.losses.ail import DiscriminatorLoss
-from reverie.modules.discriminator import make_discriminator
-from reverie.pipeline.checkpoint import load_checkpoint
-from reverie.pipeline.demos import load_demos
-from reverie.pipeline.dreamer import (
+from reverie.algos.dreamer import (
     STORED,
     build_dreamer,
     expert_sequences,
     other_action_negatives,
 )
+from reverie.data.demos import load_demos
+from reverie.envs.crafter import ACTIONS
+from reverie.losses.ail import DiscriminatorLoss
+from reverie.modules.discriminator import make_discriminator
+from reverie.pipeline.checkpoint import load_checkpoint
 
 MOVES = [ACTIONS.index(n) for n in ("move_left", "move_right", "move_up", "move_down")]
 

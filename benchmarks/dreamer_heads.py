@@ -38,10 +38,10 @@ from omegaconf import OmegaConf
 from tensordict import TensorDict
 from torchrl.envs.utils import RandomPolicy
 
+from reverie.algos.dreamer import STORED, build_dreamer, dreamer_update
 from reverie.envs.crafter import ACTIONS, STATE_FIELDS, CrafterEnv
 from reverie.losses.dreamer import lambda_returns
 from reverie.pipeline.config import DreamerConfig
-from reverie.pipeline.dreamer import STORED, build_dreamer, dreamer_update
 
 # the action each reward is paid for
 REWARDED_ACTION = {"do": "do", "sleeping": "sleep"}

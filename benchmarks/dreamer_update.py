@@ -6,7 +6,7 @@ world-model loss, backward, step; imagination of ``horizon`` steps from every po
 actor and critic losses, backward, steps; slow-critic update. Both run on the same random
 replay-shaped batch (uint8 64x64 pixels, 17 one-hot actions), with the same allocator settings.
 
-- ``reverie``: :mod:`reverie.pipeline.dreamer`'s pieces (``build_dreamer``, plain DreamerV3),
+- ``reverie``: :mod:`reverie.algos.dreamer`'s pieces (``build_dreamer``, plain DreamerV3),
   with the ``dreamer_crafter`` recipe's settings.
 - ``reverie_ail``: the same plus Dreamer + AIL's discriminator step on expert posterior states,
   with the ``dreamer_ail_wood`` recipe's settings (a state-action discriminator).
@@ -46,8 +46,8 @@ ALLOC = {
 def _reverie_update(args: argparse.Namespace, kernel: int, ail: bool):
     from torchrl.data import OneHot
 
+    from reverie.algos.dreamer import build_dreamer, dreamer_update, expert_chunks
     from reverie.pipeline.cli import compose_run_config
-    from reverie.pipeline.dreamer import build_dreamer, dreamer_update, expert_chunks
 
     sys.path.insert(0, str(HERE))
     from _torchrl_dreamer import _random_batch

@@ -75,7 +75,7 @@ def collect(backend: str, workers: int, policy, frames: int, batch: int, seed: i
 
 def sync_costs(out: str) -> None:
     """Time one weight update per policy: DQN's two sizes to 2 workers, Dreamer's to 1."""
-    from reverie.pipeline import dreamer
+    from reverie.algos import dreamer
     from reverie.pipeline.cli import compose_run_config
 
     env = builders.make_env(ENV, seed=0)

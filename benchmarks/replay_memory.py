@@ -2,7 +2,7 @@
 
 The buffer is the one ``reverie.pipeline.builders.make_replay_buffer`` builds: torchrl's
 ``LazyMemmapStorage`` in ``<run_dir>/buffer``. Dreamer samples sequences from it with
-``reverie.pipeline.sequences.SequenceSampler`` (torchrl's ``SliceSampler`` works too: it is
+``reverie.data.sequences.SequenceSampler`` (torchrl's ``SliceSampler`` works too: it is
 pure Python, unlike the prioritized samplers that need torchrl's C++ extension). The run fills
 the buffer with synthetic transitions in chunks, as a collector would, then samples 16x64
 sequence batches, while a thread reads ``/proc/self/status`` to track:
@@ -44,8 +44,8 @@ from tensordict import TensorDict
 from torchrl.data import ReplayBuffer
 
 from reverie._shim import storage_column
+from reverie.data.sequences import SequenceSampler
 from reverie.pipeline.builders import make_replay_buffer
-from reverie.pipeline.sequences import SequenceSampler
 
 SIZE = 64
 ACTIONS = 17

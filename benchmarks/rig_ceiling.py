@@ -59,11 +59,11 @@ from torchrl.data import Unbounded
 from torchrl.envs import Compose, Transform
 from torchrl.envs.utils import RandomPolicy
 
+from reverie.algos.rig import GOAL_STATE, build_rig_agent, build_vae, fit_vae, train_rig
 from reverie.losses.vae import VAELoss
 from reverie.modules.vae import VAE
 from reverie.pipeline import builders
 from reverie.pipeline.recorder import MetricsCSV
-from reverie.pipeline.rig import GOAL_STATE, build_rig_agent, build_vae, fit_vae, train_rig
 from reverie.transforms.latent import VAEEncode
 
 VIEWS = (
@@ -151,9 +151,9 @@ def fingertip_distance(cfg, run_dir: Path, agent, episodes: int = 8) -> list[flo
     """The fingertip's final distance in greedy episodes of a ``pose_goal`` run's actor."""
     from torchrl.envs import ExplorationType, set_exploration_type
 
+    from reverie.algos.rig import build_td3
     from reverie.pipeline.checkpoint import load_checkpoint
     from reverie.pipeline.evaluate import eval_seed
-    from reverie.pipeline.rig import build_td3
 
     env, keys, _ = agent(cfg, None, seed=eval_seed(cfg.seed), eval_mode=True)
     td3 = build_td3(cfg.algo, env, keys)

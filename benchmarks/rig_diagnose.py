@@ -37,10 +37,10 @@ from omegaconf import OmegaConf
 from tensordict import TensorDict
 from torchrl.envs import ExplorationType, set_exploration_type
 
+from reverie.algos.rig import build_rig_agent, build_td3, build_vae
 from reverie.modules.vae import VAE
 from reverie.pipeline.checkpoint import load_checkpoint
 from reverie.pipeline.config import choice
-from reverie.pipeline.rig import build_rig_agent, build_td3, build_vae
 
 WRIST_FOLDED = 2.6  # rad; reacher's wrist is limited to +-160 degrees (2.79 rad)
 

@@ -156,8 +156,8 @@ def goal_demo(run_dir: Path, results_dir: Path, *, seed: int, episodes: int) -> 
     import imageio.v2 as imageio
     from omegaconf import OmegaConf
 
+    from reverie.algos.rig import reach_goal_image
     from reverie.pipeline import builders
-    from reverie.pipeline.rig import reach_goal_image
 
     cfg = OmegaConf.load(run_dir / "config.yaml")
     env = builders.make_env(cfg.env, seed=seed)

@@ -47,9 +47,9 @@ def build(cfg, new: bool, scratch: str):
     from torchrl.modules import AdditiveGaussianModule
     from torchrl.objectives import SoftUpdate, TD3Loss
 
+    from reverie.algos.rig import LATENT_VERSION, build_rig_agent, build_td3, build_vae
     from reverie.losses.vae import VAELoss
     from reverie.modules.actor_critic import make_goal_actor, make_goal_critic
-    from reverie.pipeline.rig import LATENT_VERSION, build_rig_agent, build_td3, build_vae
     from reverie.transforms.goals import GoalRelabel
 
     algo = cfg.algo
@@ -94,8 +94,8 @@ def build(cfg, new: bool, scratch: str):
 
 def phase(cfg, *, new: bool, utd: float, fill: int, frames: int, scratch: str) -> dict:
     """Fill the buffer, then time ``frames`` env steps of the training phase."""
+    from reverie.algos.rig import GOAL_PIXELS, sample_columns, td3_update
     from reverie.pipeline import builders
-    from reverie.pipeline.rig import GOAL_PIXELS, sample_columns, td3_update
     from reverie.pipeline.runs import crossed
 
     algo = cfg.algo

@@ -25,7 +25,7 @@ Each policy is then played from arbitrary starts (mission 1), ``--trials`` trial
 the same starts, each ending at a goal, off the field or at the env's 500-step limit; the
 report counts how they end. The true-state controller plays the same starts (``oracle``).
 The designs (:data:`DESIGNS`) are a lens and a ball-goal design of
-``reverie.pipeline.tabular.DESIGNS``: ``grid`` (the paper's 319 states), ``wide`` and
+``reverie.algos.tabular.DESIGNS``: ``grid`` (the paper's 319 states), ``wide`` and
 ``wide_near`` (the tabular recipes' design, :data:`RECIPE_DESIGN`). Its methods are recorded
 under their own names, other designs' under method names of their own (``grid_dagger``, ...),
 so that one results file holds several.
@@ -53,6 +53,8 @@ import soccer_oracle
 import torch
 from tensordict import TensorDict
 
+from reverie.algos import tabular
+from reverie.algos.tabular import BALL_GOAL, make_soccer_env
 from reverie.envs.soccer import (
     BALL_RADIUS,
     CAMERA_AHEAD,
@@ -64,9 +66,8 @@ from reverie.envs.soccer import (
     PRIMITIVES,
     camera_fov,
 )
-from reverie.pipeline import builders, tabular
+from reverie.pipeline import builders
 from reverie.pipeline.config import SoccerEnvConfig, choice
-from reverie.pipeline.tabular import BALL_GOAL, make_soccer_env
 from reverie.transforms.vision import ALIGNMENT, ColorBlobs, DiscretizeState
 
 RESULTS = Path(__file__).parent / "results" / "soccer_ceiling.json"

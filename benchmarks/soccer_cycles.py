@@ -31,10 +31,10 @@ from omegaconf import OmegaConf
 from tensordict.nn import TensorDictSequential
 from torchrl.envs import ExplorationType, set_exploration_type
 
+from reverie.algos.tabular import BALL_GOAL, design_state, make_soccer_env
 from reverie.modules.qtable import BoltzmannPolicy, QTable
 from reverie.pipeline.checkpoint import load_checkpoint
 from reverie.pipeline.evaluate import eval_seed
-from reverie.pipeline.tabular import BALL_GOAL, design_state, make_soccer_env
 from reverie.transforms.vision import DiscretizeState
 
 RESULTS = Path(__file__).parent / "results"

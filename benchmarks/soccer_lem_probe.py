@@ -135,16 +135,16 @@ def _probe(run: Path, seed: int, episodes: int) -> dict[str, float]:
     from tensordict.nn import TensorDictSequential
     from torchrl.envs import ExplorationType
 
-    from reverie.modules.qtable import BoltzmannPolicy, QTable
-    from reverie.pipeline.checkpoint import load_checkpoint
-    from reverie.pipeline.evaluate import eval_seed
-    from reverie.pipeline.recorder import MetricsCSV
-    from reverie.pipeline.tabular import (
+    from reverie.algos.tabular import (
         BALL_GOAL,
         design_state,
         evaluate_soccer,
         make_soccer_env,
     )
+    from reverie.modules.qtable import BoltzmannPolicy, QTable
+    from reverie.pipeline.checkpoint import load_checkpoint
+    from reverie.pipeline.evaluate import eval_seed
+    from reverie.pipeline.recorder import MetricsCSV
 
     cfg = OmegaConf.load(run / "config.yaml")
     ckpt = load_checkpoint(run)

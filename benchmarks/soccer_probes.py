@@ -47,8 +47,8 @@ from soccer_qlearn import LONG_LIMIT, _common, _compose, _last, by_mission, tabl
 from torchrl.data import Categorical
 from torchrl.envs import ExplorationType, Transform
 
+import reverie.algos.tabular as tabular
 import reverie.envs.soccer as soccer
-import reverie.pipeline.tabular as tabular
 from reverie.pipeline.checkpoint import load_checkpoint
 
 RESULTS = Path(__file__).parent / "results"

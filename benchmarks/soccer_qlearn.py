@@ -1,6 +1,6 @@
 """Tabular Q-learning on the RoboCup shooting task: the paper's Table 1, Table 2 and Fig. 10.
 
-Every run goes through :func:`reverie.pipeline.tabular.train_qlearn` with a shipped recipe, on
+Every run goes through :func:`reverie.algos.tabular.train_qlearn` with a shipped recipe, on
 the rendering-free env (blobs from the camera geometry), so that its hyperparameters are the
 recipe's. For each seed:
 
@@ -55,12 +55,12 @@ from omegaconf import DictConfig
 from tensordict.nn import TensorDictSequential
 from torchrl.envs import ExplorationType
 
+from reverie.algos.tabular import BALL_GOAL, evaluate_soccer, make_soccer_env, train_qlearn
 from reverie.modules.qtable import BoltzmannPolicy, QTable
 from reverie.pipeline.checkpoint import load_checkpoint
 from reverie.pipeline.cli import compose_run_config, validate
 from reverie.pipeline.evaluate import eval_seed
 from reverie.pipeline.recorder import MetricsCSV
-from reverie.pipeline.tabular import BALL_GOAL, evaluate_soccer, make_soccer_env, train_qlearn
 
 RESULTS = Path(__file__).parent / "results"
 #: the tables learned first, per seed: name -> recipe

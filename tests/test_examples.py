@@ -57,7 +57,7 @@ def test_the_face_check_catches_deeper_imports(tmp_path):
     bad.write_text(
         "import torch\n"
         "from reverie import envs\n"
-        "from reverie.pipeline.dreamer import build_dreamer\n"
+        "from reverie.algos.dreamer import build_dreamer\n"
         "import reverie.envs.crafter\n"
         "def f():\n"
         "    from reverie.modules.world_model import RSSM\n"
@@ -65,7 +65,7 @@ def test_the_face_check_catches_deeper_imports(tmp_path):
     modules = _reverie_modules(bad)
     assert modules == [
         "reverie.envs",
-        "reverie.pipeline.dreamer",
+        "reverie.algos.dreamer",
         "reverie.envs.crafter",
         "reverie.modules.world_model",
     ]

@@ -18,8 +18,12 @@ ALLOWED = {
     "modules": {"_lazy"},
     "losses": {"modules", "_lazy"},
     "transforms": {"modules", "envs", "_shim", "_lazy"},
+    # data: demonstrations and sequence sampling, below the loops
+    "data": {"envs", "modules", "pipeline", "_shim", "_lazy"},
 }
-LOOPS = {"offpolicy", "rig", "dreamer", "tabular", "bc"}
+LOOPS = {"dqn", "rig", "dreamer", "tabular", "bc"}
+#: the plumbing modules that may reach the loops (lazily): the command and ``reverie eval``
+OVER_THE_LOOPS = {"cli.py", "evaluate_run.py"}
 
 
 def _imports(path: Path) -> list[tuple[int, str]]:
@@ -48,13 +52,25 @@ def test_a_folder_imports_only_the_layers_below_it(folder):
 
 
 def test_no_training_loop_imports_another():
+    assert {p.stem for p in (PACKAGE / "algos").glob("*.py")} >= LOOPS
     bad = []
     for loop in sorted(LOOPS):
-        path = PACKAGE / "pipeline" / f"{loop}.py"
+        path = PACKAGE / "algos" / f"{loop}.py"
         for line, name in _imports(path):
             parts = name.split(".")
-            if parts[:2] == ["reverie", "pipeline"] and len(parts) > 2 and parts[2] in LOOPS:
-                bad.append(f"pipeline/{loop}.py:{line} imports {name}")
+            if parts[:2] == ["reverie", "algos"] and len(parts) > 2 and parts[2] in LOOPS:
+                bad.append(f"algos/{loop}.py:{line} imports {name}")
+    assert not bad, "\n".join(bad)
+
+
+def test_the_run_plumbing_reaches_no_loop_but_from_the_command():
+    bad = []
+    for path in sorted((PACKAGE / "pipeline").glob("*.py")):
+        if path.name in OVER_THE_LOOPS:
+            continue
+        for line, name in _imports(path):
+            if name.split(".")[1] == "algos":
+                bad.append(f"pipeline/{path.name}:{line} imports {name}")
     assert not bad, "\n".join(bad)
 
 

@@ -33,6 +33,7 @@ from reverie.pipeline.config import choice
 
 __all__ = [
     "make_env",
+    "env_options",
     "env_factory",
     "make_collector",
     "make_ray_collector",
@@ -49,7 +50,13 @@ __all__ = [
 ]
 
 
-def _as_dict(node: Any) -> dict[str, Any]:
+def env_options(node: Any) -> dict[str, Any]:
+    """A config node (``cfg.env``) as a plain dict, enums as their strings: env keywords.
+
+    Example:
+        >>> env_options(OmegaConf.create({"name": "soccer", "fovy": 140}))
+        {'name': 'soccer', 'fovy': 140}
+    """
     if isinstance(node, DictConfig):
         return OmegaConf.to_container(node, resolve=True, enum_to_str=True)
     return dict(node)
@@ -66,7 +73,7 @@ def make_env(
         transforms: transforms to append; with none the bare env is returned, since every
             transform costs time on each step.
     """
-    kwargs = _as_dict(env_cfg)
+    kwargs = env_options(env_cfg)
     name = kwargs.pop("name")
     env = envs.make_env(name, seed=seed, **kwargs)
     if transforms:
@@ -80,7 +87,7 @@ def _build_env(env_cfg: dict[str, Any], seed: int | None) -> EnvBase:
 
 def env_factory(env_cfg: Any, seed: int | None = None) -> Callable[[], EnvBase]:
     """Return a picklable function that builds the env, for collector worker processes."""
-    return functools.partial(_build_env, _as_dict(env_cfg), seed)
+    return functools.partial(_build_env, env_options(env_cfg), seed)
 
 
 def make_collector(

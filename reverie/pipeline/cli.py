@@ -47,11 +47,11 @@ EVAL_USAGE = "eval RUN_DIR [checkpoint=PATH|FRAMES] [episodes=N] [KEY=VALUE ...]
 
 # the learner families and their training loops
 FAMILIES = {
-    "dqn": "reverie.pipeline.offpolicy:train_dqn",
-    "rig": "reverie.pipeline.rig:train_rig",
-    "bc": "reverie.pipeline.bc:train_bc",
-    "dreamer": "reverie.pipeline.dreamer:train_dreamer",
-    "qlearn": "reverie.pipeline.tabular:train_qlearn",
+    "dqn": "reverie.algos.dqn:train_dqn",
+    "rig": "reverie.algos.rig:train_rig",
+    "bc": "reverie.algos.bc:train_bc",
+    "dreamer": "reverie.algos.dreamer:train_dreamer",
+    "qlearn": "reverie.algos.tabular:train_qlearn",
 }
 
 
@@ -314,7 +314,7 @@ def _validate_dreamer(cfg: DictConfig) -> None:
         raise ValueError(f"env.name must be crafter for dreamer, got {cfg.env.name!r}.")
     if cfg.env.size % 16:
         raise ValueError(f"env.size must be a multiple of 16 for dreamer, got {cfg.env.size}.")
-    from reverie.pipeline.dreamer import replay_streams
+    from reverie.algos.dreamer import replay_streams
 
     streams = replay_streams(cfg)  # one per env of each worker
     named = f"collector.workers x env.num_envs ({streams})"
@@ -440,7 +440,7 @@ def _demos(args: list[str]) -> None:
         kw = {k: allowed[k](v) for k, v in options.items()}
     except ValueError as err:
         refuse("demos", err)
-    from reverie.pipeline.demos import record_demos
+    from reverie.data.demos import record_demos
 
     out = kw.pop("out", f"demos/{kw['task']}")
     task, episodes = kw.pop("task"), kw.pop("episodes", 16)

@@ -457,7 +457,7 @@ class StateSpace(str, Enum):
 
 
 class StateDesign(str, Enum):
-    """The bins of the ball-goal state (:data:`reverie.pipeline.tabular.DESIGNS`)."""
+    """The bins of the ball-goal state (:data:`reverie.algos.tabular.DESIGNS`)."""
 
     grid = "grid"  # the paper's 3 x 3 bins in image fractions: 243 in view, 319 states
     wide = "wide"  # bins in degrees for a 150-degree lens, finer ball bearings, the alignment

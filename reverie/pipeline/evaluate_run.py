@@ -229,8 +229,8 @@ def _crafter_out(metrics: dict[str, float], episodes: list, frames) -> dict[str,
 
 
 def _dreamer(cfg: DictConfig, ckpt: dict) -> dict[str, Any]:
+    from reverie.algos.dreamer import build_dreamer, make_eval_env
     from reverie.modules.world_model import WorldModelPolicy
-    from reverie.pipeline.dreamer import build_dreamer, make_eval_env
     from reverie.pipeline.evaluate import evaluate_crafter_run
 
     env = make_eval_env(cfg)
@@ -247,7 +247,7 @@ def _dreamer(cfg: DictConfig, ckpt: dict) -> dict[str, Any]:
 
 
 def _bc(cfg: DictConfig, ckpt: dict) -> dict[str, Any]:
-    from reverie.pipeline.bc import make_bc_policy
+    from reverie.algos.bc import make_bc_policy
     from reverie.pipeline.evaluate import evaluate_crafter_run
 
     policy = make_bc_policy(cfg)
@@ -262,7 +262,7 @@ def _bc(cfg: DictConfig, ckpt: dict) -> dict[str, Any]:
 def _rig(cfg: DictConfig, ckpt: dict) -> dict[str, Any]:
     from torchrl.envs.utils import RandomPolicy
 
-    from reverie.pipeline.rig import build_rig_agent, build_td3, build_vae, evaluate_rig_run
+    from reverie.algos.rig import build_rig_agent, build_td3, build_vae, evaluate_rig_run
 
     algo = cfg.algo
     vae = build_vae(cfg)
@@ -284,7 +284,7 @@ def _rig(cfg: DictConfig, ckpt: dict) -> dict[str, Any]:
 def _qlearn(cfg: DictConfig, ckpt: dict) -> dict[str, Any]:
     from tensordict.nn import TensorDictSequential
 
-    from reverie.pipeline.tabular import (
+    from reverie.algos.tabular import (
         BALL_GOAL,
         _behaviour,
         design_state,
@@ -392,7 +392,7 @@ def evaluate_run(run_dir: str | Path, options: Mapping[str, Any] | None = None) 
         run_dir: the run folder (with ``config.yaml`` and ``checkpoints/``).
         options: :func:`parse_options`'s output: ``checkpoint``, ``episodes``, ``video``, the
             family's :data:`SETTINGS` overrides, or ``goal_image`` for a RIG run (then
-            :func:`~reverie.pipeline.rig.reach_goal_image` runs).
+            :func:`~reverie.algos.rig.reach_goal_image` runs).
 
     Returns:
         What the JSON file holds (``family``, ``checkpoint``, ``frames``, ``episodes``,
@@ -424,7 +424,7 @@ def evaluate_run(run_dir: str | Path, options: Mapping[str, Any] | None = None) 
     stem = _stem(folder, frames)
     record: dict[str, Any] = {"family": family, "checkpoint": str(path), "frames": frames}
     if "goal_image" in options:
-        from reverie.pipeline.rig import reach_goal_image
+        from reverie.algos.rig import reach_goal_image
 
         episodes = int(options.get("episodes", 1))
         out = reach_goal_image(

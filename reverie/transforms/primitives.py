@@ -7,7 +7,7 @@ seldom leaves the state "goal far" and the transitions look random.
 - :class:`RepeatUntilStateChange` is that action: it repeats the chosen primitive in the env
   until the discrete state changes, the episode ends or a cap is reached.
 - :class:`MergeStates` relabels a fine discrete state into a coarser partition (for example the
-  one built by :func:`reverie.pipeline.statespace.action_based_states`).
+  one built by :func:`reverie.algos.statespace.action_based_states`).
 """
 
 from __future__ import annotations

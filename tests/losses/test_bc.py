@@ -4,9 +4,9 @@ import torch
 from torchrl.envs import ExplorationType, set_exploration_type
 from torchrl.objectives import BCLoss
 
+from reverie.data.demos import record_demos
 from reverie.envs.crafter import CrafterEnv
 from reverie.modules.encoders import make_pixel_policy
-from reverie.pipeline.demos import record_demos
 
 
 def test_bc_on_wood_demonstrations_learns_the_expert_actions(tmp_path):

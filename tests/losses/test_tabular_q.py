@@ -179,8 +179,8 @@ def test_the_bootstrap_is_discounted_by_the_steps_to_the_next_state():
 def test_windows_held_across_batches_match_one_long_batch(n):
     # the training loop holds each batch's last n - 1 transitions until the next batch fills
     # their windows: batch by batch, the n-step transitions are those of the whole sequence
+    from reverie.algos.tabular import _windows
     from reverie.losses.tabular_q import multi_step
-    from reverie.pipeline.tabular import _windows
 
     gen = torch.Generator().manual_seed(0)
     states = torch.randint(0, 4, (23,), generator=gen)

@@ -9,11 +9,11 @@ import torch
 from tensordict import TensorDict
 from torchrl.objectives import SoftUpdate, TD3Loss
 
+from reverie.algos.rig import td3_update
 from reverie.envs import make_env
 from reverie.losses.td3 import ForeachSoftUpdate, LeanTD3Loss
 from reverie.modules.actor_critic import make_goal_actor, make_goal_critic
 from reverie.modules.vae import VAE
-from reverie.pipeline.rig import td3_update
 
 KEYS = ["latent", ("goal", "latent")]
 HIDDEN = 32

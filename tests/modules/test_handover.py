@@ -6,10 +6,11 @@ import pytest
 import torch
 from tensordict.nn import TensorDictSequential
 
+from reverie.algos import tabular
 from reverie.envs.soccer_controller import ShootController, shoot_action
 from reverie.modules.handover import Handover
 from reverie.modules.qtable import BoltzmannPolicy, QTable
-from reverie.pipeline import cli, tabular
+from reverie.pipeline import cli
 
 STATES = 11484  # the wide_near design's ball-goal states
 

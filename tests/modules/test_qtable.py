@@ -8,6 +8,7 @@ from tensordict import TensorDict
 from tensordict.nn import TensorDictSequential
 from torchrl.envs import ExplorationType, set_exploration_type
 
+from reverie.algos.statespace import action_based_states, construct_states
 from reverie.modules.qtable import (
     BoltzmannPolicy,
     QTable,
@@ -16,7 +17,6 @@ from reverie.modules.qtable import (
     SwitchQ,
     combine_tables,
 )
-from reverie.pipeline.statespace import action_based_states, construct_states
 
 
 def _td(**keys) -> TensorDict:

@@ -8,6 +8,7 @@ from tensordict import TensorDict
 from torchrl.data import LazyTensorStorage, ReplayBuffer
 from torchrl.envs import InitTracker, TransformedEnv
 
+from reverie.data.sequences import SequenceSampler
 from reverie.envs.crafter import CrafterEnv
 from reverie.losses.dreamer import make_world_model_loss
 from reverie.modules.world_model import (
@@ -18,7 +19,6 @@ from reverie.modules.world_model import (
     make_dreamer_actor,
     world_model_size,
 )
-from reverie.pipeline.sequences import SequenceSampler
 
 
 def _crafter_batch(batch=2, steps=8, size=32, seed=0):

@@ -8,7 +8,7 @@ import sys
 import pytest
 import torch
 
-from reverie.pipeline.demos import load_demos
+from reverie.data.demos import load_demos
 from reverie.pipeline.recorder import MetricsCSV
 
 pytestmark = pytest.mark.slow

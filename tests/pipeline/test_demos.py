@@ -5,14 +5,14 @@ import numpy as np
 import pytest
 import torch
 
-from reverie.envs.metrics import ACHIEVEMENTS
-from reverie.pipeline.cli import main
-from reverie.pipeline.demos import (
+from reverie.data.demos import (
     load_crafter_dir,
     load_crafter_episode,
     load_demos,
     record_demos,
 )
+from reverie.envs.metrics import ACHIEVEMENTS
+from reverie.pipeline.cli import main
 
 
 def test_demonstrations_round_trip(tmp_path):

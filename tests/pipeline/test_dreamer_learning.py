@@ -16,11 +16,11 @@ from omegaconf import OmegaConf
 from torchrl.data import LazyTensorStorage, ReplayBuffer
 from torchrl.envs.utils import RandomPolicy
 
+from reverie.algos.dreamer import STORED, build_dreamer, dreamer_update
+from reverie.data.sequences import SequenceSampler
 from reverie.envs.crafter import ACTIONS, STATE_FIELDS, CrafterEnv
 from reverie.losses.dreamer import lambda_returns
 from reverie.pipeline.config import DreamerConfig
-from reverie.pipeline.dreamer import STORED, build_dreamer, dreamer_update
-from reverie.pipeline.sequences import SequenceSampler
 
 pytestmark = pytest.mark.slow
 

@@ -11,7 +11,7 @@ from hydra import compose, initialize_config_module
 from tensordict import TensorDict
 from torchrl.envs import RewardScaling
 
-from reverie.pipeline import dreamer
+from reverie.algos import dreamer
 from reverie.pipeline.cli import _register, validate
 from reverie.pipeline.recorder import MetricsCSV
 
@@ -178,7 +178,7 @@ def test_bad_dreamer_settings_stop_before_work(tmp_path, override, message):
 
 
 def test_expert_first_step_flag_marks_or_hides_episode_starts():
-    from reverie.pipeline.dreamer import expert_sequences
+    from reverie.algos.dreamer import expert_sequences
 
     is_first = torch.zeros(6, 1, dtype=torch.bool)
     is_first[[0, 3]] = True
@@ -199,8 +199,8 @@ def test_expert_first_step_flag_marks_or_hides_episode_starts():
 
 
 def test_discriminator_with_actions_pairs_each_state_with_the_next_action():
+    from reverie.algos.dreamer import _expert_states, discriminator_negatives
     from reverie.modules.world_model import WorldModel
-    from reverie.pipeline.dreamer import _expert_states, discriminator_negatives
 
     wm = WorldModel(num_actions=17, size="tiny", image_size=32)
     actions = torch.nn.functional.one_hot(torch.arange(8) % 17, 17).float().reshape(2, 4, 17)
@@ -259,7 +259,7 @@ def _tagged(shape, value, with_action=True):
     "kind, imagined_share", [("imagined", 1.0), ("replay", 0.0), ("both", 0.5)]
 )
 def test_each_negatives_option_feeds_the_discriminator_what_it_names(kind, imagined_share):
-    from reverie.pipeline.dreamer import discriminator_negatives
+    from reverie.algos.dreamer import discriminator_negatives
 
     imagined = _tagged((4, 6), 1.0)
     imagined["deter"][:, 0] = 3.0  # real start states: never a negative
@@ -274,7 +274,7 @@ def test_each_negatives_option_feeds_the_discriminator_what_it_names(kind, imagi
 
 
 def test_other_action_negatives_keep_the_expert_state_and_change_its_action():
-    from reverie.pipeline.dreamer import other_action_negatives
+    from reverie.algos.dreamer import other_action_negatives
 
     expert = _tagged((12,), 0.0)
     expert["deter"][:, 0] = torch.arange(12.0)  # a tag per expert row
@@ -297,7 +297,7 @@ def test_other_action_negatives_keep_the_expert_state_and_change_its_action():
 
 def _loss_input(monkeypatch, loss_class, **algo_keys):
     """What ``loss_class`` receives in one state-action AIL update (expert share 0.5)."""
-    from reverie.pipeline.dreamer import dreamer_update
+    from reverie.algos.dreamer import dreamer_update
 
     seen = {}
     forward = loss_class.forward
@@ -370,9 +370,9 @@ def test_a_per_action_standardising_discriminator_trains_in_the_update(monkeypat
 def _ail_parts(share, negatives="imagined", disc_action=False, **algo_keys):
     from omegaconf import OmegaConf
 
+    from reverie.algos.dreamer import build_dreamer
     from reverie.envs.crafter import CrafterEnv
     from reverie.pipeline.config import DreamerConfig
-    from reverie.pipeline.dreamer import build_dreamer
 
     algo = OmegaConf.structured(DreamerConfig)
     algo.size, algo.expert_share, algo.disc_negatives = "tiny", share, negatives
@@ -385,7 +385,7 @@ def _ail_parts(share, negatives="imagined", disc_action=False, **algo_keys):
 
 def test_expert_frames_reach_the_world_model_loss():
     """The model's reconstruction loss moves with the expert's frames only when they share it."""
-    from reverie.pipeline.dreamer import dreamer_update
+    from reverie.algos.dreamer import dreamer_update
 
     agent = _crafter_chunks(seed=0)
     expert = _crafter_chunks(seed=1)

@@ -105,7 +105,7 @@ def test_a_non_finite_tabular_update_stops_the_qlearn_run(tmp_path, monkeypatch)
     update on (the fifth batch: one update and 8 replayed ones each), the table is NaN."""
     from hydra import compose, initialize_config_module
 
-    from reverie.pipeline import tabular
+    from reverie.algos import tabular
     from reverie.pipeline.checkpoint import NonFiniteLossError
     from reverie.pipeline.cli import _register, validate
 

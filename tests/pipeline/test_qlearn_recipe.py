@@ -154,7 +154,7 @@ def test_qlearn_with_windows_longer_than_a_batch(tmp_path):
 def test_the_controller_demonstrates_in_the_learners_own_state_and_actions():
     from omegaconf import OmegaConf
 
-    from reverie.pipeline.tabular import BALL_GOAL, demonstrations, design_state, make_soccer_env
+    from reverie.algos.tabular import BALL_GOAL, demonstrations, design_state, make_soccer_env
 
     env_cfg = OmegaConf.load(
         __import__("importlib.resources").resources.files("reverie.recipes")

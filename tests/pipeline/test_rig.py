@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 import torch
 
+from reverie.algos.rig import load_goal_image
 from reverie.pipeline.cli import main
 from reverie.pipeline.recorder import MetricsCSV
-from reverie.pipeline.rig import load_goal_image
 
 pytestmark = pytest.mark.slow
 

@@ -6,10 +6,10 @@ import pytest
 import torch
 from tensordict import TensorDict
 
+from reverie.algos.rig import fit_vae, latent_spread
 from reverie.envs import make_env
 from reverie.losses.vae import VAELoss
 from reverie.modules.vae import VAE
-from reverie.pipeline.rig import fit_vae, latent_spread
 
 # Visual Reacher as the rig_reacher recipe renders it (the lowered top camera, goal images on)
 REACHER = dict(domain="reacher", task="easy", size=48, camera=0, frame_skip=2, time_limit=2.0)

@@ -7,10 +7,10 @@ import torch
 from tensordict import TensorDict
 from torchrl.data import LazyMemmapStorage, RandomSampler, TensorDictReplayBuffer
 
+from reverie.algos.rig import sample_columns
 from reverie.envs import make_env
 from reverie.losses.vae import VAELoss
 from reverie.modules.vae import VAE
-from reverie.pipeline.rig import sample_columns
 from reverie.transforms.goals import GoalRelabel
 from reverie.transforms.latent import VAEEncode
 

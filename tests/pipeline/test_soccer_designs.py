@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 import torch
 
+from reverie.algos.tabular import BALL_GOAL, DESIGNS, design_state
 from reverie.envs.soccer import PRIMITIVES, SoccerShootEnv
 from reverie.pipeline import builders
-from reverie.pipeline.tabular import BALL_GOAL, DESIGNS, design_state
 from reverie.transforms.vision import ColorBlobs, DiscretizeState
 
 WIDE = {"fovy": 140.0, "width": 128, "height": 96, "camera_height": 0.25}

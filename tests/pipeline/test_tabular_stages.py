@@ -8,8 +8,8 @@ import pytest
 import torch
 from omegaconf import OmegaConf
 
+from reverie.algos.tabular import BALL_GOAL, KEEPER, Stage, plan_stages
 from reverie.modules.qtable import QTable, SumQ, SwitchQ
-from reverie.pipeline.tabular import BALL_GOAL, KEEPER, Stage, plan_stages
 
 ALGO = OmegaConf.create(
     {

@@ -124,8 +124,8 @@ def test_a_ball_chaser_on_the_discrete_states_scores_and_is_paid_once():
     # near-easy starts, and the goal pays 3 exactly once, on the action that ends the trial
     from omegaconf import OmegaConf
 
+    from reverie.algos.tabular import BALL_GOAL, make_soccer_env
     from reverie.pipeline.config import SoccerEnvConfig
-    from reverie.pipeline.tabular import BALL_GOAL, make_soccer_env
     from reverie.transforms.vision import DiscretizeState
 
     cfg = OmegaConf.structured(SoccerEnvConfig(render=False, mission=0.2))

@@ -9,10 +9,10 @@ import torch
 from omegaconf import DictConfig
 from torchrl.objectives import BCLoss
 
+from reverie.data.demos import run_demonstrations
 from reverie.modules.encoders import make_pixel_policy
 from reverie.pipeline import builders
 from reverie.pipeline.checkpoint import save_checkpoint
-from reverie.pipeline.demos import run_demonstrations
 from reverie.pipeline.evaluate import (
     eval_seed,
     evaluate_crafter_run,

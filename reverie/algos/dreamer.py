@@ -29,6 +29,8 @@ from torchrl.data import LazyTensorStorage, ReplayBuffer
 from torchrl.envs import InitTracker
 
 from reverie._shim import buffer_state, reopen_buffer
+from reverie.data.demos import run_demonstrations
+from reverie.data.sequences import SequenceSampler
 from reverie.losses.ail import DiscriminatorLoss
 from reverie.losses.dreamer import DreamerBehaviourLoss, WorldModelReward, make_world_model_loss
 from reverie.modules.discriminator import make_discriminator
@@ -43,7 +45,6 @@ from reverie.modules.world_model import (
 from reverie.pipeline import builders
 from reverie.pipeline.checkpoint import save_checkpoint
 from reverie.pipeline.config import choice
-from reverie.pipeline.demos import run_demonstrations
 from reverie.pipeline.evaluate import (
     eval_seed,
     evaluate_crafter_run,
@@ -60,7 +61,6 @@ from reverie.pipeline.runs import (
     sync_weights,
     watch_workers,
 )
-from reverie.pipeline.sequences import SequenceSampler
 from reverie.transforms.rewards import DiscriminatorReward
 
 __all__ = [
@@ -272,7 +272,7 @@ def expert_sequences(demos: TensorDict, *, first_step: bool) -> TensorDict:
     imitation learner never sees one) and the expert episode's own termination flags.
 
     Args:
-        demos: transitions with ``is_first`` (see :mod:`reverie.pipeline.demos`).
+        demos: transitions with ``is_first`` (see :mod:`reverie.data.demos`).
         first_step: mark each expert episode's first step as a start (``is_init``), as the
             agent's own episodes are; ``False`` makes no distinction (the thesis's "NTI"),
             so the model state runs on across expert episodes.

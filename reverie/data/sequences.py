@@ -41,7 +41,7 @@ class SequenceSampler(Sampler):
         >>> import torch
         >>> from tensordict import TensorDict
         >>> from torchrl.data import LazyTensorStorage, ReplayBuffer
-        >>> from reverie.pipeline.sequences import SequenceSampler
+        >>> from reverie.data.sequences import SequenceSampler
         >>> rb = ReplayBuffer(storage=LazyTensorStorage(1000), sampler=SequenceSampler(16),
         ...                   batch_size=4 * 16)
         >>> _ = rb.extend(TensorDict(step=torch.arange(1000), batch_size=[1000]))

@@ -7,7 +7,7 @@ Q-table with torchrl's collector, :class:`~reverie.modules.qtable.BoltzmannPolic
 - ``coordination=none``: one table for the env's own task (shooting, or avoiding the keeper
   with ``env.reward_mode=avoid``); with ``states=actions`` a first stage learns on the
   hand-designed grid, the grid cells are merged by their greedy action
-  (:func:`~reverie.pipeline.statespace.construct_states`) and a second stage learns on
+  (:func:`~reverie.algos.statespace.construct_states`) and a second stage learns on
   the merged states, starting from the grid's values averaged over each state's cells.
 - ``coordination=sum|switch|learn``: the shooting table ``Q_g`` and the avoiding table ``Q_k``
   are loaded from earlier runs (``algo.goal_run``, ``algo.keeper_run``) or learned first, for
@@ -44,6 +44,7 @@ from torchrl.envs import (
 )
 
 from reverie._shim import zero_unfilled
+from reverie.algos.statespace import construct_states
 from reverie.envs.soccer import FOVY, camera_fov
 from reverie.envs.soccer_controller import ShootController
 from reverie.losses.tabular_q import TabularQLoss, multi_step
@@ -62,7 +63,6 @@ from reverie.pipeline.config import choice
 from reverie.pipeline.evaluate import eval_seed, exploration_type
 from reverie.pipeline.recorder import EpisodeStats
 from reverie.pipeline.runs import Schedule, StopFlag, open_run, run_summary, start_run
-from reverie.pipeline.statespace import construct_states
 from reverie.transforms.curriculum import EasyMissions, mission_stages
 from reverie.transforms.primitives import MergeStates, RepeatUntilStateChange
 from reverie.transforms.vision import ALIGNMENT, ColorBlobs, DiscretizeState
@@ -227,7 +227,7 @@ def design_state(name: str, env_cfg: Any) -> dict[str, Any]:
         raise ValueError(f"design must be one of {sorted(DESIGNS)}, got {name!r}.")
     state = dict(DESIGNS[name])
     if state.get("fov") == "env":
-        env = builders._as_dict(env_cfg)
+        env = builders.env_options(env_cfg)
         fovy = float(env.get("fovy", FOVY))
         state["fov"] = camera_fov(fovy, int(env.get("width", 64)), int(env.get("height", 48)))
     return state
@@ -286,7 +286,7 @@ def make_soccer_env(
             ``step_count`` (what :class:`~reverie.modules.handover.Handover` reads).
         **overrides: env keywords that replace ``env_cfg``'s.
     """
-    kwargs = {**builders._as_dict(env_cfg), **overrides}
+    kwargs = {**builders.env_options(env_cfg), **overrides}
     transforms: list[Transform] = [ColorBlobs()] if kwargs.get("render", True) else []
     transforms += _discretizer(keys, occluded=occluded, design=design)
     if partition is not None:
