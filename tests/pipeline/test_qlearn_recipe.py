@@ -203,8 +203,11 @@ def test_handed_over_trials_reach_the_log_and_a_bad_share_is_refused(tmp_path):
         if r.get("train/handover_share") not in (None, "")
     ]
     assert shares and max(shares) > 0.3  # every trial is handed over by its third action
-    out = _train(*args, "algo.handover_share=1.5", f"run_dir={tmp_path / 'bad'}", ok=False)
-    assert out.returncode == 2 and "algo.handover_share must be in [0, 1], got 1.5" in out.stderr
+    from reverie.pipeline.cli import compose_run_config, validate
+
+    bad = compose_run_config(["recipe=qlearn_shoot", "algo.handover_share=1.5"])
+    with pytest.raises(ValueError, match=r"algo.handover_share must be in \[0, 1\], got 1.5"):
+        validate(bad)
 
 
 def test_a_negative_demo_budget_is_refused():

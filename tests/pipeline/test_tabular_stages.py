@@ -93,3 +93,22 @@ def test_a_stage_makes_its_table_from_the_runs_tables():
     for name, kind in (("sum", SumQ), ("switch", SwitchQ)):
         value, learned, temps = Stage(name, 1).behaviour({}, 9, ALGO)
         assert isinstance(value, kind) and learned is None and temps is None
+
+
+def test_only_a_trial_that_ends_without_a_goal_is_penalised():
+    from tensordict import TensorDict
+
+    from reverie.algos.tabular import penalise_failures
+
+    # a goal, the robot off the field, the time limit, a step on
+    flags = {
+        "scored": [[True], [False], [False], [False]],
+        "terminated": [[True], [True], [False], [False]],
+        "truncated": [[False], [False], [True], [False]],
+    }
+    nxt = {k: torch.tensor(v) for k, v in flags.items()}
+    data = TensorDict({"next": {**nxt, "reward": torch.tensor([[3.0], [0.0], [0.0], [0.0]])}}, [4])
+    penalise_failures(data, 0.0)
+    assert data["next", "reward"].reshape(-1).tolist() == [3.0, 0.0, 0.0, 0.0]
+    penalise_failures(data, 1.0)
+    assert data["next", "reward"].reshape(-1).tolist() == [3.0, -1.0, 0.0, 0.0]
