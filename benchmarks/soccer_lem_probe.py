@@ -87,6 +87,9 @@ VARIANTS = {
     # a trial that ends without a goal (the robot off the field) costs 1 (a goal pays 3)
     "failpen": [*NOW, "algo.failure_penalty=1.0"],
     "actions_failpen": [*NOW, "algo.failure_penalty=1.0", *ACTIONS],
+    # ... and every action costs 0.01: a two-state cycle loses value with each turn
+    "failpen_cost": [*NOW, "algo.failure_penalty=1.0", "algo.action_cost=0.01"],
+    "actions_failpen_cost": [*NOW, "algo.failure_penalty=1.0", "algo.action_cost=0.01", *ACTIONS],
     # a temperature on the scale of the values' gaps (0.001-0.01 at 20k actions)
     "cold": COLD,
     "cold_alpha_0.3": [*COLD, "algo.alpha=0.3"],

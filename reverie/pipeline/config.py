@@ -510,6 +510,7 @@ class QLearnConfig:
     demo_updates: int = 8
     handover_share: float = 0.0
     failure_penalty: float = 0.0
+    action_cost: float = 0.0
     handover_actions: int = 60
     eval_exploration: EvalExploration = EvalExploration.deterministic
     eval_greedy: bool = True
@@ -532,6 +533,7 @@ class QLearnConfig:
             demo_updates="nonneg",
             handover_actions="nonneg",
             failure_penalty="nonneg",
+            action_cost="nonneg",
         )
         _range_checks(algo, handover_share="unit")
         if not 0.0 <= algo.lem_start <= algo.lem_end <= 1.0 or algo.lem_step <= 0:

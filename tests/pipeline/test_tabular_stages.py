@@ -112,3 +112,5 @@ def test_only_a_trial_that_ends_without_a_goal_is_penalised():
     assert data["next", "reward"].reshape(-1).tolist() == [3.0, 0.0, 0.0, 0.0]
     penalise_failures(data, 1.0)
     assert data["next", "reward"].reshape(-1).tolist() == [3.0, -1.0, 0.0, 0.0]
+    penalise_failures(data, 0.0, 0.25)  # a cost on every action
+    assert data["next", "reward"].reshape(-1).tolist() == [2.75, -1.25, -0.25, -0.25]
