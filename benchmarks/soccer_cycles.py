@@ -9,7 +9,9 @@ visit counts and the spread of their action values.
 
 Writes ``benchmarks/results/NAME.json`` with ``summary``: variant (``PARENT/VARIANT`` of the run
 folders ``PARENT/VARIANT_seedN``) -> ``scored``, ``out``, ``timeout``, ``cycles`` (% of trials)
-and ``cycle_primitives`` (mean primitives per action in the cycles) -> per-seed values.
+and ``cycle_primitives`` (mean primitives per action in the cycles), and
+``controller_agreement`` (% of the greedy actions that the true-state controller of
+``reverie.envs.soccer_controller`` would also take there) -> per-seed values.
 
 Usage::
 
@@ -32,6 +34,7 @@ from tensordict.nn import TensorDictSequential
 from torchrl.envs import ExplorationType, set_exploration_type
 
 from reverie.algos.tabular import BALL_GOAL, design_state, make_soccer_env
+from reverie.envs.soccer_controller import shoot_action
 from reverie.modules.qtable import BoltzmannPolicy, QTable
 from reverie.pipeline.checkpoint import load_checkpoint
 from reverie.pipeline.evaluate import eval_seed
@@ -60,10 +63,14 @@ def trials(run: Path, count: int, tail: int) -> dict:
     )
     torch.manual_seed(int(cfg.seed))
     ends = {"scored": 0, "out": 0, "timeout": 0, "cycles": 0}
-    primitives, examples = [], []
+    primitives, examples, agree, steps = [], [], 0, 0
     for _ in range(count):
         with set_exploration_type(ExplorationType.DETERMINISTIC):
             ro = env.rollout(int(cfg.eval_max_steps), policy, break_when_any_done=True)
+        # how often the greedy table picks what the true-state controller would
+        taken = ro["action"].float().argmax(-1).reshape(-1).tolist()
+        agree += sum(a == shoot_action(s) for a, s in zip(taken, ro["state"].unbind(0)))
+        steps += len(taken)
         if bool(ro["next", "scored"].any()):
             ends["scored"] += 1
             continue
@@ -93,6 +100,7 @@ def trials(run: Path, count: int, tail: int) -> dict:
     env.close()
     share = {k: 100.0 * v / count for k, v in ends.items()}
     share["cycle_primitives"] = statistics.mean(primitives) if primitives else float("nan")
+    share["controller_agreement"] = 100.0 * agree / max(steps, 1)
     return {"summary": share, "examples": examples}
 
 
