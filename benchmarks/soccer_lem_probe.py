@@ -90,6 +90,13 @@ VARIANTS = {
     # ... and every action costs 0.01: a two-state cycle loses value with each turn
     "failpen_cost": [*NOW, "algo.failure_penalty=1.0", "algo.action_cost=0.01"],
     "actions_failpen_cost": [*NOW, "algo.failure_penalty=1.0", "algo.action_cost=0.01", *ACTIONS],
+    # ... with 200-action returns: Monte Carlo for nearly every trial, no bootstrapped value
+    "failpen_cost_mc": [
+        *NOW,
+        "algo.failure_penalty=1.0",
+        "algo.action_cost=0.01",
+        "algo.n_steps=200",
+    ],  # fmt: skip
     # a temperature on the scale of the values' gaps (0.001-0.01 at 20k actions)
     "cold": COLD,
     "cold_alpha_0.3": [*COLD, "algo.alpha=0.3"],

@@ -147,18 +147,22 @@ def multi_step(data: TensorDictBase, *, gamma: float, n_steps: int) -> TensorDic
     length = data.shape[0]
     done = nxt.get("done").reshape(length).tolist()
     reward = nxt.get("reward").reshape(length)
-    last, steps, summed = [], [], torch.zeros_like(reward)
-    for t in range(length):
-        k, total = 1, reward[t].clone()
-        while k < n_steps and t + k < length and not done[t + k - 1]:
-            total = total + gamma**k * reward[t + k]
-            k += 1
-        last.append(t + k - 1)
-        steps.append(k)
-        summed[t] = total
+    # every window at once, one step further per pass: a window stops at its episode's end
+    time = torch.arange(length)
+    ended = torch.tensor(done, dtype=torch.bool)
+    summed, steps = reward.clone(), torch.ones(length, dtype=torch.long)
+    open_ = torch.ones(length, dtype=torch.bool)
+    for k in range(1, n_steps):
+        ahead = (time + k).clamp(max=length - 1)
+        open_ = open_ & (time + k < length) & ~ended[(time + k - 1).clamp(max=length - 1)]
+        if not open_.any():
+            break
+        summed = torch.where(open_, summed + gamma**k * reward[ahead], summed)
+        steps = steps + open_.long()
+    last = time + steps - 1
     out = data.clone(False)
-    shifted = nxt[torch.tensor(last)]
+    shifted = nxt[last]
     shifted.set("reward", summed.reshape(nxt.get("reward").shape))
     out.set("next", shifted)
-    out.set("steps_to_next_obs", torch.tensor(steps).reshape(length, 1))
+    out.set("steps_to_next_obs", steps.reshape(length, 1))
     return out
