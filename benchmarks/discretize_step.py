@@ -39,7 +39,7 @@ def main() -> None:
     key, out = states.in_keys[0], states.out_keys[0]
     memory = {}
     if states.needs_memory:  # the first step's memory, as a reset writes it
-        memory[states.memory_key] = states._memory_np(states._tables(), blobs[0], None)
+        memory[states.memory_key] = states.reset_memory(blobs[0])
     timings, results = {}, {}
     for name, shape in (("one step", lambda b: b), ("batched", lambda b: b[None])):
         previous = {k: v if name == "one step" else v[None] for k, v in memory.items()}

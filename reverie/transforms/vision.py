@@ -672,6 +672,16 @@ class DiscretizeState(Transform):
         next_tensordict.set(self.out_keys[0], index.to(blobs.device))
         return next_tensordict
 
+    def reset_memory(self, blobs: np.ndarray) -> np.ndarray:
+        """The last-seen memory a reset writes for ``blobs``, with nothing seen before it.
+
+        Where :meth:`step_arrays` starts from (as ``previous[memory_key]``) on the numpy path.
+
+        Args:
+            blobs: ``(..., len(BLOB_FIELDS))`` blob features.
+        """
+        return self._memory_np(self._tables(), np.asarray(blobs), None)
+
     def step_arrays(self, previous: Mapping[str, np.ndarray], arrays: dict[str, np.ndarray]):
         """What :meth:`_step` does, on numpy arrays: write the state (and memory) into ``arrays``.
 

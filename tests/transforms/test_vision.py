@@ -423,3 +423,17 @@ def test_the_one_step_path_gives_the_states_of_the_batched_path():
     # the whole batch at once, as replay samples are indexed
     index = ds.state_index(td["blobs"], td["discrete_state_last_x"])
     assert torch.equal(index, td["discrete_state"])
+
+
+def test_reset_memory_is_what_a_reset_writes():
+    ds = DiscretizeState(lost="side")  # remembers where each object was last seen
+    assert ds.needs_memory
+    env = TransformedEnv(SoccerShootEnv(render=False, mission=1.0, seed=5, time_limit=50), ds)
+    seen = 0
+    for seed in range(12):  # starts with and without the ball or the goal in view
+        env.set_seed(seed)
+        td = env.reset()
+        memory = ds.reset_memory(td["blobs"].numpy())
+        assert np.array_equal(memory, td[ds.memory_key].numpy())
+        seen += bool(np.any(memory != 0))
+    assert 0 < seen < 12
