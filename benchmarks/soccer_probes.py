@@ -20,9 +20,9 @@ as ``soccer_qlearn.by_mission`` measures them:
   Does seeing ball and goal together more often help?
 - ``gamma_095``: gamma 0.95 instead of the paper's 0.8, so that far states differ more in value.
 
-``action_memory`` changes the library from inside its worker process (a transform appended by
-a wrapped ``make_soccer_env``, in training and in evaluation), a probe, not an option of the
-recipes; ``wide_camera`` sets ``env.fovy``. All run the grid's reference recipe,
+``action_memory`` adds this file's ``LastPrimitive`` through ``algo.state_transforms`` (the
+loop appends it to every env of the run and sizes the table from its spec), a probe, not an
+option of the recipes; ``wide_camera`` sets ``env.fovy``. All run the grid's reference recipe,
 ``qlearn_shoot_grid`` (``qlearn_shoot_lem`` before it moved to the ``wide_near`` design).
 
 Writes ``benchmarks/results/soccer_probes.json``.
@@ -41,10 +41,9 @@ import tempfile
 import time
 from pathlib import Path
 
-import soccer_qlearn
 import torch
 from soccer_qlearn import LONG_LIMIT, _common, _compose, _last, by_mission, table_policy
-from torchrl.data import Categorical
+from torchrl.data import Categorical, LazyTensorStorage, ReplayBuffer
 from torchrl.envs import ExplorationType, Transform
 
 import reverie.algos.tabular as tabular
@@ -55,14 +54,15 @@ RESULTS = Path(__file__).parent / "results"
 RECIPE = "qlearn_shoot_grid"  # the probes were of the grid (qlearn_shoot_lem before issue 12)
 TRAINED = {
     "base": [],
-    "action_memory": [],
+    # the loop's seam: a transform on whole actions, which resizes the table with the state
+    "action_memory": ["algo.state_transforms=[{_target_:soccer_probes.LastPrimitive}]"],
     "wide_camera": ["env.fovy=75.0"],
     "gamma_095": ["algo.gamma=0.95"],
 }
 TEMPERATURES = (0.02, 0.05)
 
 
-class _LastPrimitive(Transform):
+class LastPrimitive(Transform):
     """Fold the last primitive into ``discrete_state``: ``state * (A + 1) + last`` (A: none yet).
 
     It goes after :class:`~reverie.transforms.primitives.RepeatUntilStateChange`, which must
@@ -90,6 +90,7 @@ class _LastPrimitive(Transform):
         return tensordict_reset.set("discrete_state", state * (self.num_actions + 1) + none)
 
     def transform_observation_spec(self, observation_spec):
+        """``discrete_state`` has ``A + 1`` times the states."""
         old = observation_spec["discrete_state"]
         observation_spec["discrete_state"] = Categorical(
             old.space.n * (self.num_actions + 1), shape=old.shape, dtype=old.dtype,
@@ -98,33 +99,10 @@ class _LastPrimitive(Transform):
         return observation_spec
 
 
-def _with_action_memory() -> None:
-    """Make every soccer env of this process fold the last primitive into its state."""
-    make, sizes = tabular.make_soccer_env, tabular._sizes
-
-    def make_with_memory(env_cfg, keys, **kwargs):
-        lem = kwargs.pop("lem", None)  # the curriculum stays last
-        env = make(env_cfg, keys, **kwargs)
-        env.append_transform(_LastPrimitive())
-        if lem is not None:
-            env.append_transform(lem)
-        return env
-
-    def sizes_with_memory(keys, occluded=False, design=None):
-        out = sizes(keys, occluded, design)
-        memory = len(soccer.PRIMITIVES) + 1  # the last primitive, or none yet
-        return [n * memory if k == tabular.BALL_GOAL else n for k, n in zip(keys, out)]
-
-    tabular.make_soccer_env = soccer_qlearn.make_soccer_env = make_with_memory
-    tabular._sizes = sizes_with_memory
-
-
 def train_job(job: tuple[str, int, int, int, str]) -> dict:
     """Train one probe of ``TRAINED`` and evaluate its table per mission level."""
     name, seed, actions, episodes, root = job
     torch.set_num_threads(1)
-    if name == "action_memory":
-        _with_action_memory()
     run = Path(root) / name
     t0 = time.perf_counter()
     overrides = _common(seed, run, episodes) + [
@@ -133,7 +111,6 @@ def train_job(job: tuple[str, int, int, int, str]) -> dict:
         *TRAINED[name],
     ]
     cfg = _compose(RECIPE, overrides)
-    # the tabular loop builds its envs through the module's own make_soccer_env
     tabular.train_qlearn(cfg, run)
     table = load_checkpoint(run)["tables"]["main"]
     out = {"name": name, "seed": seed, "actions": actions, "states": table.shape[0]}
@@ -144,20 +121,23 @@ def train_job(job: tuple[str, int, int, int, str]) -> dict:
     return out
 
 
-def converged(run: Path, *, gamma: float, sweeps: int = 200) -> torch.Tensor:
+def converged(run: Path, *, gamma: float, replay_size: int, sweeps: int = 200) -> torch.Tensor:
     """Fitted Q iteration on the run's replay: the fixed point that endless replay approaches.
 
-    Pairs never stored keep the run's own values.
+    The replay is reopened from the checkpoint as a torchrl ``ReplayBuffer`` of the run's
+    ``algo.replay_size``. Pairs never stored keep the run's own values.
     """
     ckpt = load_checkpoint(run)
     table = ckpt["tables"]["main"]
-    stored = ckpt["stage_state"]["replay"]["_storage"]
-    n, data = int(stored["_len"]), stored["_storage"]
-    state, next_state = data["discrete_state"][:n], data["next.discrete_state"][:n]
-    action = data["action"][:n].to(torch.uint8).argmax(-1)
-    reward = data["next.reward"][:n, 0]
-    discount = gamma ** data["steps_to_next_obs"][:n, 0].float()
-    discount = discount * (~data["next.terminated"][:n, 0]).float()
+    replay = ReplayBuffer(storage=LazyTensorStorage(replay_size))
+    replay.load_state_dict(ckpt["stage_state"]["replay"])
+    n = len(replay)
+    data = replay[:n]
+    state, next_state = data["discrete_state"], data["next", "discrete_state"]
+    action = data["action"].to(torch.uint8).argmax(-1)
+    reward = data["next", "reward"].reshape(n)
+    discount = gamma ** data["steps_to_next_obs"].reshape(n).float()
+    discount = discount * (~data["next", "terminated"].reshape(n)).float()
     pair = state * table.shape[1] + action
     count = torch.zeros(table.numel()).index_add_(0, pair, torch.ones(n))
     seen = (count > 0).view_as(table)
@@ -192,7 +172,9 @@ def main() -> None:
             torch.set_num_threads(1)
             base = Path(root) / "base"
             cfg = _compose(RECIPE, _common(args.seed, base, args.episodes))
-            table = converged(base, gamma=float(cfg.algo.gamma))
+            table = converged(
+                base, gamma=float(cfg.algo.gamma), replay_size=int(cfg.algo.replay_size)
+            )
             results["converged"] = by_mission(
                 cfg, table_policy(table), None, seed=args.seed, episodes=args.episodes
             )

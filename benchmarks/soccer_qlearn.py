@@ -155,6 +155,7 @@ def _eval_env(cfg: DictConfig, partition, *, seed: int, **env_overrides):
         seed=seed + 2_000_003,
         max_repeats=int(cfg.algo.max_repeats),
         partition=partition,
+        extra=list(cfg.algo.get("state_transforms") or []),
     )
     torch.manual_seed(seed)
     return env

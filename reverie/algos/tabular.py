@@ -26,6 +26,7 @@ a goal, and mean primitive steps between collisions.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -34,7 +35,7 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 from tensordict import TensorDict
 from tensordict.nn import TensorDictSequential
-from torchrl.data import LazyTensorStorage, ReplayBuffer
+from torchrl.data import Categorical, Composite, LazyTensorStorage, ReplayBuffer
 from torchrl.envs import (
     EnvBase,
     ExplorationType,
@@ -79,6 +80,7 @@ __all__ = [
     "final_boltzmann",
     "demonstrations",
     "penalise_failures",
+    "state_sizes",
 ]
 
 BALL_GOAL, KEEPER = "discrete_state", "keeper_state"
@@ -176,6 +178,7 @@ class Stage:
             "occluded": self.name == "learn",
             "partition": partition if self.name == "constructed" else None,
             "design": design,
+            "extra": list(algo.get("state_transforms") or []),
         }
 
     def behaviour(self, tables: dict, num_actions: int, algo, partition=None, design=None):
@@ -264,13 +267,15 @@ def make_soccer_env(
     lem: EasyMissions | None = None,
     design: dict | None = None,
     count_steps: bool = False,
+    extra: Sequence[Any] = (),
     **overrides,
 ) -> EnvBase:
     """The soccer env with the transforms of a tabular behaviour.
 
     ``ColorBlobs`` (from pixels, when the env renders), a ``DiscretizeState`` per state key,
     ``MergeStates`` when a ``partition`` is given, :class:`RepeatUntilStateChange` over the
-    keys, and the curriculum last (it must see whole actions, not the parent's copies).
+    keys, the ``extra`` transforms, and the curriculum last (it must see whole actions, not the
+    parent's copies).
 
     Args:
         env_cfg: ``cfg.env``.
@@ -284,6 +289,10 @@ def make_soccer_env(
             the defaults (the paper's grid).
         count_steps: append torchrl's ``StepCounter``: the trial's action count in
             ``step_count`` (what :class:`~reverie.modules.handover.Handover` reads).
+        extra: transforms on whole actions (``algo.state_transforms``): ``Transform``
+            objects, or Hydra nodes with a ``_target_``, built afresh for this env. One that
+            changes a state key's ``Categorical`` size changes the table's
+            (:func:`state_sizes`).
         **overrides: env keywords that replace ``env_cfg``'s.
     """
     kwargs = {**builders.env_options(env_cfg), **overrides}
@@ -294,6 +303,7 @@ def make_soccer_env(
     transforms.append(
         RepeatUntilStateChange(in_keys=list(keys), max_repeats=max_repeats, any_keys=["collision"])
     )
+    transforms += _built(extra)
     if lem is not None:
         transforms.append(lem)
     if count_steps:
@@ -372,8 +382,37 @@ def evaluate_qlearn(env: EnvBase, policy, algo: DictConfig, *, episodes: int, ma
     return out
 
 
-def _sizes(keys: tuple[str, ...], occluded: bool = False, design: dict | None = None) -> list[int]:
-    return [t.num_states for t in _discretizer(keys, occluded=occluded, design=design)]
+def _built(extra: Sequence[Any]) -> list[Transform]:
+    """Each of ``extra`` as a new transform: a ``Transform`` as it is, a node instantiated."""
+    from hydra.utils import instantiate
+
+    return [t if isinstance(t, Transform) else instantiate(t) for t in extra]
+
+
+def state_sizes(
+    keys: tuple[str, ...],
+    *,
+    occluded: bool = False,
+    design: dict | None = None,
+    extra: Sequence[Any] = (),
+) -> list[int]:
+    """The number of states of each key in ``keys`` for :func:`make_soccer_env`'s options.
+
+    The design's count, then what each ``extra`` transform's ``transform_observation_spec``
+    makes of a ``Categorical`` spec of that size (a transform that folds the last primitive
+    into the state multiplies it, say).
+
+    Example:
+        >>> state_sizes((BALL_GOAL,))
+        [319]
+    """
+    sizes = [t.num_states for t in _discretizer(keys, occluded=occluded, design=design)]
+    if not extra:
+        return sizes
+    spec = Composite({k: Categorical(n, shape=(), dtype=torch.int64) for k, n in zip(keys, sizes)})
+    for transform in _built(extra):
+        spec = transform.transform_observation_spec(spec)
+    return [int(spec[k].space.n) for k in keys]
 
 
 def _occluded_rows(design: dict | None = None) -> torch.Tensor:
@@ -408,7 +447,10 @@ def _loaded_table(run: str, names: tuple[str, ...]) -> torch.Tensor:
 
 def _behaviour(stage: Stage, tables: dict, num_actions: int, algo, partition, design=None):
     """The value module of a stage, the table it learns (or None) and its temperature scale."""
-    sizes = dict(zip((BALL_GOAL, KEEPER), _sizes((BALL_GOAL, KEEPER), design=design)))
+    extra = list(algo.get("state_transforms") or []) if algo is not None else []
+    sizes = dict(
+        zip((BALL_GOAL, KEEPER), state_sizes((BALL_GOAL, KEEPER), design=design, extra=extra))
+    )
     if partition is not None:
         sizes[BALL_GOAL] = int(partition.max()) + 1
 

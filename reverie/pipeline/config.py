@@ -511,6 +511,7 @@ class QLearnConfig:
     handover_share: float = 0.0
     failure_penalty: float = 0.0
     action_cost: float = 0.0
+    state_transforms: List[Any] = field(default_factory=list)  # noqa: UP006
     handover_actions: int = 60
     eval_exploration: EvalExploration = EvalExploration.deterministic
     eval_greedy: bool = True
@@ -536,6 +537,19 @@ class QLearnConfig:
             action_cost="nonneg",
         )
         _range_checks(algo, handover_share="unit")
+        extra = list(algo.state_transforms or [])
+        if extra and (choice(algo.coordination) != "none" or choice(algo.states) != "grid"):
+            raise ValueError(
+                f"algo.state_transforms ({len(extra)} given) works with coordination=none and "
+                f"states=grid only, got coordination={choice(algo.coordination)}, "
+                f"states={choice(algo.states)}; allowed there: []."
+            )
+        for node in extra:
+            if not hasattr(node, "get") or "_target_" not in node:
+                raise ValueError(
+                    f"algo.state_transforms entries are Hydra nodes with a _target_ (a "
+                    f"torchrl Transform's class path), got {node!r}."
+                )
         if not 0.0 <= algo.lem_start <= algo.lem_end <= 1.0 or algo.lem_step <= 0:
             raise ValueError(
                 f"Need 0 <= algo.lem_start <= algo.lem_end <= 1 and algo.lem_step > 0, got "

@@ -321,6 +321,7 @@ def _qlearn(cfg: DictConfig, ckpt: dict) -> dict[str, Any]:
         occluded=occluded,
         partition=partition if final.name == "constructed" else None,
         design=design,
+        extra=list(algo.get("state_transforms") or []),
     )
     num_actions = env.action_spec.shape[-1]
     stage_partition = partition if stage.name == "constructed" else None

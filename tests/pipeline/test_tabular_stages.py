@@ -6,9 +6,18 @@ import dataclasses
 
 import pytest
 import torch
+import torchrl.data as torchrl_data
+import torchrl.envs.transforms as torchrl_transforms
 from omegaconf import OmegaConf
 
-from reverie.algos.tabular import BALL_GOAL, KEEPER, Stage, plan_stages
+from reverie.algos.tabular import (
+    BALL_GOAL,
+    KEEPER,
+    Stage,
+    make_soccer_env,
+    plan_stages,
+    state_sizes,
+)
 from reverie.modules.qtable import QTable, SumQ, SwitchQ
 
 ALGO = OmegaConf.create(
@@ -114,3 +123,59 @@ def test_only_a_trial_that_ends_without_a_goal_is_penalised():
     assert data["next", "reward"].reshape(-1).tolist() == [3.0, -1.0, 0.0, 0.0]
     penalise_failures(data, 0.0, 0.25)  # a cost on every action
     assert data["next", "reward"].reshape(-1).tolist() == [2.75, -1.25, -0.25, -0.25]
+
+
+class FoldCollision(torchrl_transforms.Transform):
+    """A state transform of a user: ``discrete_state * 2 + collision`` (twice the states)."""
+
+    def __init__(self):
+        super().__init__(in_keys=["discrete_state"], out_keys=["discrete_state"])
+
+    def _call(self, tensordict):
+        state, hit = tensordict.get("discrete_state"), tensordict.get("collision")
+        return tensordict.set("discrete_state", state * 2 + hit.reshape(state.shape).long())
+
+    def _reset(self, tensordict, tensordict_reset):
+        return self._call(tensordict_reset)
+
+    def _inv_call(self, tensordict):  # the primitives' state comparison sees the plain state
+        if "discrete_state" in tensordict.keys():
+            tensordict.set("discrete_state", tensordict.get("discrete_state") // 2)
+        return tensordict
+
+    def transform_observation_spec(self, observation_spec):
+        """``discrete_state`` has twice the states."""
+        old = observation_spec["discrete_state"]
+        observation_spec["discrete_state"] = torchrl_data.Categorical(
+            old.space.n * 2, shape=old.shape, dtype=old.dtype, device=old.device
+        )
+        return observation_spec
+
+
+FOLD = "algo.state_transforms=[{_target_:tests.pipeline.test_tabular_stages.FoldCollision}]"
+
+
+def test_a_users_state_transform_reaches_the_loop_and_sizes_its_table(tmp_path):
+    from reverie.algos.tabular import train_qlearn
+    from reverie.pipeline.checkpoint import load_checkpoint
+    from reverie.pipeline.cli import compose_run_config, validate
+    from reverie.pipeline.recorder import MetricsCSV
+
+    assert state_sizes((BALL_GOAL,), extra=[{"_target_": f"{__name__}.FoldCollision"}]) == [638]
+    run = tmp_path / "run"
+    args = ["recipe=qlearn_shoot_grid", "total_frames=40", "eval_every=40", "eval_episodes=2"]
+    args += ["checkpoint_every=40", "env.time_limit=60", "logger.progress=false", FOLD]
+    cfg = compose_run_config([*args, f"run_dir={run}"])
+    validate(cfg)
+    train_qlearn(cfg, run)
+    table = load_checkpoint(run)["tables"]["main"]
+    assert tuple(table.shape) == (638, 9)
+    # every env of the stage carries it: its spec and its states are the folded ones
+    kwargs = plan_stages(cfg)[0].env_kwargs(cfg.algo, None, None)
+    env = make_soccer_env(cfg.env, (BALL_GOAL,), seed=0, **kwargs)
+    assert env.observation_spec[BALL_GOAL].space.n == 638
+    assert type(env.transform[-1]).__name__ == "FoldCollision"
+    assert [r for r in MetricsCSV(run / "metrics.csv").rows if r.get("eval/success_rate")]
+    bad = compose_run_config(["recipe=qlearn_keeper_sum", FOLD])
+    with pytest.raises(ValueError, match="coordination=none and states=grid only"):
+        validate(bad)
