@@ -45,7 +45,7 @@ RESULTS = Path(__file__).parent / "results"
 RECIPE = "qlearn_shoot_lem"
 #: the recipe as it was before the learner's additions (until 2026-12-18): the paper's
 #: temperature schedule and discount, 8-step targets, no demonstrations, the ball free to leave
-#: the field. Every variant starts from it, so each names what it adds.
+#: the field, no failure penalty. Every variant starts from it, so each names what it adds.
 BASE = [
     "algo.gamma=0.8",
     "algo.temperature_relative=false",
@@ -54,6 +54,7 @@ BASE = [
     "algo.n_steps=8",
     "algo.demo_trials=0",
     "env.keep_ball_in=false",
+    "algo.failure_penalty=0.0",
 ]
 COLD = ["algo.temperature_init=0.005", "algo.temperature_end=0.001"]
 DEMOS = ["algo.demo_trials=200"]
@@ -80,8 +81,10 @@ HANDOVER = ["algo.handover_share=0.5", "algo.handover_actions=60"]
 #: variant -> Hydra overrides of the recipe
 VARIANTS = {
     "recipe": [],  # the recipe before 2026-12-18 (BASE)
-    # the recipe now: everything below that the 2026-12-18 probes kept
+    # the recipe of the second 2026-12-18 session: everything below that its probes kept
     "recipe_now": NOW,
+    # the recipe now: recipe_now and the failure penalty (the same as failpen)
+    "recipe_failpen": [*NOW, "algo.failure_penalty=1.0"],
     "handover": [*NOW, *HANDOVER],
     "actions_handover": [*NOW, *HANDOVER, *ACTIONS],
     # a trial that ends without a goal (the robot off the field) costs 1 (a goal pays 3)

@@ -29,3 +29,4 @@ algo:
   temperature_end: 0.1  # ... e^10 at the end
   n_steps: 30  # 30-action returns: nearer Monte Carlo, which aliased states bias less
   demo_trials: 200  # the true-state controller's trials, replayed beside the agent's own
+  failure_penalty: 1.0  # a trial that ends without a goal (the robot off the field) costs 1
