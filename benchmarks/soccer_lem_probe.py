@@ -55,6 +55,7 @@ BASE = [
     "algo.demo_trials=0",
     "env.keep_ball_in=false",
     "algo.failure_penalty=0.0",
+    "algo.timeout_penalty=0.0",
 ]
 COLD = ["algo.temperature_init=0.005", "algo.temperature_end=0.001"]
 DEMOS = ["algo.demo_trials=200"]
@@ -93,6 +94,8 @@ VARIANTS = {
     # ... and every action costs 0.01: a two-state cycle loses value with each turn
     "failpen_cost": [*NOW, "algo.failure_penalty=1.0", "algo.action_cost=0.01"],
     "actions_failpen_cost": [*NOW, "algo.failure_penalty=1.0", "algo.action_cost=0.01", *ACTIONS],
+    # ... and the time limit costs as much: the pairs of a cycle's last turns pay it
+    "failpen_timeout": [*NOW, "algo.failure_penalty=1.0", "algo.timeout_penalty=1.0"],
     # ... with 200-action returns: Monte Carlo for nearly every trial, no bootstrapped value
     "failpen_cost_mc": [
         *NOW,

@@ -530,6 +530,7 @@ def demonstrations(
     max_actions: int | None = None,
     failure_penalty: float = 0.0,
     action_cost: float = 0.0,
+    timeout_penalty: float = 0.0,
 ) -> tuple[TensorDict, int]:
     """The true-state controller's trials on a stage's env, as that stage's n-step transitions.
 
@@ -549,6 +550,7 @@ def demonstrations(
         failure_penalty: subtracted from the reward of a trial's last step when it ends
             without a goal (:func:`penalise_failures`), as the learner sees its own.
         action_cost: subtracted from the reward of every step, likewise.
+        timeout_penalty: subtracted where the time limit ends a trial, likewise.
 
     Returns:
         The transitions, and how many of the trials scored.
@@ -560,30 +562,39 @@ def demonstrations(
         base.set_mission(i / max(trials - 1, 1))
         rollout = env.rollout(max_actions, controller, break_when_any_done=True)
         scored += int(rollout["next", "scored"].any())
-        penalise_failures(rollout, failure_penalty, action_cost)
+        penalise_failures(rollout, failure_penalty, action_cost, timeout_penalty)
         batches.append(multi_step(rollout, gamma=gamma, n_steps=n_steps))
     return torch.cat(batches), scored
 
 
-def penalise_failures(data: TensorDict, penalty: float, action_cost: float = 0.0) -> TensorDict:
+def penalise_failures(
+    data: TensorDict, penalty: float, action_cost: float = 0.0, timeout_penalty: float = 0.0
+) -> TensorDict:
     """Subtract the learner's costs from the reward: a failed trial's, and each action's.
 
     ``penalty`` goes on the step that ends a trial without a goal, ``action_cost`` on every
-    step.
+    step, ``timeout_penalty`` on the step where the time limit ends a trial.
 
     A failure is a true end (``terminated``) without ``scored``: the robot (or, with the ball
-    free to leave the field, the ball) off the field. The time limit (``truncated``) is no
-    failure. The camera state does not show the field's line, so the same state can be safe or
-    one action from the line; with rewards that are never negative, the end there is worth 0,
-    as a far state is, and a greedy table cannot tell them apart. A cost per action makes a
-    cycle between two states lose value with every turn, where without it both keep the
-    noise of values near 0. In place; both 0 leave ``data`` as it is.
+    free to leave the field, the ball) off the field. The camera state does not show the
+    field's line, so the same state can be safe or one action from the line; with rewards that
+    are never negative, the end there is worth 0, as a far state is, and a greedy table cannot
+    tell them apart. A cost per action makes a cycle between two states lose value with every
+    turn. The time limit (``truncated``) still bootstraps; its penalty reaches the pairs of the
+    last actions, which in a two-state cycle are the cycle's own. In place; all 0 leave
+    ``data`` as it is.
     """
-    if penalty or action_cost:
+    if penalty or action_cost or timeout_penalty:
         nxt = data.get("next")
-        failed = (nxt.get("terminated") & ~nxt.get("scored")).to(nxt.get("reward").dtype)
         reward = nxt.get("reward")
-        nxt.set("reward", reward - penalty * failed.reshape(reward.shape) - action_cost)
+        scored = nxt.get("scored")
+        failed = (nxt.get("terminated") & ~scored).reshape(reward.shape).to(reward.dtype)
+        timed_out = nxt.get("truncated", torch.zeros_like(scored)) & ~scored
+        timed_out = timed_out.reshape(reward.shape).to(reward.dtype)
+        nxt.set(
+            "reward",
+            reward - penalty * failed - timeout_penalty * timed_out - action_cost,
+        )
     return data
 
 
@@ -613,6 +624,7 @@ def _stage_demos(
         n_steps=int(algo.n_steps),
         failure_penalty=float(algo.get("failure_penalty", 0.0)),
         action_cost=float(algo.get("action_cost", 0.0)),
+        timeout_penalty=float(algo.get("timeout_penalty", 0.0)),
     )
     env.close()
     recorder.log(
@@ -758,8 +770,8 @@ class _Updates:
             penalty = nxt["collision"].float() * float(algo.collision_penalty)
             nxt.set("reward", nxt["reward"] - penalty.reshape(nxt["reward"].shape))
         if self.stage.shooting:
-            penalty, cost = float(algo.get("failure_penalty", 0)), float(algo.get("action_cost", 0))
-            penalise_failures(data, penalty, cost)
+            costs = [float(algo.get(k, 0.0)) for k in ("failure_penalty", "action_cost")]
+            penalise_failures(data, *costs, float(algo.get("timeout_penalty", 0.0)))
         batch, self.held = _windows(data, self.held, gamma=self.gamma, n=int(algo.n_steps))
         if batch.shape[0]:  # empty while the first windows still fill
             out = _tabular_step(loss, optim, batch)

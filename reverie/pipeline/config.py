@@ -511,6 +511,7 @@ class QLearnConfig:
     handover_share: float = 0.0
     failure_penalty: float = 0.0
     action_cost: float = 0.0
+    timeout_penalty: float = 0.0
     state_transforms: List[Any] = field(default_factory=list)  # noqa: UP006
     handover_actions: int = 60
     eval_exploration: EvalExploration = EvalExploration.deterministic
@@ -535,6 +536,7 @@ class QLearnConfig:
             handover_actions="nonneg",
             failure_penalty="nonneg",
             action_cost="nonneg",
+            timeout_penalty="nonneg",
         )
         _range_checks(algo, handover_share="unit")
         extra = list(algo.state_transforms or [])

@@ -123,6 +123,8 @@ def test_only_a_trial_that_ends_without_a_goal_is_penalised():
     assert data["next", "reward"].reshape(-1).tolist() == [3.0, -1.0, 0.0, 0.0]
     penalise_failures(data, 0.0, 0.25)  # a cost on every action
     assert data["next", "reward"].reshape(-1).tolist() == [2.75, -1.25, -0.25, -0.25]
+    penalise_failures(data, 0.0, 0.0, 0.5)  # a cost on the time limit's end
+    assert data["next", "reward"].reshape(-1).tolist() == [2.75, -1.25, -0.75, -0.25]
 
 
 class FoldCollision(torchrl_transforms.Transform):

@@ -40,6 +40,7 @@ handover_share: 0.0  # shooting stages: share of training trials the true-state 
 handover_actions: 60  # the most learner actions before such a handover
 failure_penalty: 0.0  # shooting stages: subtracted from the reward when a trial ends without a goal (off the field; not the time limit)
 state_transforms: []  # coordination=none, states=grid: Hydra nodes ({_target_: ...}) of torchrl transforms on whole actions, appended after the primitives; one that resizes discrete_state resizes the table
+timeout_penalty: 0.0  # shooting stages: subtracted from the reward where the time limit ends a trial (it still bootstraps)
 action_cost: 0.0  # shooting stages: subtracted from the reward of every action (a cycle loses value with each turn)
 eval_exploration: deterministic  # evaluation trials: deterministic is greedy (the paper's); random samples the Boltzmann policy at the schedule's final temperature
 eval_greedy: true  # with eval_exploration=random, also play greedily, logged under names ending in _greedy
