@@ -190,6 +190,12 @@ def validate(cfg: DictConfig) -> None:
             f"got {cfg.collector.workers}."
         )
     _validate_collector(cfg)
+    from reverie.pipeline.config import BCConfig, DQNConfig
+
+    if cfg.algo.name == "dqn":
+        DQNConfig.check(cfg.algo)
+    if cfg.algo.name == "bc":
+        BCConfig.check(cfg.algo)
     if cfg.algo.name == "rig":
         _validate_rig(cfg)
     if cfg.algo.name == "dreamer":

@@ -185,6 +185,21 @@ class DQNConfig:
     hidden: int = 256
     optim: OptimConfig = field(default_factory=OptimConfig)
 
+    def __post_init__(self) -> None:
+        self.check(self)
+
+    @staticmethod
+    def check(algo: Any) -> None:
+        """Refuse values the types allow but DQN cannot use (``algo`` is this node)."""
+        _range_checks(algo, gamma="unit", eps_init="unit", eps_end="unit")
+        _range_checks(algo, batch_size="one", depth="one", hidden="one")
+        _range_checks(algo, updates_per_batch="nonneg", init_random_frames="nonneg")
+        _range_checks(algo, eps_frames="nonneg")
+        if not 0.0 < algo.tau <= 1.0:
+            raise ValueError(f"algo.tau must be in (0, 1], got {algo.tau}.")
+        if not algo.optim.lr > 0:
+            raise ValueError(f"algo.optim.lr must be > 0, got {algo.optim.lr}.")
+
 
 class RIGReward(str, Enum):
     """How RIG-family recipes reward the agent in replay."""
@@ -306,6 +321,17 @@ class BCConfig:
     hidden: int = 256
     eval_exploration: EvalExploration = EvalExploration.random
     eval_greedy: bool = True
+
+    def __post_init__(self) -> None:
+        self.check(self)
+
+    @staticmethod
+    def check(algo: Any) -> None:
+        """Refuse values the types allow but BC cannot use (``algo`` is this node)."""
+        _range_checks(algo, demo_episodes="one", demo_length="one", batch_size="one")
+        _range_checks(algo, depth="one", hidden="one", steps="nonneg")
+        if not algo.lr > 0:
+            raise ValueError(f"algo.lr must be > 0, got {algo.lr}.")
 
 
 class DreamerReward(str, Enum):

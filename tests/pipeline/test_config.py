@@ -161,6 +161,15 @@ def test_a_schema_and_its_yaml_give_the_same_defaults(home):
         ("DreamerConfig", {"expert_share": 1.0}, "expert_share"),
         ("QLearnConfig", {"lem_start": 0.5, "lem_end": 0.2}, "lem_start"),
         ("QLearnConfig", {"n_steps": 0}, "n_steps"),
+        (
+            "QLearnConfig",
+            {"coordination": "sum", "state_transforms": [{"_target_": "x.T"}]},
+            "grid",
+        ),
+        ("DQNConfig", {"tau": 0.0}, "tau"),
+        ("DQNConfig", {"eps_end": 1.5}, "eps_end"),
+        ("BCConfig", {"lr": 0.0}, "lr"),
+        ("BCConfig", {"demo_length": 0}, "demo_length"),
     ],
 )
 def test_a_schema_built_in_python_checks_itself(schema, values, key):
@@ -170,3 +179,18 @@ def test_a_schema_built_in_python_checks_itself(schema, values, key):
     cls()  # the defaults pass
     with pytest.raises(ValueError, match=key):
         cls(**values)
+
+
+@pytest.mark.parametrize(
+    ("overrides", "says"),
+    [
+        (["recipe=dqn_crafter_cpu", "algo.tau=2.0"], "algo.tau must be in (0, 1], got 2.0"),
+        (["recipe=bc_wood", "algo.lr=-1.0"], "algo.lr must be > 0, got -1.0"),
+    ],
+)
+def test_dqn_and_bc_schema_checks_also_guard_the_cli(overrides, says):
+    from reverie.pipeline.cli import compose_run_config, validate
+
+    with pytest.raises(ValueError) as err:
+        validate(compose_run_config(overrides))
+    assert says in str(err.value)
