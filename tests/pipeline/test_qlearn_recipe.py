@@ -107,18 +107,26 @@ def test_qlearn_shoot_grid_keeps_the_papers_grid(tmp_path):
     assert ckpt["config"]["env"]["width"] == 64 and ckpt["config"]["algo"]["design"] == "grid"
 
 
-def test_qlearn_checks_its_config_before_running(tmp_path):
-    out = _train("recipe=qlearn_keeper_sum", "env.keeper=false", f"run_dir={tmp_path}", ok=False)
-    assert out.returncode != 0 and "env.keeper" in out.stderr
-    out = _train("recipe=qlearn_shoot", "algo.alpha=0", f"run_dir={tmp_path}", ok=False)
-    assert out.returncode != 0 and "algo.alpha" in out.stderr
-    out = _train("recipe=qlearn_shoot", "algo.replay_batch=0", f"run_dir={tmp_path}", ok=False)
-    assert out.returncode != 0 and "algo.replay_batch" in out.stderr
-    out = _train("recipe=qlearn_shoot", "algo.design=fine", f"run_dir={tmp_path}", ok=False)
-    assert out.returncode != 0 and "algo.design" in out.stderr
-    bad = ("algo.lem_start=0.5", "algo.lem_end=0.2")
-    out = _train("recipe=qlearn_shoot_lem", *bad, f"run_dir={tmp_path}", ok=False)
-    assert out.returncode != 0 and "lem_end=0.2" in out.stderr
+@pytest.mark.parametrize(
+    ("overrides", "says"),
+    [
+        (["recipe=qlearn_keeper_sum", "env.keeper=false"], "env.keeper"),
+        (["recipe=qlearn_shoot", "algo.alpha=0"], "algo.alpha"),
+        (["recipe=qlearn_shoot", "algo.replay_batch=0"], "algo.replay_batch"),
+        (["recipe=qlearn_shoot", "algo.design=fine"], "algo.design"),
+        (["recipe=qlearn_shoot_lem", "algo.lem_start=0.5", "algo.lem_end=0.2"], "lem_end=0.2"),
+    ],
+)
+def test_qlearn_checks_its_config_before_running(tmp_path, capsys, overrides, says):
+    # in-process through the CLI's own entry: stopped before a run folder, naming the key
+    from reverie.pipeline import cli
+
+    run = tmp_path / "run"
+    capsys.readouterr()
+    with pytest.raises(SystemExit) as exit_:
+        cli.main(["train", *TINY, *overrides, f"run_dir={run}"])
+    assert exit_.value.code != 0 and says in capsys.readouterr().err
+    assert not run.exists()
 
 
 def test_dqn_shoot_learns_from_48x64_pixels(tmp_path):
