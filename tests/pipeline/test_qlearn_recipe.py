@@ -30,6 +30,16 @@ def _train(*args, ok: bool = True):
     return out
 
 
+def _train_here(*args) -> None:
+    """Compose, check and run a tabular recipe in this process (no CLI start-up)."""
+    from reverie.algos.tabular import train_qlearn
+    from reverie.pipeline.cli import compose_run_config, validate
+
+    cfg = compose_run_config([*TINY, *args])
+    validate(cfg)
+    train_qlearn(cfg, cfg.run_dir)
+
+
 def _ckpt(run):
     return torch.load(run / "checkpoints" / "last.pt", weights_only=False)
 
@@ -85,8 +95,8 @@ def test_qlearn_keeper_learn_runs_its_three_stages(tmp_path):
 
 def test_qlearn_keeper_sum_reuses_earlier_runs(tmp_path):
     goal, keeper, run = tmp_path / "goal", tmp_path / "keeper", tmp_path / "sum"
-    _train("recipe=qlearn_shoot", "total_frames=20", "eval_every=0", f"run_dir={goal}")
-    _train("recipe=qlearn_avoid", "total_frames=20", "eval_every=0", f"run_dir={keeper}")
+    _train_here("recipe=qlearn_shoot", "total_frames=20", "eval_every=0", f"run_dir={goal}")
+    _train_here("recipe=qlearn_avoid", "total_frames=20", "eval_every=0", f"run_dir={keeper}")
     out = _train(
         "recipe=qlearn_keeper_sum",
         f"algo.goal_run={goal}",
@@ -191,7 +201,7 @@ def test_demonstrations_reach_the_table(tmp_path):
     tables = {}
     for trials in (0, 8):
         run = tmp_path / f"demos{trials}"
-        _train(*common, f"algo.demo_trials={trials}", f"run_dir={run}")
+        _train_here(*common, f"algo.demo_trials={trials}", f"run_dir={run}")
         tables[trials] = _ckpt(run)["tables"]["main"]
     # 40 exploring actions seldom score; the controller's 8 trials put value where it pushed
     valued = {k: int((t > 0).sum()) for k, t in tables.items()}
@@ -204,7 +214,7 @@ def test_demonstrations_reach_the_table(tmp_path):
 def test_handed_over_trials_reach_the_log_and_a_bad_share_is_refused(tmp_path):
     run = tmp_path / "run"
     args = ["recipe=qlearn_shoot", "total_frames=40", "eval_every=0", "checkpoint_every=40"]
-    _train(*args, "algo.handover_share=1.0", "algo.handover_actions=2", f"run_dir={run}")
+    _train_here(*args, "algo.handover_share=1.0", "algo.handover_actions=2", f"run_dir={run}")
     shares = [
         float(r["train/handover_share"])
         for r in MetricsCSV(run / "metrics.csv").rows
@@ -247,7 +257,7 @@ def test_a_learn_stage_left_without_frames_resumes_with_a_larger_budget(tmp_path
     # stage's name, and the resumed learn stage failed to load them (KeyError)
     run = tmp_path / "run"
     common = ["recipe=qlearn_keeper_learn", "algo.goal_frames=30", "algo.keeper_frames=20"]
-    _train(*common, "total_frames=50", "eval_every=0", f"run_dir={run}")
+    _train_here(*common, "total_frames=50", "eval_every=0", f"run_dir={run}")
     first = _ckpt(run)
     assert first["frames"] == 50 and first["stage_state"]["stage"] == "learn"
     assert "boltzmann" not in first["stage_state"] and first["stage_state"]["held"] is None
