@@ -103,6 +103,16 @@ VARIANTS = {
         "algo.action_cost=0.01",
         "algo.n_steps=200",
     ],  # fmt: skip
+    # nearly on-policy: a replay of the last 3000 actions (about 60 trials), no demonstrations
+    # (the controller's returns are those of a policy the aliased states cannot follow)
+    "failpen_recent": [
+        *NOW,
+        "algo.failure_penalty=1.0",
+        "algo.replay_size=3000",
+        "algo.demo_trials=0",
+    ],  # fmt: skip
+    # a mission level opens at 60 % training success, not 30 %: each level learned first
+    "failpen_lem60": [*NOW, "algo.failure_penalty=1.0", "algo.lem_threshold=0.6"],
     # a temperature on the scale of the values' gaps (0.001-0.01 at 20k actions)
     "cold": COLD,
     "cold_alpha_0.3": [*COLD, "algo.alpha=0.3"],

@@ -79,7 +79,7 @@ __all__ = [
     "evaluate_qlearn",
     "final_boltzmann",
     "demonstrations",
-    "penalise_failures",
+    "LearnerCosts",
     "state_sizes",
 ]
 
@@ -520,6 +520,63 @@ def _windows(data, held, *, gamma: float, n: int):
     return multi_step(joined, gamma=gamma, n_steps=n)[:cut], joined[cut:].clone()
 
 
+@dataclass(frozen=True)
+class LearnerCosts:
+    """What a shooting stage subtracts from the env's reward before it learns.
+
+    ``failure_penalty`` goes on the step that ends a trial without a goal, ``action_cost`` on
+    every step, ``timeout_penalty`` on the step where the time limit ends a trial.
+
+    A failure is a true end (``terminated``) without ``scored``: the robot (or, with the ball
+    free to leave the field, the ball) off the field. The camera state does not show the
+    field's line, so the same state can be safe or one action from the line; with rewards that
+    are never negative, the end there is worth 0, as a far state is, and a greedy table cannot
+    tell them apart. A cost per action makes a cycle between two states lose value with every
+    turn. The time limit (``truncated``) still bootstraps; its penalty reaches the pairs of the
+    last actions, which in a two-state cycle are the cycle's own.
+
+    Example:
+        >>> costs = LearnerCosts(failure_penalty=1.0)
+        >>> bool(costs)
+        True
+    """
+
+    failure_penalty: float = 0.0
+    action_cost: float = 0.0
+    timeout_penalty: float = 0.0
+
+    @classmethod
+    def of(cls, algo: DictConfig) -> LearnerCosts:
+        """The costs ``algo`` names: ``failure_penalty``, ``action_cost``, ``timeout_penalty``."""
+        return cls(
+            *(
+                float(algo.get(k, 0.0))
+                for k in ("failure_penalty", "action_cost", "timeout_penalty")
+            )
+        )
+
+    def __bool__(self) -> bool:
+        return bool(self.failure_penalty or self.action_cost or self.timeout_penalty)
+
+    def apply(self, data: TensorDict) -> TensorDict:
+        """Subtract the costs from ``("next", "reward")``, in place; no costs leave it as it is."""
+        if self:
+            nxt = data.get("next")
+            reward = nxt.get("reward")
+            scored = nxt.get("scored")
+            failed = (nxt.get("terminated") & ~scored).reshape(reward.shape).to(reward.dtype)
+            timed_out = nxt.get("truncated", torch.zeros_like(scored)) & ~scored
+            timed_out = timed_out.reshape(reward.shape).to(reward.dtype)
+            nxt.set(
+                "reward",
+                reward
+                - self.failure_penalty * failed
+                - self.timeout_penalty * timed_out
+                - self.action_cost,
+            )
+        return data
+
+
 def demonstrations(
     env: EnvBase,
     trials: int,
@@ -528,9 +585,7 @@ def demonstrations(
     gamma: float,
     n_steps: int,
     max_actions: int | None = None,
-    failure_penalty: float = 0.0,
-    action_cost: float = 0.0,
-    timeout_penalty: float = 0.0,
+    costs: LearnerCosts = LearnerCosts(),
 ) -> tuple[TensorDict, int]:
     """The true-state controller's trials on a stage's env, as that stage's n-step transitions.
 
@@ -547,10 +602,7 @@ def demonstrations(
         gamma: the discount of the n-step returns.
         n_steps: steps per return (:func:`~reverie.losses.tabular_q.multi_step`).
         max_actions: the action cap of one trial; ``None``: the env's own time limit ends it.
-        failure_penalty: subtracted from the reward of a trial's last step when it ends
-            without a goal (:func:`penalise_failures`), as the learner sees its own.
-        action_cost: subtracted from the reward of every step, likewise.
-        timeout_penalty: subtracted where the time limit ends a trial, likewise.
+        costs: subtracted from the rewards (:class:`LearnerCosts`), as the learner sees its own.
 
     Returns:
         The transitions, and how many of the trials scored.
@@ -562,40 +614,9 @@ def demonstrations(
         base.set_mission(i / max(trials - 1, 1))
         rollout = env.rollout(max_actions, controller, break_when_any_done=True)
         scored += int(rollout["next", "scored"].any())
-        penalise_failures(rollout, failure_penalty, action_cost, timeout_penalty)
+        costs.apply(rollout)
         batches.append(multi_step(rollout, gamma=gamma, n_steps=n_steps))
     return torch.cat(batches), scored
-
-
-def penalise_failures(
-    data: TensorDict, penalty: float, action_cost: float = 0.0, timeout_penalty: float = 0.0
-) -> TensorDict:
-    """Subtract the learner's costs from the reward: a failed trial's, and each action's.
-
-    ``penalty`` goes on the step that ends a trial without a goal, ``action_cost`` on every
-    step, ``timeout_penalty`` on the step where the time limit ends a trial.
-
-    A failure is a true end (``terminated``) without ``scored``: the robot (or, with the ball
-    free to leave the field, the ball) off the field. The camera state does not show the
-    field's line, so the same state can be safe or one action from the line; with rewards that
-    are never negative, the end there is worth 0, as a far state is, and a greedy table cannot
-    tell them apart. A cost per action makes a cycle between two states lose value with every
-    turn. The time limit (``truncated``) still bootstraps; its penalty reaches the pairs of the
-    last actions, which in a two-state cycle are the cycle's own. In place; all 0 leave
-    ``data`` as it is.
-    """
-    if penalty or action_cost or timeout_penalty:
-        nxt = data.get("next")
-        reward = nxt.get("reward")
-        scored = nxt.get("scored")
-        failed = (nxt.get("terminated") & ~scored).reshape(reward.shape).to(reward.dtype)
-        timed_out = nxt.get("truncated", torch.zeros_like(scored)) & ~scored
-        timed_out = timed_out.reshape(reward.shape).to(reward.dtype)
-        nxt.set(
-            "reward",
-            reward - penalty * failed - timeout_penalty * timed_out - action_cost,
-        )
-    return data
 
 
 def _demo_replay(data: TensorDict, keys: list, batch: int) -> ReplayBuffer:
@@ -622,9 +643,7 @@ def _stage_demos(
         seed=seed,
         gamma=float(loss.gamma),
         n_steps=int(algo.n_steps),
-        failure_penalty=float(algo.get("failure_penalty", 0.0)),
-        action_cost=float(algo.get("action_cost", 0.0)),
-        timeout_penalty=float(algo.get("timeout_penalty", 0.0)),
+        costs=LearnerCosts.of(algo),
     )
     env.close()
     recorder.log(
@@ -759,8 +778,10 @@ class _Updates:
     held: TensorDict | None = None  # the last n_steps - 1 transitions, until their windows fill
     loss: TabularQLoss = field(init=False)
     optim: torch.optim.Optimizer = field(init=False)
+    costs: LearnerCosts = field(init=False)
 
     def __post_init__(self):
+        self.costs = LearnerCosts.of(self.algo)
         self.loss = TabularQLoss(self.table, gamma=self.gamma)
         self.optim = torch.optim.SGD(self.table.parameters(), lr=float(self.algo.alpha))
 
@@ -770,8 +791,7 @@ class _Updates:
             penalty = nxt["collision"].float() * float(algo.collision_penalty)
             nxt.set("reward", nxt["reward"] - penalty.reshape(nxt["reward"].shape))
         if self.stage.shooting:
-            costs = [float(algo.get(k, 0.0)) for k in ("failure_penalty", "action_cost")]
-            penalise_failures(data, *costs, float(algo.get("timeout_penalty", 0.0)))
+            self.costs.apply(data)
         batch, self.held = _windows(data, self.held, gamma=self.gamma, n=int(algo.n_steps))
         if batch.shape[0]:  # empty while the first windows still fill
             out = _tabular_step(loss, optim, batch)

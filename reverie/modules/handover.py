@@ -75,9 +75,10 @@ class Handover(TensorDictModuleBase):
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         """Act: the learner's action, or the expert's once this trial's roll-in is over."""
         step = tensordict.get(self.step_key).reshape(tensordict.shape)
-        if self.handover_at is None or self.handover_at.shape != step.shape:
-            self.handover_at = self._draw(step.shape)
         new = step == 0
+        if self.handover_at is None or self.handover_at.shape != step.shape:
+            # the first call (or a new batch shape): one draw serves every row, new or not
+            self.handover_at, new = self._draw(step.shape), torch.zeros_like(new)
         if new.any():
             self.handover_at = torch.where(new, self._draw(step.shape), self.handover_at)
         tensordict = self.learner(tensordict)

@@ -177,8 +177,8 @@ class WatchedWeightSyncScheme(SharedMemWeightSyncScheme):
         self._procs = procs
 
     def __getstate__(self) -> dict[str, Any]:
-        state = super().__getstate__() if hasattr(super(), "__getstate__") else self.__dict__
-        return {**state, "_procs": ()}  # processes stay in the learner's process
+        # torchrl's own state (it drops what cannot travel), less the processes: they stay here
+        return {**super().__getstate__(), "_procs": ()}
 
     def _wait_for_ack(self, worker_ids: int | Sequence[int] | None = None, timeout=None) -> None:
         if not self._procs:

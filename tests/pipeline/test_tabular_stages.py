@@ -107,7 +107,7 @@ def test_a_stage_makes_its_table_from_the_runs_tables():
 def test_only_a_trial_that_ends_without_a_goal_is_penalised():
     from tensordict import TensorDict
 
-    from reverie.algos.tabular import penalise_failures
+    from reverie.algos.tabular import LearnerCosts
 
     # a goal, the robot off the field, the time limit, a step on
     flags = {
@@ -117,13 +117,13 @@ def test_only_a_trial_that_ends_without_a_goal_is_penalised():
     }
     nxt = {k: torch.tensor(v) for k, v in flags.items()}
     data = TensorDict({"next": {**nxt, "reward": torch.tensor([[3.0], [0.0], [0.0], [0.0]])}}, [4])
-    penalise_failures(data, 0.0)
+    LearnerCosts().apply(data)
     assert data["next", "reward"].reshape(-1).tolist() == [3.0, 0.0, 0.0, 0.0]
-    penalise_failures(data, 1.0)
+    LearnerCosts(failure_penalty=1.0).apply(data)
     assert data["next", "reward"].reshape(-1).tolist() == [3.0, -1.0, 0.0, 0.0]
-    penalise_failures(data, 0.0, 0.25)  # a cost on every action
+    LearnerCosts(action_cost=0.25).apply(data)  # a cost on every action
     assert data["next", "reward"].reshape(-1).tolist() == [2.75, -1.25, -0.25, -0.25]
-    penalise_failures(data, 0.0, 0.0, 0.5)  # a cost on the time limit's end
+    LearnerCosts(timeout_penalty=0.5).apply(data)  # a cost on the time limit's end
     assert data["next", "reward"].reshape(-1).tolist() == [2.75, -1.25, -0.75, -0.25]
 
 
