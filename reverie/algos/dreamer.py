@@ -44,7 +44,7 @@ from reverie.modules.world_model import (
 )
 from reverie.pipeline import builders
 from reverie.pipeline.checkpoint import save_checkpoint
-from reverie.pipeline.config import choice
+from reverie.pipeline.config import DiscHead, DreamerReward, choice
 from reverie.pipeline.evaluate import (
     eval_seed,
     evaluate_crafter_run,
@@ -195,7 +195,7 @@ def build_dreamer(algo: DictConfig, action_spec, image_size: int = 64) -> Dreame
         The :class:`DreamerParts`; with AIL its ``discriminator``, ``disc_loss`` and
         ``optims["discriminator"]`` are set.
     """
-    ail = choice(algo.reward) == "ail"
+    ail = algo.reward == DreamerReward.ail
     wm = WorldModel(
         num_actions=action_spec.shape[-1],
         size=algo.size,
@@ -246,7 +246,7 @@ def build_dreamer(algo: DictConfig, action_spec, image_size: int = 64) -> Dreame
     if ail:
         keys = ["deter", "stoch"] + (["action"] if algo.disc_action else [])
         n_actions = action_spec.shape[-1] if algo.disc_action else 0
-        per_action = n_actions and choice(algo.get("disc_head", "concat")) == "per_action"
+        per_action = n_actions and algo.get("disc_head", "concat") == DiscHead.per_action
         disc = make_discriminator(
             keys,
             wm.rssm.feature_size + (0 if per_action else n_actions),
@@ -297,7 +297,7 @@ def expert_sequences(demos: TensorDict, *, first_step: bool) -> TensorDict:
 
 def expert_chunks(algo: DictConfig) -> int:
     """How many of a world-model batch's ``batch_size`` chunks come from the expert (AIL only)."""
-    if choice(algo.reward) != "ail":
+    if algo.reward != DreamerReward.ail:
         return 0
     return int(round(algo.expert_share * algo.batch_size))
 
@@ -491,7 +491,7 @@ def train_dreamer(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
         A summary: final frames, buffer size, last evaluation metrics and the file paths.
     """
     run_dir, algo = Path(run_dir), cfg.algo
-    ail = choice(algo.reward) == "ail"
+    ail = algo.reward == DreamerReward.ail
     ckpt, frames = start_run(cfg)
 
     device = builders.learner_device(cfg.device)

@@ -28,7 +28,7 @@ from reverie.modules.actor_critic import make_goal_actor, make_goal_critic
 from reverie.modules.vae import VAE
 from reverie.pipeline import builders
 from reverie.pipeline.checkpoint import load_checkpoint, save_checkpoint
-from reverie.pipeline.config import choice
+from reverie.pipeline.config import LatentCache, LatentMetric, RIGReward, choice
 from reverie.pipeline.evaluate import eval_seed, evaluate_goals
 from reverie.pipeline.recorder import EpisodeStats
 from reverie.pipeline.runs import (
@@ -71,7 +71,7 @@ def build_vae(cfg: DictConfig) -> VAE | None:
     Returns ``None`` for the state oracle (``algo.reward=state``), which has no VAE.
     """
     algo = cfg.algo
-    if choice(algo.reward) == "state":
+    if algo.reward == RIGReward.state:
         return None
     return VAE(
         size=int(cfg.env.size),
@@ -91,10 +91,10 @@ def build_rig_agent(cfg: DictConfig, vae: VAE | None, *, seed: int, eval_mode: b
     """
     algo = cfg.algo
     base = builders.make_env(cfg.env, seed=seed)
-    if choice(algo.reward) == "state":
+    if algo.reward == RIGReward.state:
         return base, ["state", GOAL_STATE], None
     sampler = LatentGoalSampler(vae, mode="image" if eval_mode else "prior")
-    var_keys = ["latent_var"] if choice(algo.metric) == "mahalanobis" else None
+    var_keys = ["latent_var"] if algo.metric == LatentMetric.mahalanobis else None
     reward = LatentDistanceReward(
         metric=choice(algo.metric), var_key="latent_var" if var_keys else None
     )
@@ -309,7 +309,7 @@ def train_rig(
 
     def refresh() -> None:
         # bulk: one batched pass over the stale rows now, instead of small ones when sampled
-        if choice(algo.latent_cache) == "bulk":
+        if algo.latent_cache == LatentCache.bulk:
             relabel.refresh()
 
     def checkpoint() -> None:
@@ -577,7 +577,7 @@ def reach_goal_image(
 
     run_dir = Path(run_dir)
     cfg = OmegaConf.load(run_dir / "config.yaml") if cfg is None else cfg
-    if choice(cfg.algo.reward) == "state":
+    if cfg.algo.reward == RIGReward.state:
         raise ValueError(f"{run_dir} is an oracle run on true states; it cannot read goal images.")
     image = load_goal_image(goal_image, int(cfg.env.size))
     ckpt = load_checkpoint(run_dir) if ckpt is None else ckpt

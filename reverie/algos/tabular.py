@@ -60,7 +60,7 @@ from reverie.modules.qtable import (
 )
 from reverie.pipeline import builders
 from reverie.pipeline.checkpoint import load_checkpoint, save_checkpoint
-from reverie.pipeline.config import choice
+from reverie.pipeline.config import Coordination, SoccerReward, StateSpace, choice
 from reverie.pipeline.evaluate import eval_seed, exploration_type
 from reverie.pipeline.recorder import EpisodeStats
 from reverie.pipeline.runs import Schedule, StopFlag, open_run, run_summary, start_run
@@ -195,11 +195,11 @@ class Stage:
 def plan_stages(cfg: DictConfig) -> list[Stage]:
     """The stages of a run, in order; their frames add up to ``total_frames``."""
     algo, total = cfg.algo, int(cfg.total_frames)
-    coordination = choice(algo.coordination)
-    if coordination == "none":
-        if choice(cfg.env.reward_mode) == "avoid":
+    coordination = choice(algo.coordination)  # the last stage's name
+    if algo.coordination == Coordination.none:
+        if cfg.env.reward_mode == SoccerReward.avoid:
             return [Stage("keeper", total)]
-        if choice(algo.states) == "actions":
+        if algo.states == StateSpace.actions:
             first = int(algo.construct_frames)
             return [Stage("grid", first), Stage("constructed", total - first)]
         return [Stage("main", total)]

@@ -218,11 +218,11 @@ _NO_RAY = {
 
 
 def _validate_collector(cfg: DictConfig) -> None:
-    from reverie.pipeline.config import choice
+    from reverie.pipeline.config import CollectorBackend, choice
 
     collector = cfg.collector
     backend = choice(collector.backend)
-    if backend != "ray":
+    if collector.backend != CollectorBackend.ray:
         if collector.ray_address is not None:
             raise ValueError(
                 f"collector.ray_address={collector.ray_address!r} is read only with "
@@ -345,20 +345,20 @@ def _validate_qlearn(cfg: DictConfig) -> None:
             f"collector.workers must be 1 for qlearn (the table learns online), "
             f"got {cfg.collector.workers}."
         )
-    from reverie.pipeline.config import QLearnConfig, choice
+    from reverie.pipeline.config import Coordination, QLearnConfig, StateSpace, choice
 
     QLearnConfig.check(algo)
 
     coordination = choice(algo.coordination)
-    states = choice(algo.states)
-    if coordination != "none" and not cfg.env.keeper:
+    coordinated = algo.coordination != Coordination.none
+    if coordinated and not cfg.env.keeper:
         raise ValueError(f"algo.coordination={coordination} needs env.keeper=true.")
-    if states == "actions" and not 0 < algo.construct_frames < cfg.total_frames:
+    if algo.states == StateSpace.actions and not 0 < algo.construct_frames < cfg.total_frames:
         raise ValueError(
             f"algo.construct_frames must be in (0, total_frames={cfg.total_frames}), "
             f"got {algo.construct_frames}."
         )
-    if coordination != "none":
+    if coordinated:
         needed = (algo.goal_frames if algo.goal_run is None else 0) + (
             algo.keeper_frames if algo.keeper_run is None else 0
         )

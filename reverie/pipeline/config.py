@@ -447,13 +447,13 @@ class DreamerConfig:
                 "algo.disc_action=true: a discriminator that sees no action cannot be shown "
                 "another one."
             )
-        if choice(algo.disc_head) == "per_action" and not algo.disc_action:
+        if algo.disc_head == DiscHead.per_action and not algo.disc_action:
             raise ValueError(
                 "algo.disc_head=per_action needs algo.disc_action=true: it scores the action "
                 "taken; allowed without it: concat."
             )
         _range_checks(algo, reward_share="share")
-        ail = choice(algo.reward) == "ail"
+        ail = algo.reward == DreamerReward.ail
         if algo.reward_share and ail:
             raise ValueError(
                 f"algo.reward_share={algo.reward_share} needs algo.reward=env: an imitation "
