@@ -113,6 +113,16 @@ VARIANTS = {
     ],  # fmt: skip
     # a mission level opens at 60 % training success, not 30 %: each level learned first
     "failpen_lem60": [*NOW, "algo.failure_penalty=1.0", "algo.lem_threshold=0.6"],
+    # DQfD's large-margin term on the demonstrations (algo.expert_weight): the controller's
+    # action must lead the others there by algo.expert_margin
+    "dqfd": [*NOW, "algo.failure_penalty=1.0", "algo.expert_weight=1.0"],
+    # ... and on the learner's own states, labelled by the controller (DAgger's labels)
+    "dagger_labels": [
+        *NOW,
+        "algo.failure_penalty=1.0",
+        "algo.expert_weight=1.0",
+        "algo.expert_labels=true",
+    ],  # fmt: skip
     # a temperature on the scale of the values' gaps (0.001-0.01 at 20k actions)
     "cold": COLD,
     "cold_alpha_0.3": [*COLD, "algo.alpha=0.3"],

@@ -47,7 +47,7 @@ from torchrl.envs import (
 from reverie._shim import zero_unfilled
 from reverie.algos.statespace import construct_states
 from reverie.envs.soccer import FOVY, camera_fov
-from reverie.envs.soccer_controller import ShootController
+from reverie.envs.soccer_controller import ShootController, shoot_action
 from reverie.losses.tabular_q import TabularQLoss, multi_step
 from reverie.modules.handover import Handover
 from reverie.modules.qtable import (
@@ -653,14 +653,28 @@ def _stage_demos(
             "train/demo_success_rate": scored / int(algo.demo_trials),
         },
     )
-    return _demo_replay(played, [*loss.in_keys, "steps_to_next_obs"], int(algo.replay_batch))
+    if loss.expert_weight:  # DQfD: the demonstrations' own actions are the expert's
+        played.set("expert_action", played["action"].float().argmax(-1))
+    keys = [*loss.in_keys, "steps_to_next_obs", "expert_action"]
+    return _demo_replay(played, keys, int(algo.replay_batch))
+
+
+def expert_labels(data: TensorDict) -> torch.Tensor:
+    """The true-state controller's primitive (an index) at the start of each action of ``data``.
+
+    It reads the true ``state`` the env keeps beside the camera state; the learner's table never
+    sees it. These are the labels DAgger (Ross et al., 2011) puts on the learner's own states.
+    """
+    state = data.get("state")
+    flat = state.reshape(-1, state.shape[-1]).numpy()
+    return torch.tensor([shoot_action(s) for s in flat]).reshape(data.shape)
 
 
 def _tabular_step(loss: TabularQLoss, optim: torch.optim.Optimizer, data) -> Any:
     """One tabular update from a batch of transitions: loss, backward, SGD step."""
     out = loss(data)
     optim.zero_grad()
-    out["loss_qvalue"].backward()
+    sum(out[k] for k in out.keys() if k.startswith("loss_")).backward()
     optim.step()
     return out
 
@@ -782,8 +796,18 @@ class _Updates:
 
     def __post_init__(self):
         self.costs = LearnerCosts.of(self.algo)
-        self.loss = TabularQLoss(self.table, gamma=self.gamma)
+        self.loss = TabularQLoss(
+            self.table,
+            gamma=self.gamma,
+            expert_weight=float(self.algo.get("expert_weight", 0.0)),
+            expert_margin=float(self.algo.get("expert_margin", 0.1)),
+        )
         self.optim = torch.optim.SGD(self.table.parameters(), lr=float(self.algo.alpha))
+
+    @property
+    def keep(self) -> list:
+        """The keys replayed: the loss's, the n-step count, and the expert's label if any."""
+        return [*self.loss.in_keys, "steps_to_next_obs", "expert_action"]
 
     def __call__(self, data: TensorDict, logs: dict[str, float]) -> None:
         algo, nxt, loss, optim = self.algo, data["next"], self.loss, self.optim
@@ -792,14 +816,17 @@ class _Updates:
             nxt.set("reward", nxt["reward"] - penalty.reshape(nxt["reward"].shape))
         if self.stage.shooting:
             self.costs.apply(data)
+            if algo.get("expert_labels", False):  # DAgger's labels: the controller, here
+                data.set("expert_action", expert_labels(data))
         batch, self.held = _windows(data, self.held, gamma=self.gamma, n=int(algo.n_steps))
         if batch.shape[0]:  # empty while the first windows still fill
             out = _tabular_step(loss, optim, batch)
             logs["loss/qvalue"] = out["loss_qvalue"].item()
             logs["loss/td_error"] = out["td_error"].item()
+            if "loss_expert" in out.keys():
+                logs["loss/expert"] = out["loss_expert"].item()
             if self.replay is not None:
-                keep = [*loss.in_keys, "steps_to_next_obs"]
-                self.replay.extend(batch.select(*keep, strict=False).reshape(-1))
+                self.replay.extend(batch.select(*self.keep, strict=False).reshape(-1))
         if self.replay is not None and len(self.replay):
             # the stored transitions, replayed: value travels back faster
             for _ in range(int(algo.replay_updates)):

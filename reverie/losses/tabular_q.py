@@ -31,9 +31,19 @@ class TabularQLoss(LossModule):
     ``"next"`` for ``s'``. Where the batch has ``steps_to_next_obs`` (:func:`multi_step`), the
     bootstrap is discounted by ``gamma ** steps_to_next_obs``, as torchrl's ``DQNLoss`` does.
 
+    With ``expert_weight > 0``, rows that carry an ``expert_action`` (the index an expert
+    chose in ``s``) add DQfD's large-margin term (Hester et al., 2018),
+    ``expert_weight * (max_a [Q(s, a) + margin * (a != a_E)] - Q(s, a_E)) / m_s``, with ``m_s``
+    the rows of the batch in state ``s``: it lifts the expert's action until it leads every
+    other by ``expert_margin``, by at most ``alpha * expert_weight`` per step, and is 0 once it
+    does. ``expert_action`` -1 marks a row without a label. It is reported as ``loss_expert``;
+    the loop minimises the sum of the ``loss_*`` entries.
+
     Args:
         table: the table to learn.
         gamma: the discount (0.8 for shooting, 0.1 for avoiding in the paper).
+        expert_weight: the weight of the large-margin term (0: plain Q-learning).
+        expert_margin: the lead the expert's action must have.
 
     Example:
         >>> table = QTable(4, 2)
@@ -65,15 +75,29 @@ class TabularQLoss(LossModule):
         reward: NestedKey = "reward"
         terminated: NestedKey = "terminated"
         steps_to_next_obs: NestedKey = "steps_to_next_obs"
+        expert_action: NestedKey = "expert_action"
 
     default_keys = _AcceptedKeys
     tensor_keys: _AcceptedKeys
     out_keys = ["loss_qvalue", "td_error", "q_value"]
 
-    def __init__(self, table: QTable, *, gamma: float = 0.8):
+    def __init__(
+        self,
+        table: QTable,
+        *,
+        gamma: float = 0.8,
+        expert_weight: float = 0.0,
+        expert_margin: float = 0.1,
+    ):
         super().__init__()
         if not 0.0 <= gamma <= 1.0:
             raise ValueError(f"gamma must lie in [0, 1], got {gamma}.")
+        if expert_weight < 0 or expert_margin < 0:
+            raise ValueError(
+                f"expert_weight and expert_margin must be >= 0, got {expert_weight} and "
+                f"{expert_margin}."
+            )
+        self.expert_weight, self.expert_margin = float(expert_weight), float(expert_margin)
         self.table = table
         self.register_buffer("gamma", torch.tensor(float(gamma)))
 
@@ -112,7 +136,7 @@ class TabularQLoss(LossModule):
             count = torch.bincount(pair, minlength=table.num_states * table.num_actions)[pair]
         error = target - q
         loss = 0.5 * (error.pow(2) / count).sum()
-        return TensorDict(
+        out = TensorDict(
             {
                 "loss_qvalue": loss,
                 "td_error": error.detach().abs().mean(),
@@ -120,6 +144,24 @@ class TabularQLoss(LossModule):
             },
             [],
         )
+        expert = td.get(keys.expert_action, None)
+        if self.expert_weight and expert is not None:
+            out.set("loss_expert", self._margin(state, expert.reshape(-1)))
+        return out
+
+    def _margin(self, state: torch.Tensor, expert: torch.Tensor) -> torch.Tensor:
+        """DQfD's large-margin term on the rows with a label (see the class docstring)."""
+        labelled = expert >= 0
+        state, expert = state[labelled], expert[labelled]
+        if not state.numel():
+            return self.table.table.sum() * 0.0
+        rows = self.table.table[state]
+        bonus = torch.full_like(rows, self.expert_margin)
+        bonus.scatter_(1, expert[:, None], 0.0)
+        lead = (rows + bonus).max(-1).values - rows.gather(1, expert[:, None]).squeeze(1)
+        with torch.no_grad():
+            count = torch.bincount(state, minlength=self.table.num_states)[state]
+        return self.expert_weight * (lead / count).sum()
 
 
 def multi_step(data: TensorDictBase, *, gamma: float, n_steps: int) -> TensorDictBase:

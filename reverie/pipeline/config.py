@@ -540,6 +540,9 @@ class QLearnConfig:
     timeout_penalty: float = 0.0
     state_transforms: List[Any] = field(default_factory=list)  # noqa: UP006
     handover_actions: int = 60
+    expert_weight: float = 0.0
+    expert_margin: float = 0.1
+    expert_labels: bool = False
     eval_exploration: EvalExploration = EvalExploration.deterministic
     eval_greedy: bool = True
 
@@ -563,10 +566,19 @@ class QLearnConfig:
             failure_penalty="nonneg",
             action_cost="nonneg",
             timeout_penalty="nonneg",
+            expert_weight="nonneg",
+            expert_margin="nonneg",
         )
         _range_checks(algo, handover_share="unit")
+        if algo.expert_labels and not algo.expert_weight:
+            raise ValueError(
+                "algo.expert_labels=true labels the learner's states for the expert margin, "
+                f"which algo.expert_weight={algo.expert_weight} turns off; allowed: an "
+                "expert_weight > 0, or expert_labels=false."
+            )
         extra = list(algo.state_transforms or [])
-        if extra and (choice(algo.coordination) != "none" or choice(algo.states) != "grid"):
+        grid_only = algo.coordination != Coordination.none or algo.states != StateSpace.grid
+        if extra and grid_only:
             raise ValueError(
                 f"algo.state_transforms ({len(extra)} given) works with coordination=none and "
                 f"states=grid only, got coordination={choice(algo.coordination)}, "

@@ -114,6 +114,34 @@ def test_set_keys_and_gradients():
     assert (td == td_before).all()
 
 
+def test_the_expert_margin_lifts_the_label_until_it_leads_then_stops():
+    # state 1: Q = [0.5, 0.45]; the expert chose action 1, which must lead by 0.1
+    table = QTable(5, 2)
+    with torch.no_grad():
+        table.table[1] = torch.tensor([0.5, 0.45])
+    loss = TabularQLoss(table, gamma=0.8, expert_weight=1.0, expert_margin=0.1)
+    optim = torch.optim.SGD(table.parameters(), lr=0.02)
+    td = _batch([1, 1], [0, 0])
+    td["expert_action"] = torch.tensor([1, -1])  # the second row carries no label
+    for _ in range(40):
+        optim.zero_grad()
+        loss(td)["loss_expert"].backward()
+        optim.step()
+    q = table.table.detach()[1]
+    # each step moves both entries by lr until the lead reaches the margin, then nothing
+    assert q[1] - q[0] >= 0.1 - 1e-6
+    assert q[1] - q[0] <= 0.1 + 0.04 + 1e-6
+    assert float(loss(td)["loss_expert"]) == pytest.approx(0.0, abs=1e-6)
+    # no label, or no weight: no term at all
+    assert "loss_expert" not in TabularQLoss(table, gamma=0.8)(td).keys()
+    assert "loss_expert" not in loss(_batch([1], [0])).keys()
+
+
+def test_the_expert_margin_is_checked():
+    with pytest.raises(ValueError, match="expert_weight"):
+        TabularQLoss(QTable(2, 2), gamma=0.8, expert_weight=-1.0)
+
+
 def test_gamma_is_checked():
     with pytest.raises(ValueError, match="gamma"):
         TabularQLoss(QTable(2, 2), gamma=1.5)

@@ -38,6 +38,9 @@ demo_trials: 0  # trials of the true-state controller kept in a replay of their 
 demo_updates: 8  # demonstration batches replayed per collected batch, when demo_trials > 0
 handover_share: 0.0  # shooting stages: share of training trials the true-state controller finishes after a random roll-in (AggreVaTe); 0: none
 handover_actions: 60  # the most learner actions before such a handover
+expert_weight: 0.0  # weight of DQfD's large-margin term on rows with an expert's action (the demonstrations'; with expert_labels, the learner's own); 0: none
+expert_margin: 0.1  # the lead over every other action that term asks of the expert's
+expert_labels: false  # shooting stages: label each of the learner's own actions with the true-state controller's choice there (DAgger's labels; needs expert_weight > 0)
 failure_penalty: 0.0  # shooting stages: subtracted from the reward when a trial ends without a goal (off the field; not the time limit)
 state_transforms: []  # coordination=none, states=grid: Hydra nodes ({_target_: ...}) of torchrl transforms on whole actions, appended after the primitives; one that resizes discrete_state resizes the table
 timeout_penalty: 0.0  # shooting stages: subtracted from the reward where the time limit ends a trial (it still bootstraps)
