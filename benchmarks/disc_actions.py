@@ -101,7 +101,7 @@ def fresh(run: str, steps: int, updates: int, seed: int = 0) -> dict[str, float]
     train, test = torch.arange(int(0.75 * n)), torch.arange(int(0.75 * n), n)
     expert = states.clone().set("action", torch.nn.functional.one_hot(taken, len(ACTIONS)).float())
     size = parts.world_model.rssm.feature_size
-    out = {"expert_steps": n, "updates": updates, "disc_lr": float(algo.disc_lr)}
+    out = {"expert_steps": n, "updates": updates, "disc_lr": float(algo.disc_optim.lr)}
     for head, normalize in (
         ("concat", False),
         ("concat", True),
@@ -119,7 +119,7 @@ def fresh(run: str, steps: int, updates: int, seed: int = 0) -> dict[str, float]
             normalize=normalize,
         )
         loss = DiscriminatorLoss(disc, gradient_penalty=algo.gradient_penalty)
-        optim = torch.optim.Adam(disc.parameters(), lr=algo.disc_lr)
+        optim = torch.optim.Adam(disc.parameters(), lr=algo.disc_optim.lr)
         for _ in range(updates):
             batch = expert[train[torch.randint(len(train), (256,))]]
             sample = TensorDict(

@@ -191,7 +191,7 @@ def pretrain_vae(cfg, seed: int) -> tuple[VAE, dict]:
     vae = build_vae(cfg)
     fit = fit_vae(
         VAELoss(vae, beta=algo.beta),
-        torch.optim.Adam(vae.parameters(), lr=algo.vae_lr),
+        builders.make_optimizer(algo.vae_optim, vae.parameters()),
         lambda n: TensorDict(pixels=pixels[torch.randint(len(pixels), (n,))], batch_size=[n]),
         algo.vae_pretrain_steps,
         beta=algo.beta,

@@ -32,6 +32,7 @@ from pathlib import Path
 
 import torch
 
+from reverie.pipeline import builders
 from reverie.pipeline.cli import compose_run_config
 
 
@@ -80,7 +81,7 @@ def build(cfg, new: bool, scratch: str):
         "critic_optim": critic_optim,
         "vae": vae,
         "vae_loss": VAELoss(vae, beta=algo.beta),
-        "vae_optim": vae.track(torch.optim.Adam(vae.parameters(), lr=algo.vae_lr)),
+        "vae_optim": vae.track(builders.make_optimizer(algo.vae_optim, vae.parameters())),
     }
     rb = TensorDictReplayBuffer(
         storage=LazyMemmapStorage(100_000, scratch_dir=scratch), batch_size=algo.batch_size

@@ -63,7 +63,7 @@ def train_bc(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
     data.set("action", data["action"].float())
     policy = make_bc_policy(cfg)
     loss = BCLoss(policy)
-    optim = torch.optim.Adam(loss.parameters(), lr=algo.lr)
+    optim = builders.make_optimizer(algo.optim, loss.parameters())
     if ckpt:
         policy.load_state_dict(ckpt["policy"])
         optim.load_state_dict(ckpt["optim"])

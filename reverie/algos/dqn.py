@@ -8,7 +8,6 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-import torch
 from omegaconf import DictConfig
 
 from reverie._shim import buffer_state, reopen_buffer
@@ -70,7 +69,6 @@ def train_dqn(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
 
     stats = EpisodeStats()
     train_logs: dict[str, float] = {}
-    clip = algo.optim.grad_clip
 
     def checkpoint() -> None:
         save_checkpoint(
@@ -113,9 +111,7 @@ def train_dqn(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
                         out = loss(batch)
                         optim.zero_grad(set_to_none=False)
                         out["loss"].backward()
-                        if clip:
-                            torch.nn.utils.clip_grad_norm_(loss.parameters(), clip)
-                        optim.step()
+                        optim.step()  # clipped at algo.optim.grad_clip (make_optimizer)
                         target.step()
                     sync_weights(collector, schedule.where)
                     train_logs["loss/dqn"] = out["loss"].item()

@@ -137,7 +137,11 @@ def _model_groups(wm: WorldModel, algo: DictConfig) -> list[dict]:
     heads = [*wm.reward_head.parameters(), *wm.continue_head.parameters()]
     ids = {id(p) for p in heads}
     trunk = [p for p in wm.parameters() if id(p) not in ids]
-    return [{"params": trunk, "lr": algo.model_lr}, {"params": heads, "lr": algo.head_lr}]
+    node = algo.model_optim
+    return [
+        builders.optim_group(node, trunk),
+        builders.optim_group(node, heads, lr=float(algo.head_lr)),
+    ]
 
 
 @dataclass
@@ -222,16 +226,16 @@ def build_dreamer(algo: DictConfig, action_spec, image_size: int = 64) -> Dreame
         beta_rep=algo.beta_rep,
         reward=not ail,
     )
-    eps, betas = algo.adam_eps, (0.9, algo.adam_beta2)
     optims = {
-        "model": torch.optim.Adam(_model_groups(wm, algo), eps=eps, betas=betas),
-        "behaviour": torch.optim.Adam(
+        "model": builders.make_optimizer(algo.model_optim, _model_groups(wm, algo)),
+        # one optimiser, two groups: each follows its own node, and is clipped by it
+        "behaviour": builders.make_optimizer(
+            algo.actor_optim,
             [
-                {"params": actor.parameters(), "lr": algo.actor_lr},
-                {"params": critic.parameters(), "lr": algo.critic_lr},
+                builders.optim_group(algo.actor_optim, actor.parameters()),
+                builders.optim_group(algo.critic_optim, critic.parameters()),
             ],
-            eps=eps,
-            betas=betas,
+            group_clips=[algo.actor_optim.grad_clip, algo.critic_optim.grad_clip],
         ),
     }
     parts = DreamerParts(
@@ -258,9 +262,7 @@ def build_dreamer(algo: DictConfig, action_spec, image_size: int = 64) -> Dreame
         )
         parts.discriminator = disc
         parts.disc_loss = DiscriminatorLoss(disc, gradient_penalty=algo.gradient_penalty)
-        optims["discriminator"] = torch.optim.Adam(
-            disc.parameters(), lr=algo.disc_lr, eps=eps, betas=betas
-        )
+        optims["discriminator"] = builders.make_optimizer(algo.disc_optim, disc.parameters())
         parts.reward_fn = DiscriminatorReward(disc, formula=choice(algo.ail_reward))
     return parts
 
@@ -388,12 +390,10 @@ def other_action_negatives(expert: TensorDict, count: int, tries: int = 8) -> Te
     return drawn
 
 
-def _step(optim: torch.optim.Optimizer, loss: torch.Tensor, clip: float | None) -> None:
+def _step(optim: torch.optim.Optimizer, loss: torch.Tensor) -> None:
+    """Backward and step; the optimiser clips (see ``builders.make_optimizer``)."""
     optim.zero_grad(set_to_none=False)
     loss.backward()
-    if clip:
-        params = [p for group in optim.param_groups for p in group["params"]]
-        torch.nn.utils.clip_grad_norm_(params, clip)
     optim.step()
 
 
@@ -438,7 +438,7 @@ def dreamer_update(
     model_batch = torch.cat([agent, _model_rows(expert_batch)], 0) if joint else agent
     losses, out = parts.model_loss(model_batch)
     model_total = sum(v for k, v in losses.items() if k.startswith("loss_")).squeeze()
-    _step(optims["model"], model_total, algo.model_grad_clip)
+    _step(optims["model"], model_total)
     states = out.get("next").select("deter", "stoch")
     starts = states.reshape(-1)
     if algo.imagine_starts and algo.imagine_starts < starts.shape[0]:
@@ -465,7 +465,7 @@ def dreamer_update(
             policy = torch.cat([policy, other_action_negatives(expert_states, others)])
         sample = TensorDict(expert=expert_states, policy=policy, batch_size=[])
         d = parts.disc_loss(sample)
-        _step(optims["discriminator"], d["loss_discriminator"], algo.disc_grad_clip)
+        _step(optims["discriminator"], d["loss_discriminator"])
         logs["loss/discriminator"] = d["loss_discriminator"].item()
         logs["train/expert_probability"] = d["expert_probability"].item()
         logs["train/policy_probability"] = d["policy_probability"].item()
@@ -473,7 +473,7 @@ def dreamer_update(
     if ail and algo.disc_action:
         imagined = credit_actions(imagined)
     b = behaviour(imagined)
-    _step(optims["behaviour"], b["loss_actor"] + b["loss_value"], algo.behaviour_grad_clip)
+    _step(optims["behaviour"], b["loss_actor"] + b["loss_value"])
     behaviour.update_slow_critic()
     logs.update({"loss/actor": b["loss_actor"].item(), "loss/value": b["loss_value"].item()})
     for key in ("entropy", "imagined_return", "imagined_reward", "return_scale"):

@@ -11,7 +11,7 @@ from pathlib import Path
 from typing import Any, NamedTuple
 
 import torch
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig
 from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictSequential
 from tensordict.utils import NestedKey
@@ -28,7 +28,13 @@ from reverie.modules.actor_critic import make_goal_actor, make_goal_critic
 from reverie.modules.vae import VAE
 from reverie.pipeline import builders
 from reverie.pipeline.checkpoint import load_checkpoint, save_checkpoint
-from reverie.pipeline.config import LatentCache, LatentMetric, RIGReward, choice
+from reverie.pipeline.config import (
+    LatentCache,
+    LatentMetric,
+    RIGReward,
+    choice,
+    load_run_config,
+)
 from reverie.pipeline.evaluate import eval_seed, evaluate_goals
 from reverie.pipeline.recorder import EpisodeStats
 from reverie.pipeline.runs import (
@@ -155,11 +161,11 @@ def build_td3(algo: DictConfig, env, obs_keys: Sequence[NestedKey]) -> TD3Parts:
         actor=actor,
         loss=loss,
         target=ForeachSoftUpdate(loss, tau=algo.tau),
-        actor_optim=torch.optim.Adam(
-            loss.actor_network_params.values(True, True), lr=algo.actor_lr, fused=True
+        actor_optim=builders.make_optimizer(
+            algo.actor_optim, loss.actor_network_params.values(True, True), fused=True
         ),
-        critic_optim=torch.optim.Adam(
-            loss.qvalue_network_params.values(True, True), lr=algo.critic_lr, fused=True
+        critic_optim=builders.make_optimizer(
+            algo.critic_optim, loss.qvalue_network_params.values(True, True), fused=True
         ),
     )
 
@@ -285,7 +291,9 @@ def train_rig(
     batch_keys = list(dict.fromkeys([*loss.in_keys, *relabel.batch_keys]))
     vae_loss = VAELoss(vae, beta=algo.beta, free_bits=algo.free_bits) if vae is not None else None
     # every VAE step bumps vae.version: the cached latents it made stale are re-encoded
-    vae_optim = vae.track(torch.optim.Adam(vae.parameters(), lr=algo.vae_lr)) if vae else None
+    vae_optim = (
+        vae.track(builders.make_optimizer(algo.vae_optim, vae.parameters())) if vae else None
+    )
     if ckpt:
         _restore(ckpt, td3, vae, vae_optim, rb, run_dir / "buffer")
     pretrained = bool(ckpt and ckpt["vae_pretrained"]) or vae is None
@@ -576,7 +584,7 @@ def reach_goal_image(
     from reverie.pipeline.recorder import write_video
 
     run_dir = Path(run_dir)
-    cfg = OmegaConf.load(run_dir / "config.yaml") if cfg is None else cfg
+    cfg = load_run_config(run_dir) if cfg is None else cfg
     if cfg.algo.reward == RIGReward.state:
         raise ValueError(f"{run_dir} is an oracle run on true states; it cannot read goal images.")
     image = load_goal_image(goal_image, int(cfg.env.size))

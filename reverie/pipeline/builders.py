@@ -44,6 +44,7 @@ __all__ = [
     "check_buffer_room",
     "make_logger",
     "make_optimizer",
+    "optim_group",
     "make_dqn",
     "learner_device",
     "to_learner",
@@ -503,20 +504,70 @@ def make_logger(
     raise ValueError(f"Unknown logger backend {backend!r}; allowed: csv, wandb, tensorboard.")
 
 
-def make_optimizer(optim_cfg: Any, params: Iterable[torch.nn.Parameter]) -> torch.optim.Optimizer:
-    """Build the optimiser that ``optim_cfg`` names (adam, adamw or sgd)."""
+def optim_group(optim_cfg: Any, params: Iterable[torch.nn.Parameter], **extra) -> dict:
+    """A parameter group with the hyperparameters of ``optim_cfg`` (an ``OptimConfig`` node).
+
+    Several groups make one torch optimiser whose groups each follow their own node (Dreamer's
+    actor and critic); ``extra`` overrides the node (e.g. another ``lr`` for some parameters).
+    """
+    group = {"params": list(params), "lr": float(optim_cfg.lr), **extra}
+    if choice(optim_cfg.name) != "sgd":
+        group.update(eps=float(optim_cfg.eps), betas=tuple(float(b) for b in optim_cfg.betas))
+    group.setdefault("weight_decay", float(optim_cfg.weight_decay))
+    return group
+
+
+def make_optimizer(
+    optim_cfg: Any,
+    params: Iterable[torch.nn.Parameter] | list[dict],
+    *,
+    group_clips: list[float | None] | None = None,
+    **options,
+) -> torch.optim.Optimizer:
+    """Build the optimiser that ``optim_cfg`` names (adam, adamw or sgd), clipping included.
+
+    ``params`` are parameters, or groups from :func:`optim_group`, which override the node's
+    values per group; ``options`` go to the torch optimiser (e.g. ``fused=True``). Every
+    ``step()`` first clips the gradient norm of all the parameters at ``optim_cfg.grad_clip``
+    (a step pre-hook, so no loop clips by hand), or each group's at its entry of
+    ``group_clips`` where the groups come from nodes of their own (``None``: no clip).
+
+    Example:
+        >>> from reverie.pipeline.config import OptimConfig
+        >>> weight = torch.nn.Parameter(torch.zeros(2))
+        >>> optim = make_optimizer(OptimConfig(lr=0.1, grad_clip=1.0), [weight])
+        >>> weight.grad = torch.tensor([30.0, 40.0])
+        >>> optim.step()
+        >>> round(float(weight.grad.norm()), 3)  # clipped to 1 before the step
+        1.0
+    """
     name = choice(optim_cfg.name)
-    if name == "adam":
-        return torch.optim.Adam(
-            params, lr=optim_cfg.lr, eps=optim_cfg.eps, weight_decay=optim_cfg.weight_decay
+    kinds = {"adam": torch.optim.Adam, "adamw": torch.optim.AdamW, "sgd": torch.optim.SGD}
+    if name not in kinds:
+        raise ValueError(f"Unknown optimiser {name!r}; allowed: adam, adamw, sgd.")
+    params = list(params)
+    groups = params if params and isinstance(params[0], dict) else [optim_group(optim_cfg, params)]
+    # the node's values are also the defaults, which a group may override
+    defaults = {k: v for k, v in optim_group(optim_cfg, []).items() if k != "params"}
+    optim = kinds[name](groups, **defaults, **options)
+    if group_clips is not None and len(group_clips) != len(optim.param_groups):
+        raise ValueError(
+            f"group_clips has {len(group_clips)} entries for {len(optim.param_groups)} groups."
         )
-    if name == "adamw":
-        return torch.optim.AdamW(
-            params, lr=optim_cfg.lr, eps=optim_cfg.eps, weight_decay=optim_cfg.weight_decay
-        )
-    if name == "sgd":
-        return torch.optim.SGD(params, lr=optim_cfg.lr, weight_decay=optim_cfg.weight_decay)
-    raise ValueError(f"Unknown optimiser {name!r}; allowed: adam, adamw, sgd.")
+    clips = group_clips if group_clips is not None else [optim_cfg.grad_clip]
+
+    def clip(optimizer, args, kwargs) -> None:
+        if group_clips is None:
+            sets = [[p for g in optimizer.param_groups for p in g["params"]]]
+        else:
+            sets = [g["params"] for g in optimizer.param_groups]
+        for members, norm in zip(sets, clips, strict=True):
+            if norm is not None:
+                torch.nn.utils.clip_grad_norm_(members, float(norm))
+
+    if any(c is not None for c in clips):
+        optim.register_step_pre_hook(clip)
+    return optim
 
 
 def make_dqn(algo_cfg: Any, env: EnvBase):

@@ -409,6 +409,11 @@ def _train(cfg: DictConfig) -> dict:
 def _hydra_train(args: list[str]) -> None:
     import hydra
 
+    from reverie.pipeline.config import legacy_overrides
+
+    args, notes = legacy_overrides(args)
+    for note in notes:  # a run started before the optimiser nodes resumes with its command
+        print(f"reverie train: {note}", file=sys.stderr)
     try:
         _check_launcher(args)
     except USER_ERRORS as err:

@@ -13,12 +13,14 @@ which adds the checks that span several groups).
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass, field
 from enum import Enum
+from pathlib import Path
 from typing import Any, List, Optional  # noqa: UP035
 
 from hydra.core.config_store import ConfigStore
-from omegaconf import MISSING
+from omegaconf import MISSING, DictConfig, OmegaConf
 
 __all__ = [
     "CrafterEnvConfig",
@@ -149,13 +151,43 @@ class OptimName(str, Enum):
 
 @dataclass
 class OptimConfig:
-    """One optimiser."""
+    """One optimiser: every optimiser of every family is a node of this shape.
+
+    ``betas`` are Adam's and AdamW's (SGD ignores them and ``eps``); ``grad_clip`` is the
+    gradient-norm clip of the parameters this optimiser steps (``null``: none).
+    """
 
     name: OptimName = OptimName.adam
     lr: float = 1e-4
     eps: float = 1e-8
+    betas: List[float] = field(default_factory=lambda: [0.9, 0.999])  # noqa: UP006
     weight_decay: float = 0.0
     grad_clip: Optional[float] = 10.0
+
+    def __post_init__(self) -> None:
+        check_optim(self, "optim")
+
+
+def check_optim(node: Any, where: str) -> None:
+    """Refuse an optimiser node (``algo.<where>``) whose values no optimiser can use."""
+    if not node.lr > 0:
+        raise ValueError(f"algo.{where}.lr must be > 0, got {node.lr}.")
+    if not node.eps > 0:
+        raise ValueError(f"algo.{where}.eps must be > 0, got {node.eps}.")
+    betas = list(node.betas)
+    if len(betas) != 2 or not all(0.0 <= b < 1.0 for b in betas):
+        raise ValueError(f"algo.{where}.betas must be two values in [0, 1), got {betas}.")
+    if node.weight_decay < 0:
+        raise ValueError(f"algo.{where}.weight_decay must be >= 0, got {node.weight_decay}.")
+    if node.grad_clip is not None and not node.grad_clip > 0:
+        raise ValueError(f"algo.{where}.grad_clip must be > 0 or null, got {node.grad_clip}.")
+
+
+def _optim(lr: float, *, beta2: float = 0.999, grad_clip: float | None = None):
+    """A default factory of an :class:`OptimConfig` field."""
+    return field(
+        default_factory=lambda: OptimConfig(lr=lr, betas=[0.9, beta2], grad_clip=grad_clip)
+    )
 
 
 class LossFunction(str, Enum):
@@ -197,8 +229,7 @@ class DQNConfig:
         _range_checks(algo, eps_frames="nonneg")
         if not 0.0 < algo.tau <= 1.0:
             raise ValueError(f"algo.tau must be in (0, 1], got {algo.tau}.")
-        if not algo.optim.lr > 0:
-            raise ValueError(f"algo.optim.lr must be > 0, got {algo.optim.lr}.")
+        check_optim(algo.optim, "optim")
 
 
 class RIGReward(str, Enum):
@@ -244,7 +275,7 @@ class RIGConfig:
     vae_depth: int = 16
     vae_blur: float = 0.0
     vae_batch_size: int = 64
-    vae_lr: float = 2e-3
+    vae_optim: OptimConfig = _optim(2e-3)
     explore_frames: int = 2000
     vae_pretrain_steps: int = 1000
     vae_every: int = 2000
@@ -265,8 +296,8 @@ class RIGConfig:
     noise_clip: float = 0.5
     explore_sigma: float = 0.2
     hidden: int = 256
-    actor_lr: float = 1e-3
-    critic_lr: float = 1e-3
+    actor_optim: OptimConfig = _optim(1e-3)
+    critic_optim: OptimConfig = _optim(1e-3)
     success_threshold: float = 0.05
     eval_goals: int = 8
     random_policy: bool = False
@@ -288,6 +319,8 @@ class RIGConfig:
                 f"algo.collapse_beta_decay must be in (0, 1], got {algo.collapse_beta_decay}."
             )
         _range_checks(algo, collapse_check_every="one")
+        for where in ("vae_optim", "actor_optim", "critic_optim"):
+            check_optim(getattr(algo, where), where)
 
 
 class CrafterTask(str, Enum):
@@ -316,7 +349,7 @@ class BCConfig:
     demo_length: int = 500
     steps: int = 2000
     batch_size: int = 64
-    lr: float = 3e-4
+    optim: OptimConfig = _optim(3e-4)
     depth: int = 32
     hidden: int = 256
     eval_exploration: EvalExploration = EvalExploration.random
@@ -330,8 +363,7 @@ class BCConfig:
         """Refuse values the types allow but BC cannot use (``algo`` is this node)."""
         _range_checks(algo, demo_episodes="one", demo_length="one", batch_size="one")
         _range_checks(algo, depth="one", hidden="one", steps="nonneg")
-        if not algo.lr > 0:
-            raise ValueError(f"algo.lr must be > 0, got {algo.lr}.")
+        check_optim(algo.optim, "optim")
 
 
 class DreamerReward(str, Enum):
@@ -385,8 +417,7 @@ class DreamerConfig:
     disc_layers: int = 2
     gradient_penalty: float = 10.0
     spectral_norm: bool = False
-    disc_lr: float = 1e-4
-    disc_grad_clip: Optional[float] = 100.0
+    disc_optim: OptimConfig = _optim(1e-4, beta2=0.99, grad_clip=100.0)
     disc_negatives: DiscNegatives = DiscNegatives.both
     disc_action_negatives: float = 0.0
     expert_share: float = 0.25
@@ -404,15 +435,11 @@ class DreamerConfig:
     beta_pred: float = 1.0
     beta_dyn: float = 0.5
     beta_rep: float = 0.1
-    model_lr: float = 1e-4
+    model_optim: OptimConfig = _optim(1e-4, beta2=0.99, grad_clip=1000.0)
     head_lr: float = 1e-3
     standardize_heads: bool = True
-    actor_lr: float = 1e-4
-    critic_lr: float = 1e-3
-    adam_eps: float = 1e-8
-    adam_beta2: float = 0.99
-    model_grad_clip: Optional[float] = 1000.0
-    behaviour_grad_clip: Optional[float] = 100.0
+    actor_optim: OptimConfig = _optim(1e-4, beta2=0.99, grad_clip=100.0)
+    critic_optim: OptimConfig = _optim(1e-3, beta2=0.99, grad_clip=100.0)
     eval_exploration: EvalExploration = EvalExploration.random
     eval_greedy: bool = True
 
@@ -453,6 +480,10 @@ class DreamerConfig:
                 "taken; allowed without it: concat."
             )
         _range_checks(algo, reward_share="share")
+        if not algo.head_lr > 0:
+            raise ValueError(f"algo.head_lr must be > 0, got {algo.head_lr}.")
+        for where in ("model_optim", "actor_optim", "critic_optim", "disc_optim"):
+            check_optim(getattr(algo, where), where)
         ail = algo.reward == DreamerReward.ail
         if algo.reward_share and ail:
             raise ValueError(
@@ -595,6 +626,88 @@ class QLearnConfig:
                 f"Need 0 <= algo.lem_start <= algo.lem_end <= 1 and algo.lem_step > 0, got "
                 f"lem_start={algo.lem_start}, lem_end={algo.lem_end}, lem_step={algo.lem_step}."
             )
+
+
+# ---------------------------------------------------------------- keys that optim nodes replaced
+_DREAMER_OPTIMS = ("model_optim", "actor_optim", "critic_optim", "disc_optim")
+#: the algo keys the optimiser nodes replaced on 2026-12-18, and the (node, field) pairs each
+#: became; ``betas.1`` is Adam's second-moment decay (the first stayed 0.9)
+LEGACY_OPTIM_KEYS: dict[str, list[tuple[str, str]]] = {
+    "lr": [("optim", "lr")],
+    "vae_lr": [("vae_optim", "lr")],
+    "actor_lr": [("actor_optim", "lr")],
+    "critic_lr": [("critic_optim", "lr")],
+    "model_lr": [("model_optim", "lr")],
+    "disc_lr": [("disc_optim", "lr")],
+    "model_grad_clip": [("model_optim", "grad_clip")],
+    "disc_grad_clip": [("disc_optim", "grad_clip")],
+    "behaviour_grad_clip": [("actor_optim", "grad_clip"), ("critic_optim", "grad_clip")],
+    "adam_eps": [(node, "eps") for node in _DREAMER_OPTIMS],
+    "adam_beta2": [(node, "betas.1") for node in _DREAMER_OPTIMS],
+}
+_LEGACY = re.compile(r"(algo)\.(\w+)=(.*)")
+
+
+def legacy_overrides(overrides: list[str]) -> tuple[list[str], list[str]]:
+    """Command-line overrides with the replaced optimiser keys written as their nodes' fields.
+
+    So that a run started before the optimiser nodes resumes with the command that started it.
+    Returns the overrides and one note per rewritten key.
+
+    Example:
+        >>> legacy_overrides(["recipe=rig_reacher", "algo.vae_lr=0.001"])[0]
+        ['recipe=rig_reacher', 'algo.vae_optim.lr=0.001']
+    """
+    out, notes = [], []
+    for override in overrides:
+        found = _LEGACY.fullmatch(override)
+        if found is None or found.group(2) not in LEGACY_OPTIM_KEYS:
+            out.append(override)
+            continue
+        key, value = found.group(2), found.group(3)
+        written = [
+            f"algo.{node}.betas=[0.9,{value}]"
+            if name == "betas.1"
+            else f"algo.{node}.{name}={value}"
+            for node, name in LEGACY_OPTIM_KEYS[key]
+        ]
+        out += written
+        notes.append(f"algo.{key} is now {', '.join(w.split('=')[0] for w in written)}")
+    return out, notes
+
+
+def migrate_legacy_algo(algo: Any) -> list[str]:
+    """Rewrite a loaded run config's algo node from the replaced optimiser keys, in place.
+
+    A ``config.yaml`` written before the optimiser nodes has ``algo.vae_lr`` and the like; its
+    family's nodes are added with the schema's defaults, the old values moved into them. Returns
+    the keys moved (none for a current config).
+    """
+    schema = {"rig": RIGConfig, "bc": BCConfig, "dreamer": DreamerConfig}.get(str(algo.get("name")))
+    moved = [key for key in LEGACY_OPTIM_KEYS if schema is not None and key in algo]
+    if not moved:
+        return []
+    defaults = OmegaConf.structured(schema)
+    for key in moved:
+        value = algo.pop(key)
+        for node, name in LEGACY_OPTIM_KEYS[key]:
+            if node not in defaults:
+                continue
+            if node not in algo:
+                algo[node] = OmegaConf.to_container(defaults[node], enum_to_str=True)
+            if name == "betas.1":
+                algo[node].betas = [0.9, value]
+            else:
+                algo[node][name] = value
+    return moved
+
+
+def load_run_config(run_dir: str | Path) -> DictConfig:
+    """A run folder's ``config.yaml``, with the replaced optimiser keys moved into their nodes."""
+    cfg = OmegaConf.load(Path(run_dir) / "config.yaml")
+    if "algo" in cfg:
+        migrate_legacy_algo(cfg.algo)
+    return cfg
 
 
 # ---------------------------------------------------------------- collector, buffer, logger

@@ -30,7 +30,7 @@ from reverie.pipeline.checkpoint import (
     has_checkpoint,
     load_checkpoint,
 )
-from reverie.pipeline.config import choice
+from reverie.pipeline.config import choice, load_run_config
 from reverie.pipeline.evaluate import eval_seed, evaluate, exploration_type
 
 __all__ = [
@@ -406,7 +406,7 @@ def evaluate_run(run_dir: str | Path, options: Mapping[str, Any] | None = None) 
     run_dir, options = Path(run_dir), dict(options or {})
     if not (run_dir / "config.yaml").is_file():
         raise FileNotFoundError(f"{run_dir} is not a run folder (no config.yaml).")
-    cfg = OmegaConf.load(run_dir / "config.yaml")
+    cfg = load_run_config(run_dir)
     family = str(OmegaConf.select(cfg, "algo.name"))
     if family not in EVALUATORS:
         raise ValueError(

@@ -13,6 +13,7 @@ from torchrl.envs.utils import RandomPolicy
 
 from reverie._shim import buffer_state, reopen_buffer
 from reverie.pipeline import builders, cli
+from reverie.pipeline.config import OptimConfig
 from reverie.pipeline.runs import WorkerCrashError, close_collector, sync_weights, watch_workers
 
 DMC = OmegaConf.create({"name": "dmc", "domain": "reacher", "task": "easy", "size": 32})
@@ -92,10 +93,11 @@ def test_replay_buffer_reopens_its_memmap(tmp_path):
 def test_optimizer_builder():
     params = [torch.nn.Parameter(torch.zeros(2))]
     for name in ("adam", "adamw", "sgd"):
-        cfg = OmegaConf.create({"name": name, "lr": 0.1, "eps": 1e-8, "weight_decay": 0.0})
+        cfg = OmegaConf.structured(OptimConfig(name=name, lr=0.1))
         assert builders.make_optimizer(cfg, params).defaults["lr"] == 0.1
+    bad = OmegaConf.create({**OmegaConf.to_container(cfg), "name": "rmsprop"})
     with pytest.raises(ValueError, match="rmsprop"):
-        builders.make_optimizer(OmegaConf.create({"name": "rmsprop", "lr": 0.1}), params)
+        builders.make_optimizer(bad, params)
 
 
 def test_wandb_offline_unless_mode_set(tmp_path, monkeypatch):

@@ -168,7 +168,8 @@ def test_a_schema_and_its_yaml_give_the_same_defaults(home):
         ),
         ("DQNConfig", {"tau": 0.0}, "tau"),
         ("DQNConfig", {"eps_end": 1.5}, "eps_end"),
-        ("BCConfig", {"lr": 0.0}, "lr"),
+        ("BCConfig", {"optim": {"lr": 0.0}}, "optim.lr"),
+        ("DreamerConfig", {"head_lr": 0.0}, "head_lr"),
         ("BCConfig", {"demo_length": 0}, "demo_length"),
     ],
 )
@@ -178,14 +179,15 @@ def test_a_schema_built_in_python_checks_itself(schema, values, key):
     cls = getattr(config, schema)
     cls()  # the defaults pass
     with pytest.raises(ValueError, match=key):
-        cls(**values)
+        # a node's values as its own dataclass, as Python code would pass them (its own check)
+        cls(**{k: config.OptimConfig(**v) if k == "optim" else v for k, v in values.items()})
 
 
 @pytest.mark.parametrize(
     ("overrides", "says"),
     [
         (["recipe=dqn_crafter_cpu", "algo.tau=2.0"], "algo.tau must be in (0, 1], got 2.0"),
-        (["recipe=bc_wood", "algo.lr=-1.0"], "algo.lr must be > 0, got -1.0"),
+        (["recipe=bc_wood", "algo.optim.lr=-1.0"], "algo.optim.lr must be > 0, got -1.0"),
     ],
 )
 def test_dqn_and_bc_schema_checks_also_guard_the_cli(overrides, says):

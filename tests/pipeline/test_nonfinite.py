@@ -31,20 +31,20 @@ FAMILIES = {
         f"algo.optim.lr={HUGE}",
         "algo.optim.grad_clip=null",
     ],
-    "bc": [*test_bc_recipe.TINY, "recipe=bc_wood", "algo.steps=40", f"algo.lr={HUGE}"],
+    "bc": [*test_bc_recipe.TINY, "recipe=bc_wood", "algo.steps=40", f"algo.optim.lr={HUGE}"],
     "dreamer": [
         *test_dreamer_recipe.TINY,
         "recipe=dreamer_crafter",
         "total_frames=320",
         "checkpoint_every=128",
-        f"algo.model_lr={HUGE}",
-        "algo.model_grad_clip=null",
+        f"algo.model_optim.lr={HUGE}",
+        "algo.model_optim.grad_clip=null",
     ],
     "rig": [
         *test_rig.TINY,
         "recipe=rig_reacher",
-        f"algo.vae_lr={HUGE}",
-        f"algo.critic_lr={HUGE}",
+        f"algo.vae_optim.lr={HUGE}",
+        f"algo.critic_optim.lr={HUGE}",
     ],
 }
 

@@ -20,5 +20,6 @@ optim:
   name: adam  # adam, adamw or sgd
   lr: 0.0001  # learning rate
   eps: 1.0e-08  # Adam epsilon
+  betas: [0.9, 0.999]  # Adam moment decays
   weight_decay: 0.0  # L2 penalty
   grad_clip: 10.0  # gradient norm clip; null: none

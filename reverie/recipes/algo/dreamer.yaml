@@ -20,8 +20,7 @@ disc_hidden: 256  # discriminator width
 disc_layers: 2  # discriminator hidden layers
 gradient_penalty: 10.0  # lambda of the discriminator's gradient penalty
 spectral_norm: false  # spectral normalisation of the discriminator's layers
-disc_lr: 0.0001  # discriminator Adam learning rate
-disc_grad_clip: 100.0  # discriminator gradient-norm clip; null: none
+disc_optim: {name: adam, lr: 0.0001, eps: 1.0e-08, betas: [0.9, 0.99], weight_decay: 0.0, grad_clip: 100.0}  # the discriminator's optimiser
 disc_negatives: both  # the discriminator's policy samples: imagined (prior) states, replay (posterior) states, or both
 disc_action_negatives: 0.0  # share of the negatives that are expert states paired with another action (disc_action only): D must judge the move
 expert_share: 0.25  # share of each world-model batch drawn from the expert's chunks (AIL only; 0: agent replay only)
@@ -39,14 +38,11 @@ free_bits: 1.0  # nats of KL left unpenalised
 beta_pred: 1.0  # weight of the pixel, reward and continue losses
 beta_dyn: 0.5  # weight of the dynamics KL
 beta_rep: 0.1  # weight of the representation KL
-model_lr: 0.0001  # world model Adam learning rate
-head_lr: 0.001  # Adam learning rate of the reward and continue heads (fitting more than the mean within a CPU run's updates)
+# optimisers: Adam's second moment decays at 0.99 (DreamerV3: 0.999, a memory longer than the early updates of a CPU run)
+model_optim: {name: adam, lr: 0.0001, eps: 1.0e-08, betas: [0.9, 0.99], weight_decay: 0.0, grad_clip: 1000.0}  # the world model's (its clip covers the heads too)
+head_lr: 0.001  # learning rate of the reward and continue heads within model_optim (fitting more than the mean within a CPU run's updates)
 standardize_heads: true  # heads, actor and critic read the model state standardised by running estimates (false: raw, as DreamerV3)
-actor_lr: 0.0001  # actor Adam learning rate
-critic_lr: 0.001  # critic Adam learning rate (a two-hot head, as the reward head)
-adam_eps: 1.0e-08  # Adam epsilon
-adam_beta2: 0.99  # Adam second-moment decay (DreamerV3: 0.999, a memory longer than the early updates of a CPU run)
-model_grad_clip: 1000.0  # world model gradient-norm clip; null: none
-behaviour_grad_clip: 100.0  # actor and critic gradient-norm clip; null: none
+actor_optim: {name: adam, lr: 0.0001, eps: 1.0e-08, betas: [0.9, 0.99], weight_decay: 0.0, grad_clip: 100.0}  # the actor's
+critic_optim: {name: adam, lr: 0.001, eps: 1.0e-08, betas: [0.9, 0.99], weight_decay: 0.0, grad_clip: 100.0}  # the critic's (a two-hot head, as the reward head, at 1e-3)
 eval_exploration: random  # evaluation episodes: random samples the policy (as DreamerV3), deterministic takes its mode
 eval_greedy: true  # also evaluate the mode, logged beside under names ending in _greedy

@@ -12,7 +12,7 @@ beta: 0.5  # weight of the KL term (2.5 collapsed the posterior on reacher)
 vae_depth: 16  # VAE conv width
 vae_blur: 0.0  # std (pixels) of a Gaussian blur the VAE sees and reconstructs its images through (0: none)
 vae_batch_size: 64  # images per VAE step
-vae_lr: 0.002  # VAE learning rate
+vae_optim: {name: adam, lr: 0.002, eps: 1.0e-08, betas: [0.9, 0.999], weight_decay: 0.0, grad_clip: null}  # the VAE's optimiser
 explore_frames: 2000  # frames of the random exploration policy first
 vae_pretrain_steps: 1000  # VAE steps on the exploration images (KL warmed up over the first half)
 vae_every: 2000  # frames between VAE fine-tuning rounds
@@ -33,8 +33,8 @@ policy_noise: 0.2  # target policy smoothing noise
 noise_clip: 0.5  # clip of that noise
 explore_sigma: 0.2  # Gaussian exploration noise on actions
 hidden: 256  # actor and critic width
-actor_lr: 0.001  # actor learning rate
-critic_lr: 0.001  # critic learning rate
+actor_optim: {name: adam, lr: 0.001, eps: 1.0e-08, betas: [0.9, 0.999], weight_decay: 0.0, grad_clip: null}  # the actor's optimiser (fused Adam)
+critic_optim: {name: adam, lr: 0.001, eps: 1.0e-08, betas: [0.9, 0.999], weight_decay: 0.0, grad_clip: null}  # the critics' optimiser (fused Adam)
 success_threshold: 0.05  # true distance counted as reaching the goal
 eval_goals: 8  # fixed goal images per evaluation
 random_policy: false  # true: act at random and learn nothing (the random baseline)
