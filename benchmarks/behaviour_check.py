@@ -42,6 +42,18 @@ RUNS = {
         "threads=1",
     ],
     "rig": ["recipe=rig_reacher", *test_rig.TINY, "threads=1"],
+    "qlearn": [
+        "recipe=qlearn_shoot_lem",
+        "total_frames=1500",
+        "eval_every=1500",
+        "checkpoint_every=1500",
+        "eval_episodes=3",
+        "algo.demo_trials=5",
+        "algo.failure_penalty=1.0",
+        "logger.log_every=500",
+        "logger.progress=false",
+        "threads=1",
+    ],
 }
 SKIPPED = ("per_second", "fps", "seconds")
 

@@ -123,6 +123,19 @@ VARIANTS = {
         "algo.expert_weight=1.0",
         "algo.expert_labels=true",
     ],  # fmt: skip
+    # ... with the margin weighing 5 and 20 times the TD error: nearer DAgger's majority vote
+    "dagger_labels_w5": [
+        *NOW,
+        "algo.failure_penalty=1.0",
+        "algo.expert_weight=5.0",
+        "algo.expert_labels=true",
+    ],  # fmt: skip
+    "dagger_labels_w20": [
+        *NOW,
+        "algo.failure_penalty=1.0",
+        "algo.expert_weight=20.0",
+        "algo.expert_labels=true",
+    ],  # fmt: skip
     # a temperature on the scale of the values' gaps (0.001-0.01 at 20k actions)
     "cold": COLD,
     "cold_alpha_0.3": [*COLD, "algo.alpha=0.3"],

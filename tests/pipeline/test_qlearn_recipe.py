@@ -228,6 +228,46 @@ def test_handed_over_trials_reach_the_log_and_a_bad_share_is_refused(tmp_path):
         validate(bad)
 
 
+def test_the_expert_labels_are_the_controllers_choice_and_its_margin_reaches_the_table(tmp_path):
+    from omegaconf import OmegaConf
+
+    from reverie.algos.tabular import BALL_GOAL, design_state, expert_labels, make_soccer_env
+    from reverie.envs.soccer_controller import ShootController
+
+    cfg = OmegaConf.load(
+        __import__("importlib.resources").resources.files("reverie.recipes")
+        / "env"
+        / "soccer_shoot_wide.yaml"
+    )
+    cfg = {k: v for k, v in OmegaConf.to_container(cfg).items() if k != "defaults"}
+    env = make_soccer_env(
+        {**cfg, "mission": 1.0}, (BALL_GOAL,), seed=0, max_repeats=30,
+        design=design_state("wide_near", cfg),
+    )  # fmt: skip
+    data = env.rollout(40, break_when_any_done=False)
+    env.close()
+    # the label of each action is what the true-state controller picks at its first step
+    wanted = ShootController()(data.clone())["action"].float().argmax(-1)
+    assert torch.equal(expert_labels(data), wanted)
+    assert len(set(wanted.tolist())) > 1  # the starts differ: not one constant label
+    # in the loop, the margin on the learner's own labelled states moves the table
+    tables = {}
+    for weight in (0.0, 1.0):
+        run = tmp_path / f"w{weight}"
+        labels = ["algo.expert_labels=true"] if weight else []
+        args = ["recipe=qlearn_shoot", "total_frames=60", "eval_every=0", "checkpoint_every=60"]
+        _train_here(*args, f"algo.expert_weight={weight}", *labels, "seed=1", f"run_dir={run}")
+        tables[weight] = _ckpt(run)["tables"]["main"]
+    assert not torch.equal(tables[0.0], tables[1.0])
+    rows = MetricsCSV(tmp_path / "w1.0" / "metrics.csv").rows
+    assert any(r.get("loss/expert") not in (None, "") for r in rows)
+    from reverie.pipeline.cli import compose_run_config, validate
+
+    bad = compose_run_config(["recipe=qlearn_shoot", "algo.expert_labels=true"])
+    with pytest.raises(ValueError, match="algo.expert_labels=true labels"):
+        validate(bad)
+
+
 def test_a_negative_demo_budget_is_refused():
     from hydra import compose, initialize_config_module
 
