@@ -130,7 +130,7 @@ def main() -> None:
         kept["runs"][label] = trials(run, args.trials, args.tail)
         kept.update(
             command="python benchmarks/soccer_cycles.py DIR... "
-            + " ".join(a for a in sys.argv[1:] if a.startswith("--") or a.isdigit()),
+            + " ".join(a for a in sys.argv[1:] if Path(a) not in args.runs),
             date=date.today().isoformat(),
             machine=f"{platform.machine()}, 1 torch thread",
             budget={"trials": args.trials, "tail_actions": args.tail, "mission": 1.0},

@@ -136,6 +136,20 @@ VARIANTS = {
         "algo.expert_weight=20.0",
         "algo.expert_labels=true",
     ],  # fmt: skip
+    "dagger_labels_w100": [
+        *NOW,
+        "algo.failure_penalty=1.0",
+        "algo.expert_weight=100.0",
+        "algo.expert_labels=true",
+    ],  # fmt: skip
+    # ... at weight 20 with a colder end: training visits what the greedy policy visits
+    "dagger_labels_w20_cold": [
+        *NOW,
+        "algo.failure_penalty=1.0",
+        "algo.expert_weight=20.0",
+        "algo.expert_labels=true",
+        "algo.temperature_end=0.02",
+    ],  # fmt: skip
     # a temperature on the scale of the values' gaps (0.001-0.01 at 20k actions)
     "cold": COLD,
     "cold_alpha_0.3": [*COLD, "algo.alpha=0.3"],
