@@ -150,6 +150,23 @@ VARIANTS = {
         "algo.expert_labels=true",
         "algo.temperature_end=0.02",
     ],  # fmt: skip
+    # ... at weight 20 from arbitrary starts throughout (no curriculum): the labels come from
+    # the states of the evaluation's start distribution, as DAgger's do
+    "dagger_labels_w20_nolem": [
+        *NOW,
+        "algo.failure_penalty=1.0",
+        "algo.expert_weight=20.0",
+        "algo.expert_labels=true",
+        "algo.lem=false",
+    ],  # fmt: skip
+    "dagger_labels_w20_cold_nolem": [
+        *NOW,
+        "algo.failure_penalty=1.0",
+        "algo.expert_weight=20.0",
+        "algo.expert_labels=true",
+        "algo.temperature_end=0.02",
+        "algo.lem=false",
+    ],  # fmt: skip
     # a temperature on the scale of the values' gaps (0.001-0.01 at 20k actions)
     "cold": COLD,
     "cold_alpha_0.3": [*COLD, "algo.alpha=0.3"],
