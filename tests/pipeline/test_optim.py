@@ -127,3 +127,25 @@ def test_a_config_written_before_the_nodes_loads_as_the_same_run(recipe, old):
     assert sorted(migrate_legacy_algo(algo)) == sorted(old)
     assert OmegaConf.to_container(algo) == wanted
     assert migrate_legacy_algo(algo) == []  # a current config is left as it is
+
+
+def test_a_run_started_with_an_old_key_trains_with_its_value_and_says_so(tmp_path, capsys):
+    from reverie.pipeline import cli
+    from tests.pipeline.test_qlearn_recipe import TINY
+
+    run = tmp_path / "run"
+    args = ["recipe=qlearn_shoot", "total_frames=20", "eval_every=0", "checkpoint_every=20"]
+    capsys.readouterr()
+    # a tabular recipe has no optimiser node: the old key is rewritten, then refused by name
+    with pytest.raises(SystemExit):
+        cli.main(["train", *TINY, *args, "algo.vae_lr=0.001", f"run_dir={run}"])
+    err = capsys.readouterr().err
+    assert "algo.vae_lr is now algo.vae_optim.lr" in err and "vae_optim" in err
+    # a family with the node: the run's config holds the value in its node
+    from tests.pipeline.test_bc_recipe import TINY as BC
+
+    run = tmp_path / "bc"
+    cli.main(["train", *BC, "recipe=bc_wood", "algo.steps=4", "algo.lr=0.002", f"run_dir={run}"])
+    assert "algo.lr is now algo.optim.lr" in capsys.readouterr().err
+    saved = OmegaConf.load(run / "config.yaml").algo
+    assert saved.optim.lr == 0.002 and "lr" not in saved
