@@ -167,6 +167,16 @@ VARIANTS = {
         "algo.temperature_end=0.02",
         "algo.lem=false",
     ],  # fmt: skip
+    # ... at weight 20 with DAgger's rounds: every 5000 actions, 10 greedy trials from
+    # arbitrary starts, labelled by the controller, learned from and kept in replay
+    "dagger_rounds_w20": [
+        *NOW,
+        "algo.failure_penalty=1.0",
+        "algo.expert_weight=20.0",
+        "algo.expert_labels=true",
+        "algo.dagger_trials=10",
+        "algo.dagger_every=5000",
+    ],  # fmt: skip
     # a temperature on the scale of the values' gaps (0.001-0.01 at 20k actions)
     "cold": COLD,
     "cold_alpha_0.3": [*COLD, "algo.alpha=0.3"],

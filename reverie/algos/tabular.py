@@ -725,6 +725,7 @@ class _Run:
                 "tables": {k: v.detach().clone() for k, v in self.tables.items()},
                 "partition": self.partition,
                 "primitive_steps": self.train_logs["train/primitive_steps"],
+                "dagger_actions": self.train_logs.get("train/dagger_actions", 0.0),
                 "stage_state": {
                     "stage": current["stage"],
                     "held": _plain(current.get("held")),
@@ -838,6 +839,50 @@ class _Updates:
         self.visits.index_add_(0, self.table.index(data), torch.ones(data.numel()))
 
 
+@dataclass
+class _DaggerRounds:
+    """DAgger's rounds inside a shooting stage (``algo.dagger_trials``, every ``dagger_every``).
+
+    The current table plays ``trials`` greedy trials from arbitrary starts (the evaluation's
+    start distribution, without the curriculum); the true-state controller labels each action
+    (:func:`expert_labels`), and the labelled n-step transitions get one tabular update and go
+    into the stage's replay, where the margin term (``algo.expert_weight``) keeps them. These
+    are env actions beyond the collector's: their count is logged as ``train/dagger_actions``.
+    """
+
+    env: EnvBase
+    policy: TensorDictSequential
+    trials: int
+    every: int
+    max_actions: int
+    actions: int = 0
+
+    def due(self, before: int, after: int) -> bool:
+        """Whether a round falls between the frame counts ``before`` and ``after``."""
+        return bool(self.trials) and after // self.every > before // self.every
+
+    def play(self, updates: _Updates, logs: dict[str, float]) -> None:
+        """One round: the greedy trials, labelled, learned from once and kept in replay."""
+        batches, scored = [], 0
+        with set_exploration_type(ExplorationType.DETERMINISTIC):
+            for _ in range(self.trials):
+                ro = self.env.rollout(self.max_actions, self.policy, break_when_any_done=True)
+                scored += int(ro["next", "scored"].any())
+                self.actions += ro.shape[0]
+                logs["train/primitive_steps"] += float(ro["next", "repeats"].sum())
+                ro.set("expert_action", expert_labels(ro))
+                updates.costs.apply(ro)
+                batches.append(
+                    multi_step(ro, gamma=updates.gamma, n_steps=int(updates.algo.n_steps))
+                )
+        batch = torch.cat(batches)
+        _tabular_step(updates.loss, updates.optim, batch)
+        if updates.replay is not None:
+            updates.replay.extend(batch.select(*updates.keep, strict=False).reshape(-1))
+        logs["train/dagger_actions"] = float(self.actions)
+        logs["train/dagger_success_rate"] = scored / self.trials
+
+
 def train_stage(run: _Run, stage: Stage, end: int, stop: StopFlag) -> None:
     """Run one stage of a tabular run until its frame counter reaches ``end`` (or a stop).
 
@@ -910,6 +955,22 @@ def train_stage(run: _Run, stage: Stage, end: int, stop: StopFlag) -> None:
             demos = _stage_demos(cfg, stage, updates.loss, run.recorder, run.frames, **stage_env)
             updates.demos = demos
         updates.held = _unplain(run.saved.get("held")) if resumed else None
+    dagger = None
+    if updates is not None and stage.shooting and int(algo.get("dagger_trials", 0)):
+        dagger_env = make_soccer_env(
+            cfg.env,
+            stage.keys,
+            seed=cfg.seed + run.frames + 7_000_003,
+            **{**stage_env, "mission": 1.0},
+        )
+        dagger = _DaggerRounds(
+            dagger_env,
+            policy,
+            trials=int(algo.dagger_trials),
+            every=int(algo.dagger_every),
+            max_actions=int(cfg.eval_max_steps),
+            actions=int(run.train_logs.get("train/dagger_actions", 0.0)),
+        )
     collector = builders.make_collector(
         cfg.collector, [env], behaviour, total_frames=end - run.frames, seed=cfg.seed + run.frames
     )
@@ -933,6 +994,8 @@ def train_stage(run: _Run, stage: Stage, end: int, stop: StopFlag) -> None:
             # loss, backward, step: one exact tabular update per distinct pair
             if updates is not None:
                 updates(data, logs)
+                if dagger is not None and dagger.due(before, run.frames):
+                    dagger.play(updates, logs)
                 run.current["held"] = updates.held
                 tables[stage.name] = learned.table.detach()
             # log
@@ -946,6 +1009,8 @@ def train_stage(run: _Run, stage: Stage, end: int, stop: StopFlag) -> None:
                 break
     finally:
         collector.shutdown()
+        if dagger is not None:
+            dagger.env.close()
 
 
 def train_qlearn(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
@@ -979,6 +1044,8 @@ def train_qlearn(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
     run.config, _, run.recorder = open_run(cfg, run_dir, ckpt, frames)
     run.stats = EpisodeStats()
     steps = float(ckpt.get("primitive_steps", 0.0)) if ckpt else 0.0
+    if ckpt and ckpt.get("dagger_actions"):
+        run.train_logs["train/dagger_actions"] = float(ckpt["dagger_actions"])
     run.train_logs["train/primitive_steps"] = steps
     run.schedule = Schedule(cfg, run.recorder, run.evaluate, run.checkpoint, frames, run_dir)
     finished = False

@@ -574,6 +574,8 @@ class QLearnConfig:
     expert_weight: float = 0.0
     expert_margin: float = 0.1
     expert_labels: bool = False
+    dagger_trials: int = 0
+    dagger_every: int = 5000
     eval_exploration: EvalExploration = EvalExploration.deterministic
     eval_greedy: bool = True
 
@@ -599,13 +601,21 @@ class QLearnConfig:
             timeout_penalty="nonneg",
             expert_weight="nonneg",
             expert_margin="nonneg",
+            dagger_trials="nonneg",
         )
+        _range_checks(algo, dagger_every="one")
         _range_checks(algo, handover_share="unit")
         if algo.expert_labels and not algo.expert_weight:
             raise ValueError(
                 "algo.expert_labels=true labels the learner's states for the expert margin, "
                 f"which algo.expert_weight={algo.expert_weight} turns off; allowed: an "
                 "expert_weight > 0, or expert_labels=false."
+            )
+        if algo.dagger_trials and not algo.expert_weight:
+            raise ValueError(
+                f"algo.dagger_trials={algo.dagger_trials} labels greedy trials for the expert "
+                f"margin, which algo.expert_weight={algo.expert_weight} turns off; allowed: an "
+                "expert_weight > 0, or dagger_trials=0."
             )
         extra = list(algo.state_transforms or [])
         grid_only = algo.coordination != Coordination.none or algo.states != StateSpace.grid

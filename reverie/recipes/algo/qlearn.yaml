@@ -41,6 +41,8 @@ handover_actions: 60  # the most learner actions before such a handover
 expert_weight: 0.0  # weight of DQfD's large-margin term on rows with an expert's action (the demonstrations'; with expert_labels, the learner's own); 0: none
 expert_margin: 0.1  # the lead over every other action that term asks of the expert's
 expert_labels: false  # shooting stages: label each of the learner's own actions with the true-state controller's choice there (DAgger's labels; needs expert_weight > 0)
+dagger_trials: 0  # shooting stages: greedy trials from arbitrary starts, labelled by the true-state controller, every dagger_every actions (DAgger's rounds; needs expert_weight > 0); 0: none
+dagger_every: 5000  # actions between those rounds
 failure_penalty: 0.0  # shooting stages: subtracted from the reward when a trial ends without a goal (off the field; not the time limit)
 state_transforms: []  # coordination=none, states=grid: Hydra nodes ({_target_: ...}) of torchrl transforms on whole actions, appended after the primitives; one that resizes discrete_state resizes the table
 timeout_penalty: 0.0  # shooting stages: subtracted from the reward where the time limit ends a trial (it still bootstraps)
