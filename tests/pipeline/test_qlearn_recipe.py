@@ -268,6 +268,25 @@ def test_the_expert_labels_are_the_controllers_choice_and_its_margin_reaches_the
         validate(bad)
 
 
+def test_dagger_rounds_play_greedy_labelled_trials_and_count_them(tmp_path):
+    run = tmp_path / "run"
+    args = ["recipe=qlearn_shoot", "total_frames=60", "eval_every=0", "checkpoint_every=60"]
+    rounds = ["algo.dagger_trials=2", "algo.dagger_every=20", "algo.expert_weight=5"]
+    _train_here(*args, *rounds, f"run_dir={run}")
+    rows = MetricsCSV(run / "metrics.csv").rows
+    counted = [float(r["train/dagger_actions"]) for r in rows if r.get("train/dagger_actions")]
+    # three rounds (at 20, 40 and 60 actions) of two trials, each at least one action long
+    assert counted and counted[-1] >= 6
+    assert _ckpt(run)["dagger_actions"] == counted[-1]  # a resumed run counts on from there
+    replay = _ckpt(run)["stage_state"]["replay"]["_storage"]["_len"]
+    assert replay > 60 - 7  # the labelled greedy transitions joined the collector's
+    from reverie.pipeline.cli import compose_run_config, validate
+
+    bad = compose_run_config(["recipe=qlearn_shoot", "algo.dagger_trials=3"])
+    with pytest.raises(ValueError, match="algo.dagger_trials=3 labels greedy trials"):
+        validate(bad)
+
+
 def test_a_negative_demo_budget_is_refused():
     from hydra import compose, initialize_config_module
 
