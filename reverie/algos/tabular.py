@@ -839,6 +839,16 @@ class _Updates:
         self.visits.index_add_(0, self.table.index(data), torch.ones(data.numel()))
 
 
+def _handed_over(policy, algo: DictConfig, share: float, *, seed: int):
+    """``policy``, or a :class:`Handover` to the controller for ``share`` of the trials."""
+    if share <= 0:
+        return policy
+    # the controller finishes a share of the trials (AggreVaTe's roll-outs)
+    return Handover(
+        policy, ShootController(), share=share, max_roll_in=int(algo.handover_actions), seed=seed
+    )
+
+
 @dataclass
 class _DaggerRounds:
     """DAgger's rounds inside a shooting stage (``algo.dagger_trials``, every ``dagger_every``).
@@ -856,6 +866,27 @@ class _DaggerRounds:
     every: int
     max_actions: int
     actions: int = 0
+
+    @classmethod
+    def of(cls, run: _Run, stage: Stage, policy, stage_env: dict) -> _DaggerRounds | None:
+        """The rounds a shooting stage's ``algo`` asks for (``None`` without dagger_trials)."""
+        cfg, algo = run.cfg, run.cfg.algo
+        if not int(algo.get("dagger_trials", 0)):
+            return None
+        env = make_soccer_env(
+            cfg.env,
+            stage.keys,
+            seed=cfg.seed + run.frames + 7_000_003,
+            **{**stage_env, "mission": 1.0},
+        )
+        return cls(
+            env,
+            policy,
+            trials=int(algo.dagger_trials),
+            every=int(algo.dagger_every),
+            max_actions=int(cfg.eval_max_steps),
+            actions=int(run.train_logs.get("train/dagger_actions", 0.0)),
+        )
 
     def due(self, before: int, after: int) -> bool:
         """Whether a round falls between the frame counts ``before`` and ``after``."""
@@ -937,15 +968,7 @@ def train_stage(run: _Run, stage: Stage, end: int, stop: StopFlag) -> None:
         count_steps=handover > 0,
         **stage_env,
     )
-    behaviour = policy
-    if handover > 0:  # the controller finishes a share of the trials (AggreVaTe's roll-outs)
-        behaviour = Handover(
-            policy,
-            ShootController(),
-            share=handover,
-            max_roll_in=int(algo.handover_actions),
-            seed=cfg.seed + run.frames + 5_000_011,
-        )
+    behaviour = _handed_over(policy, algo, handover, seed=cfg.seed + run.frames + 5_000_011)
     updates = None
     if learned is not None:
         visits = tables.get(f"{stage.name}_visits", torch.zeros(learned.num_states))
@@ -955,22 +978,8 @@ def train_stage(run: _Run, stage: Stage, end: int, stop: StopFlag) -> None:
             demos = _stage_demos(cfg, stage, updates.loss, run.recorder, run.frames, **stage_env)
             updates.demos = demos
         updates.held = _unplain(run.saved.get("held")) if resumed else None
-    dagger = None
-    if updates is not None and stage.shooting and int(algo.get("dagger_trials", 0)):
-        dagger_env = make_soccer_env(
-            cfg.env,
-            stage.keys,
-            seed=cfg.seed + run.frames + 7_000_003,
-            **{**stage_env, "mission": 1.0},
-        )
-        dagger = _DaggerRounds(
-            dagger_env,
-            policy,
-            trials=int(algo.dagger_trials),
-            every=int(algo.dagger_every),
-            max_actions=int(cfg.eval_max_steps),
-            actions=int(run.train_logs.get("train/dagger_actions", 0.0)),
-        )
+    learns_shooting = updates is not None and stage.shooting
+    dagger = _DaggerRounds.of(run, stage, policy, stage_env) if learns_shooting else None
     collector = builders.make_collector(
         cfg.collector, [env], behaviour, total_frames=end - run.frames, seed=cfg.seed + run.frames
     )
