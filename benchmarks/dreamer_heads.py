@@ -41,7 +41,7 @@ from torchrl.envs.utils import RandomPolicy
 from reverie.algos.dreamer import STORED, build_dreamer, dreamer_update
 from reverie.envs.crafter import ACTIONS, STATE_FIELDS, CrafterEnv
 from reverie.losses.dreamer import lambda_returns
-from reverie.pipeline.config import DreamerConfig
+from reverie.pipeline.config import DreamerConfig, legacy_overrides
 
 # the action each reward is paid for
 REWARDED_ACTION = {"do": "do", "sleeping": "sleep"}
@@ -116,7 +116,8 @@ def run(args: argparse.Namespace, name: str, overrides: list[str]) -> dict:
     algo = OmegaConf.structured(DreamerConfig)
     algo.size, algo.reward = args.size, "env"
     algo.batch_size, algo.batch_length = args.batch, args.length
-    algo.merge_with_dotlist([o.removeprefix("algo.") for o in overrides])
+    # the loose optimiser keys of older commands become their nodes' fields
+    algo.merge_with_dotlist([o.removeprefix("algo.") for o in legacy_overrides(overrides)[0]])
     torch.manual_seed(args.seed)
     parts = build_dreamer(algo, CrafterEnv(size=args.px).action_spec, image_size=args.px)
     action = ACTIONS.index(REWARDED_ACTION[args.reward])

@@ -121,9 +121,12 @@ def compose_run_config(overrides: list[str]) -> DictConfig:
     """
     from hydra import compose, initialize_config_module
 
+    from reverie.pipeline.config import legacy_overrides
+
     _register()
+    overrides, _ = legacy_overrides(list(overrides))  # the optimiser keys nodes replaced
     with initialize_config_module("reverie.recipes", version_base="1.3"):
-        return compose("config", overrides=list(overrides))
+        return compose("config", overrides=overrides)
 
 
 def _describe(path: Path) -> str:
