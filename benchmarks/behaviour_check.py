@@ -7,6 +7,9 @@ of ``metrics.csv``, and leaves out the throughput columns, which differ from run
 
     PYTHONPATH=OLD_CHECKOUT python benchmarks/behaviour_check.py --out DIR/before
     PYTHONPATH=NEW_CHECKOUT python benchmarks/behaviour_check.py --out DIR/after
+
+Where the newer checkout logs a new column (e.g. ``train/grad_norm_model``), ``--leave-out
+grad_norm`` hashes both without it; a hash that then matches says only the logs grew.
 """
 
 from __future__ import annotations
@@ -58,14 +61,15 @@ RUNS = {
 SKIPPED = ("per_second", "fps", "seconds")
 
 
-def fingerprint(metrics: Path) -> str:
-    """The hash of a run's logged values, less the throughput columns."""
+def fingerprint(metrics: Path, leave_out: tuple[str, ...] = ()) -> str:
+    """The hash of a run's logged values, less the throughput columns and ``leave_out``'s."""
     rows = list(csv.DictReader(metrics.open()))
+    skipped = SKIPPED + tuple(leave_out)
     kept = [
         {
             k: v
             for k, v in row.items()
-            if k.startswith(("loss/", "eval/", "train/")) and not any(s in k for s in SKIPPED)
+            if k.startswith(("loss/", "eval/", "train/")) and not any(s in k for s in skipped)
         }
         for row in rows
     ]
@@ -76,6 +80,12 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--out", type=Path, required=True, help="the runs' parent folder")
     parser.add_argument("--families", nargs="+", default=list(RUNS), choices=list(RUNS))
+    parser.add_argument(
+        "--leave-out",
+        nargs="+",
+        default=[],
+        help="parts of column names to leave out too: a column the newer checkout adds",
+    )
     args = parser.parse_args()
     for name in args.families:
         run = args.out / name
@@ -84,7 +94,7 @@ def main() -> None:
         if out.returncode:
             print(f"{name}: failed\n{out.stderr[-2000:]}")
             continue
-        print(f"{name}: {fingerprint(run / 'metrics.csv')}")
+        print(f"{name}: {fingerprint(run / 'metrics.csv', tuple(args.leave_out))}")
 
 
 if __name__ == "__main__":

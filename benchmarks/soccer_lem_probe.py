@@ -142,6 +142,23 @@ VARIANTS = {
         "algo.expert_weight=100.0",
         "algo.expert_labels=true",
     ],  # fmt: skip
+    # ... at weight 20 with a margin of 1 and 3: one step of the term (alpha * weight = 0.4)
+    # is then under the margin, so a minority label no longer flips the state's best action;
+    # the table keeps the labels' majority, not the most recent label
+    "dagger_labels_w20_m1": [
+        *NOW,
+        "algo.failure_penalty=1.0",
+        "algo.expert_weight=20.0",
+        "algo.expert_margin=1.0",
+        "algo.expert_labels=true",
+    ],  # fmt: skip
+    "dagger_labels_w20_m3": [
+        *NOW,
+        "algo.failure_penalty=1.0",
+        "algo.expert_weight=20.0",
+        "algo.expert_margin=3.0",
+        "algo.expert_labels=true",
+    ],  # fmt: skip
     # ... at weight 20 with a colder end: training visits what the greedy policy visits
     "dagger_labels_w20_cold": [
         *NOW,
@@ -308,7 +325,69 @@ def _probe(run: Path, seed: int, episodes: int) -> dict[str, float]:
     env.close()
     out["success_sampled"] = 100.0 * result["eval/success_rate"]
     out["timeouts_sampled"] = 100.0 * result["eval/timeout_rate"]
+    majority = label_majority(ckpt, table)
+    if majority is not None:
+        # what the table kept of its labels, and what their per-state majority scores
+        agreement, voted = majority
+        out["majority_agreement"] = agreement
+        q.table.data.copy_(voted)
+        env = make_soccer_env(
+            cfg.env,
+            (BALL_GOAL,),
+            seed=eval_seed(seed) + 1000,
+            max_repeats=int(cfg.algo.max_repeats),
+            design=design,
+            partition=partition,
+            mission=1.0,
+        )
+        torch.manual_seed(seed)
+        result = evaluate_soccer(
+            env,
+            policy,
+            episodes=episodes,
+            max_steps=int(cfg.eval_max_steps),
+            exploration=ExplorationType.DETERMINISTIC,
+        )
+        env.close()
+        out["success_majority"] = 100.0 * result["eval/success_rate"]
+        out["timeouts_majority"] = 100.0 * result["eval/timeout_rate"]
     return out
+
+
+def label_majority(ckpt: dict, table: torch.Tensor) -> tuple[float, torch.Tensor] | None:
+    """The controller's labels in a run's replay, voted per state.
+
+    Returns ``None`` where the replay holds no ``expert_action``. Otherwise the share of the
+    labelled rows whose state's greedy action in ``table`` is that state's most frequent
+    label, and a copy of ``table`` whose greedy action is that label wherever a state has
+    one (the other states keep the table's). Playing the copy greedily is DAgger's majority
+    vote on the labels the learner collected, the policy the ceiling check's DAgger keeps.
+    """
+    from torchrl.data import LazyTensorStorage, ReplayBuffer
+
+    saved = ckpt.get("stage_state", {}).get("replay")
+    if not saved:
+        return None
+    replay = ReplayBuffer(storage=LazyTensorStorage(10**7))
+    replay.load_state_dict(saved)
+    data = replay[: len(replay)]
+    if "expert_action" not in data.keys():
+        return None
+    label = data["expert_action"].reshape(-1)
+    state = data["discrete_state"].reshape(-1)[label >= 0]
+    label = label[label >= 0]
+    if not label.numel():
+        return None
+    actions = table.shape[1]
+    pair = state * actions + label
+    votes = torch.zeros(table.numel()).index_add_(0, pair, torch.ones(len(label))).view_as(table)
+    voted = votes.argmax(-1)
+    agreement = float((table.argmax(-1)[state] == voted[state]).float().mean())
+    out = table.clone()
+    has = votes.sum(-1) > 0
+    top = table.max(-1).values + 1.0
+    out[has, voted[has]] = top[has]
+    return agreement, out
 
 
 def _job(job: tuple[str, int, int, int, str, bool]) -> tuple[str, int, dict, float]:

@@ -478,6 +478,28 @@ def dreamer_update(
     logs.update({"loss/actor": b["loss_actor"].item(), "loss/value": b["loss_value"].item()})
     for key in ("entropy", "imagined_return", "imagined_reward", "return_scale"):
         logs[f"train/{key}"] = b[key].item()
+    logs.update(grad_norm_logs(optims))
+    return logs
+
+
+#: the names of each optimiser's clipped sets (the behaviour optimiser's two groups)
+_NORM_NAMES = {"behaviour": ("actor", "critic")}
+
+
+def grad_norm_logs(optims: dict[str, torch.optim.Optimizer]) -> dict[str, float]:
+    """``train/grad_norm_NAME``: the gradient norm each clip saw in the last step, before it.
+
+    One entry per clipped set of each optimiser (``builders.make_optimizer``'s ``grad_norms``;
+    a set without a clip has none): ``model``, ``actor``, ``critic`` and ``discriminator``. A
+    norm above its node's ``grad_clip`` is a step the clip shortened.
+    """
+    logs = {}
+    for key, optim in optims.items():
+        norms = getattr(optim, "grad_norms", [])
+        names = _NORM_NAMES.get(key, ()) if len(norms) > 1 else (key,)
+        for name, norm in zip(names, norms, strict=True):
+            if norm is not None:
+                logs[f"train/grad_norm_{name}"] = float(norm)
     return logs
 
 

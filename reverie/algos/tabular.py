@@ -47,7 +47,7 @@ from torchrl.envs import (
 from reverie._shim import zero_unfilled
 from reverie.algos.statespace import construct_states
 from reverie.envs.soccer import FOVY, camera_fov
-from reverie.envs.soccer_controller import ShootController, shoot_action
+from reverie.envs.soccer_controller import ShootController, shoot_actions
 from reverie.losses.tabular_q import TabularQLoss, multi_step
 from reverie.modules.handover import Handover
 from reverie.modules.qtable import (
@@ -665,9 +665,7 @@ def expert_labels(data: TensorDict) -> torch.Tensor:
     It reads the true ``state`` the env keeps beside the camera state; the learner's table never
     sees it. These are the labels DAgger (Ross et al., 2011) puts on the learner's own states.
     """
-    state = data.get("state")
-    flat = state.reshape(-1, state.shape[-1]).numpy()
-    return torch.tensor([shoot_action(s) for s in flat]).reshape(data.shape)
+    return shoot_actions(data.get("state")).reshape(data.shape)
 
 
 def _tabular_step(loss: TabularQLoss, optim: torch.optim.Optimizer, data) -> Any:

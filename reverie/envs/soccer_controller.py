@@ -18,7 +18,7 @@ from torch import nn
 
 from reverie.envs.soccer import GOAL_X, PRIMITIVES
 
-__all__ = ["shoot_action", "ShootController"]
+__all__ = ["shoot_action", "shoot_actions", "ShootController"]
 
 AIM = np.array([GOAL_X + 0.2, 0.0])  # a point inside the goal's mouth
 # indices into PRIMITIVES
@@ -56,6 +56,18 @@ def shoot_action(state: np.ndarray) -> int:
     return LEFT if error > 0 else RIGHT
 
 
+def shoot_actions(state: torch.Tensor) -> torch.Tensor:
+    """:func:`shoot_action` over a batch of true states: indices of shape ``state.shape[:-1]``.
+
+    Example:
+        >>> # facing the ball: push; facing away: spin round (2 is a spin to the right)
+        >>> shoot_actions(torch.tensor([[0.0, 0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 3.1, 1.0, 0.0]]))
+        tensor([0, 2])
+    """
+    flat = state.reshape(-1, state.shape[-1]).cpu().numpy()
+    return torch.tensor([shoot_action(s) for s in flat]).reshape(state.shape[:-1])
+
+
 class ShootController(nn.Module):
     """:func:`shoot_action` as a TensorDict policy: ``state`` in, a one-hot ``action`` out.
 
@@ -78,7 +90,6 @@ class ShootController(nn.Module):
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         """Write the controller's action for each state of ``tensordict`` (any batch shape)."""
         state = tensordict.get(self.state_key)
-        flat = state.reshape(-1, state.shape[-1]).cpu().numpy()
-        index = torch.tensor([shoot_action(s) for s in flat]).reshape(state.shape[:-1])
+        index = shoot_actions(state)
         action = nn.functional.one_hot(index, len(PRIMITIVES)).bool().to(state.device)
         return tensordict.set(self.action_key, action)

@@ -530,7 +530,9 @@ def make_optimizer(
     values per group; ``options`` go to the torch optimiser (e.g. ``fused=True``). Every
     ``step()`` first clips the gradient norm of all the parameters at ``optim_cfg.grad_clip``
     (a step pre-hook, so no loop clips by hand), or each group's at its entry of
-    ``group_clips`` where the groups come from nodes of their own (``None``: no clip).
+    ``group_clips`` where the groups come from nodes of their own (``None``: no clip). The
+    norms before clipping are kept as ``optim.grad_norms`` (one tensor per set, in group
+    order; ``None`` where the set has no clip), so a loop can log how often the clip acts.
 
     Example:
         >>> from reverie.pipeline.config import OptimConfig
@@ -540,6 +542,8 @@ def make_optimizer(
         >>> optim.step()
         >>> round(float(weight.grad.norm()), 3)  # clipped to 1 before the step
         1.0
+        >>> [round(float(n), 3) for n in optim.grad_norms]  # the norm the clip saw
+        [50.0]
     """
     name = choice(optim_cfg.name)
     kinds = {"adam": torch.optim.Adam, "adamw": torch.optim.AdamW, "sgd": torch.optim.SGD}
@@ -561,9 +565,10 @@ def make_optimizer(
             sets = [[p for g in optimizer.param_groups for p in g["params"]]]
         else:
             sets = [g["params"] for g in optimizer.param_groups]
-        for members, norm in zip(sets, clips, strict=True):
-            if norm is not None:
-                torch.nn.utils.clip_grad_norm_(members, float(norm))
+        optimizer.grad_norms = [
+            None if norm is None else torch.nn.utils.clip_grad_norm_(members, float(norm))
+            for members, norm in zip(sets, clips, strict=True)
+        ]
 
     if any(c is not None for c in clips):
         optim.register_step_pre_hook(clip)

@@ -655,7 +655,7 @@ LEGACY_OPTIM_KEYS: dict[str, list[tuple[str, str]]] = {
     "adam_eps": [(node, "eps") for node in _DREAMER_OPTIMS],
     "adam_beta2": [(node, "betas.1") for node in _DREAMER_OPTIMS],
 }
-_LEGACY = re.compile(r"(algo)\.(\w+)=(.*)")
+_LEGACY = re.compile(r"algo\.(\w+)=(.*)")
 
 
 def legacy_overrides(overrides: list[str]) -> tuple[list[str], list[str]]:
@@ -671,10 +671,10 @@ def legacy_overrides(overrides: list[str]) -> tuple[list[str], list[str]]:
     out, notes = [], []
     for override in overrides:
         found = _LEGACY.fullmatch(override)
-        if found is None or found.group(2) not in LEGACY_OPTIM_KEYS:
+        if found is None or found.group(1) not in LEGACY_OPTIM_KEYS:
             out.append(override)
             continue
-        key, value = found.group(2), found.group(3)
+        key, value = found.group(1), found.group(2)
         written = [
             f"algo.{node}.betas=[0.9,{value}]"
             if name == "betas.1"

@@ -56,6 +56,26 @@ def test_a_step_clips_the_whole_set_or_each_group_at_its_own_node():
     assert torch.equal(a.grad, big)
 
 
+def test_the_norm_each_clip_saw_is_kept_and_dreamer_logs_it_by_part():
+    from reverie.algos.dreamer import grad_norm_logs
+
+    big = torch.tensor([30.0, 40.0])  # norm 50
+    a, b = torch.nn.Parameter(torch.zeros(2)), torch.nn.Parameter(torch.zeros(2))
+    first, second = OptimConfig(name="sgd", lr=1.0, grad_clip=1.0), OptimConfig(name="sgd")
+    groups = [builders.optim_group(first, [a]), builders.optim_group(second, [b])]
+    apart = builders.make_optimizer(first, groups, group_clips=[1.0, None])
+    model = builders.make_optimizer(OptimConfig(name="sgd", lr=1.0, grad_clip=100.0), [b])
+    a.grad, b.grad = big.clone(), 2 * big
+    apart.step()
+    b.grad = 2 * big
+    model.step()
+    # the norms before the clip; the critic's set has no clip, so nothing is logged for it
+    assert grad_norm_logs({"behaviour": apart, "model": model}) == pytest.approx(
+        {"train/grad_norm_actor": 50.0, "train/grad_norm_model": 100.0}
+    )
+    assert float(a.grad.norm()) == pytest.approx(1.0, rel=1e-4)
+
+
 def test_adam_takes_the_node_s_betas_and_eps():
     node = OptimConfig(lr=0.5, eps=1e-6, betas=[0.8, 0.99], weight_decay=0.1)
     group = builders.make_optimizer(node, [torch.nn.Parameter(torch.zeros(1))]).param_groups[0]
