@@ -18,7 +18,10 @@ learning:
 - ``planning``: value iteration on a transition model estimated from the env at the action
   level (a primitive repeated until the state changes), from LEM-style starts (the mission
   drawn from 0 to 1 per trial, so that goals are seen), played by the hand-written policy with
-  ``--epsilon`` random actions;
+  ``--epsilon`` random actions; ``--plan-min-visits`` keeps pairs tried fewer times out of
+  the maximum. On an aliased state this is the fixed point a value learner with endless
+  replay approaches (the certainty-equivalent MDP's best policy), so it also tells whether
+  a design is near enough to Markov for Q-learning, not only whether it can express a policy;
 - ``ceiling``: the best of the three (of those run, ``--methods``), per seed.
 
 Each policy is then played from arbitrary starts (mission 1), ``--trials`` trials per seed on
@@ -401,13 +404,21 @@ def agreement(design: dict, *, steps: int, seed: int) -> dict:
 
 # ------------------------------------------------------------------ planning
 def planning(
-    design: dict, behaviour: np.ndarray, *, seed: int, actions: int, epsilon: float
+    design: dict,
+    behaviour: np.ndarray,
+    *,
+    seed: int,
+    actions: int,
+    epsilon: float,
+    min_visits: int = 1,
 ) -> dict:
     """Value iteration on a model estimated from LEM-style starts (see the module docstring).
 
     The model is at the action level: a primitive repeated until the state changes
     (``RepeatUntilStateChange``), its reward 1 on a goal, discounted by ``GAMMA`` per
-    primitive; a trial's end is absorbing.
+    primitive; a trial's end is absorbing. A pair tried fewer than ``min_visits`` times is no
+    candidate for the maximum where its state has a pair tried that often: one lucky outcome
+    of a random action otherwise wins the maximum over an aliased state's estimates.
     """
     env = make_soccer_env(
         design["env"], (BALL_GOAL,), seed=2000 * seed + 7, max_repeats=30, design=design["state"]
@@ -449,11 +460,15 @@ def planning(
         for (s, a), to in moves.items()
     }
     mean_reward = reward / np.maximum(visits, 1)
+    # a state's candidates: its pairs tried min_visits times, or all its pairs if none was
+    trusted = visits >= min_visits
+    trusted |= ~trusted.any(1, keepdims=True)
     value = np.zeros(n)
     q = np.full((n, k), -np.inf)
     for _ in range(500):
         for (s, a), row in rows.items():
-            q[s, a] = mean_reward[s, a] + sum(p * value[s2] for s2, p in row)
+            if trusted[s, a]:
+                q[s, a] = mean_reward[s, a] + sum(p * value[s2] for s2, p in row)
         new = np.where(np.isfinite(q).any(1), q.max(1), 0.0)
         if np.abs(new - value).max() < 1e-6:
             break
@@ -466,6 +481,7 @@ def planning(
         "goals_seen": int(reward.sum()),
         "pairs": len(rows),
         "states_known": int(known.sum()),
+        "min_visits": min_visits,
     }
 
 
@@ -482,6 +498,9 @@ def main() -> None:
     parser.add_argument("--dagger-trials", type=int, default=200, help="rollouts per round")
     parser.add_argument("--plan-actions", type=int, default=30000, help="model's actions")
     parser.add_argument("--epsilon", type=float, default=0.5, help="random share, planning")
+    parser.add_argument(
+        "--plan-min-visits", type=int, default=1, help="tries a pair needs to be planned on"
+    )
     parser.add_argument(
         "--methods", nargs="+", choices=METHODS, default=list(METHODS), help="searches to run"
     )
@@ -509,7 +528,12 @@ def main() -> None:
             )
         if "planning" in args.methods:
             found["planning"] = planning(
-                design, hand, seed=seed, actions=args.plan_actions, epsilon=args.epsilon
+                design,
+                hand,
+                seed=seed,
+                actions=args.plan_actions,
+                epsilon=args.epsilon,
+                min_visits=args.plan_min_visits,
             )
         found = {m: found[m] for m in args.methods}
         row = {"seed": seed, "states": states.num_states}
@@ -548,6 +572,7 @@ def main() -> None:
         "dagger_trials_per_round": args.dagger_trials,
         "planning_actions": args.plan_actions,
         "planning_epsilon": args.epsilon,
+        "planning_min_visits": args.plan_min_visits,
         "methods": args.methods,
         "hand": args.hand,
         "seconds": time.perf_counter() - t0,
