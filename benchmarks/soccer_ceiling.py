@@ -78,6 +78,7 @@ MACHINE = "2-core x86_64 CPU, no GPU"
 EYE = torch.eye(len(PRIMITIVES), dtype=torch.bool)
 FORWARD, ARC_RIGHT, SPIN_RIGHT, ARC_LEFT, SPIN_LEFT = 0, 1, 2, 3, 6  # PRIMITIVES indices
 GAMMA = 0.9  # per primitive, for planning
+CYCLE_TAIL = 40  # primitives at a time-out's end that make a cycle when within two states
 METHODS = ("dagger", "handwritten", "planning")
 #: The wide lens: 150 degrees across at 128 x 96 pixels (so that the far ball still covers a
 #: pixel), the camera 0.25 m up, above the ball's top (it looks down on a ball it pushes).
@@ -174,11 +175,21 @@ def table_chooser(table: np.ndarray):
 
 
 def play(design: dict, choose, *, seed: int, trials: int) -> dict:
-    """``trials`` trials from arbitrary starts: success (%) and how they ended."""
+    """``trials`` trials from arbitrary starts: success (%) and how they ended.
+
+    ``cycles`` counts the time-outs whose last ``CYCLE_TAIL`` primitives stayed within two
+    discrete states: a pair of states whose actions lead to each other (or one that never
+    changes).
+    """
     player = Player(design, seed)
-    ends = Counter(player.trial(choose) for _ in range(trials))
+    ends, cycles = Counter(), 0
+    for _ in range(trials):
+        seen: list[int] = []
+        end = player.trial(choose, lambda s, _, seen=seen: seen.append(s))
+        ends[end] += 1
+        cycles += end == "timeout" and len(set(seen[-CYCLE_TAIL:])) <= 2
     player.env.close()
-    return {"success": 100.0 * ends["goal"] / trials, "ends": dict(ends)}
+    return {"success": 100.0 * ends["goal"] / trials, "ends": dict(ends), "cycles": cycles}
 
 
 # ------------------------------------------------------------------ DAgger

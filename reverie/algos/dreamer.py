@@ -496,7 +496,8 @@ def grad_norm_logs(optims: dict[str, torch.optim.Optimizer]) -> dict[str, float]
     logs = {}
     for key, optim in optims.items():
         norms = getattr(optim, "grad_norms", [])
-        names = _NORM_NAMES.get(key, ()) if len(norms) > 1 else (key,)
+        numbered = [f"{key}_{i}" for i in range(len(norms))]
+        names = [key] if len(norms) == 1 else _NORM_NAMES.get(key, numbered)
         for name, norm in zip(names, norms, strict=True):
             if norm is not None:
                 logs[f"train/grad_norm_{name}"] = float(norm)
