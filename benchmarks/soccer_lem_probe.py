@@ -275,7 +275,8 @@ def _probe(run: Path, seed: int, episodes: int) -> dict[str, float]:
     q.table.data.copy_(table)
     policy = TensorDictSequential(q, BoltzmannPolicy(table.shape[1]))
     design = design_state(str(cfg.algo.design), cfg.env)
-    for level in MISSIONS:
+
+    def play(level: float, actor, exploration) -> dict:
         env = make_soccer_env(
             cfg.env,
             (BALL_GOAL,),
@@ -287,15 +288,17 @@ def _probe(run: Path, seed: int, episodes: int) -> dict[str, float]:
         )
         torch.manual_seed(seed)
         result = evaluate_soccer(
-            env,
-            policy,
-            episodes=episodes,
-            max_steps=int(cfg.eval_max_steps),
-            exploration=ExplorationType.DETERMINISTIC,
-        )
+            env, actor, episodes=episodes, max_steps=int(cfg.eval_max_steps),
+            exploration=exploration,
+        )  # fmt: skip
         env.close()
-        out[f"success_mission_{level}"] = 100.0 * result["eval/success_rate"]
-        out[f"timeouts_mission_{level}"] = 100.0 * result["eval/timeout_rate"]
+        return {"success": 100.0 * result["eval/success_rate"],
+                "timeouts": 100.0 * result["eval/timeout_rate"]}  # fmt: skip
+
+    for level in MISSIONS:
+        result = play(level, policy, ExplorationType.DETERMINISTIC)
+        out[f"success_mission_{level}"] = result["success"]
+        out[f"timeouts_mission_{level}"] = result["timeouts"]
     out["success"] = out["success_mission_1.0"]
     # the Boltzmann policy at the schedule's final temperature, as training left it: a
     # memoryless policy on aliased states may do better stochastic than greedy
@@ -305,52 +308,15 @@ def _probe(run: Path, seed: int, episodes: int) -> dict[str, float]:
         temperature_end=temperature,
         relative=bool(cfg.algo.get("temperature_relative", False)),
     )
-    env = make_soccer_env(
-        cfg.env,
-        (BALL_GOAL,),
-        seed=eval_seed(seed) + 1000,
-        max_repeats=int(cfg.algo.max_repeats),
-        design=design,
-        partition=partition,
-        mission=1.0,
-    )
-    torch.manual_seed(seed)
-    result = evaluate_soccer(
-        env,
-        TensorDictSequential(q, sampled),
-        episodes=episodes,
-        max_steps=int(cfg.eval_max_steps),
-        exploration=ExplorationType.RANDOM,
-    )
-    env.close()
-    out["success_sampled"] = 100.0 * result["eval/success_rate"]
-    out["timeouts_sampled"] = 100.0 * result["eval/timeout_rate"]
+    result = play(1.0, TensorDictSequential(q, sampled), ExplorationType.RANDOM)
+    out["success_sampled"], out["timeouts_sampled"] = result["success"], result["timeouts"]
     majority = label_majority(ckpt, table)
     if majority is not None:
         # what the table kept of its labels, and what their per-state majority scores
-        agreement, voted = majority
-        out["majority_agreement"] = agreement
+        out["majority_agreement"], voted = majority
         q.table.data.copy_(voted)
-        env = make_soccer_env(
-            cfg.env,
-            (BALL_GOAL,),
-            seed=eval_seed(seed) + 1000,
-            max_repeats=int(cfg.algo.max_repeats),
-            design=design,
-            partition=partition,
-            mission=1.0,
-        )
-        torch.manual_seed(seed)
-        result = evaluate_soccer(
-            env,
-            policy,
-            episodes=episodes,
-            max_steps=int(cfg.eval_max_steps),
-            exploration=ExplorationType.DETERMINISTIC,
-        )
-        env.close()
-        out["success_majority"] = 100.0 * result["eval/success_rate"]
-        out["timeouts_majority"] = 100.0 * result["eval/timeout_rate"]
+        result = play(1.0, policy, ExplorationType.DETERMINISTIC)
+        out["success_majority"], out["timeouts_majority"] = result["success"], result["timeouts"]
     return out
 
 
