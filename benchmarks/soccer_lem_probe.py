@@ -310,7 +310,7 @@ def _probe(run: Path, seed: int, episodes: int) -> dict[str, float]:
     )
     result = play(1.0, TensorDictSequential(q, sampled), ExplorationType.RANDOM)
     out["success_sampled"], out["timeouts_sampled"] = result["success"], result["timeouts"]
-    majority = label_majority(ckpt, table)
+    majority = label_majority(ckpt, table, int(cfg.algo.replay_size))
     if majority is not None:
         # what the table kept of its labels, and what their per-state majority scores
         out["majority_agreement"], voted = majority
@@ -320,7 +320,9 @@ def _probe(run: Path, seed: int, episodes: int) -> dict[str, float]:
     return out
 
 
-def label_majority(ckpt: dict, table: torch.Tensor) -> tuple[float, torch.Tensor] | None:
+def label_majority(
+    ckpt: dict, table: torch.Tensor, replay_size: int
+) -> tuple[float, torch.Tensor] | None:
     """The controller's labels in a run's replay, voted per state.
 
     Returns ``None`` where the replay holds no ``expert_action``. Otherwise the share of the
@@ -334,7 +336,7 @@ def label_majority(ckpt: dict, table: torch.Tensor) -> tuple[float, torch.Tensor
     saved = ckpt.get("stage_state", {}).get("replay")
     if not saved:
         return None
-    replay = ReplayBuffer(storage=LazyTensorStorage(10**7))
+    replay = ReplayBuffer(storage=LazyTensorStorage(replay_size))  # the run's algo.replay_size
     replay.load_state_dict(saved)
     data = replay[: len(replay)]
     if "expert_action" not in data.keys():

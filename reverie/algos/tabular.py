@@ -888,7 +888,7 @@ class _DaggerRounds:
 
     def due(self, before: int, after: int) -> bool:
         """Whether a round falls between the frame counts ``before`` and ``after``."""
-        return bool(self.trials) and after // self.every > before // self.every
+        return after // self.every > before // self.every
 
     def play(self, updates: _Updates, logs: dict[str, float]) -> None:
         """One round: the greedy trials, labelled, learned from once and kept in replay."""

@@ -603,8 +603,7 @@ class QLearnConfig:
             expert_margin="nonneg",
             dagger_trials="nonneg",
         )
-        _range_checks(algo, dagger_every="one")
-        _range_checks(algo, handover_share="unit")
+        _range_checks(algo, dagger_every="one", handover_share="unit")
         if algo.expert_labels and not algo.expert_weight:
             raise ValueError(
                 "algo.expert_labels=true labels the learner's states for the expert margin, "
