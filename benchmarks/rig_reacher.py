@@ -7,9 +7,11 @@ others, then RIG at utd 4, then HER and pixel MSE on the other seeds).
 After each finished run it rewrites ``rig_reacher.json`` (and the plot) from every run done so
 far, so a stop loses at most the run in flight; a run whose folder holds a finished checkpoint
 is not run again. ``--utd4`` adds RIG at 4 updates per env step (rlkit's setting) for the
-first seed.
+first seed. ``--task pusher`` or ``jaco`` runs RIG's recipe for that task against the same
+recipe acting at random, into ``rig_pusher.json`` or ``rig_jaco.json``.
 
     python benchmarks/rig_reacher.py --seeds 0 1 2 --frames 50000 --utd4
+    python benchmarks/rig_reacher.py --task pusher --seeds 0 --frames 20000
 """
 
 from __future__ import annotations
@@ -46,11 +48,28 @@ LABELS = {
 }
 # rig, oracle and random first on each seed: the targets read those three
 ORDER = ["rig", "oracle", "random", "her", "pixel_mse"]
+#: The other tasks (``--task``): RIG's recipe, and the same recipe acting at random, which
+#: shares its env, goals, evaluation and success threshold.
+TASKS = {
+    "reacher": {"title": "Visual Reacher", "threshold": 0.05},
+    "pusher": {"title": "manipulator bring_ball", "recipe": "rig_pusher", "threshold": 0.1},
+    "jaco": {"title": "Jaco reach", "recipe": "rig_jaco", "threshold": 0.05},
+}
 
 
-def run(method: str, seed: int, frames: int, out: Path, extra: list[str]) -> dict:
+def task_methods(task: str) -> dict[str, tuple[str, list[str]]]:
+    """Method -> (recipe, overrides) for ``task``: all five on reacher, rig and random else."""
+    if task == "reacher":
+        return METHODS
+    recipe = TASKS[task]["recipe"]
+    return {"rig": (recipe, []), "random": (recipe, ["algo.random_policy=true"])}
+
+
+def run(
+    method: str, seed: int, frames: int, out: Path, extra: list[str], task: str = "reacher"
+) -> dict:
     """Train one method and seed (unless already done) and read its metrics."""
-    recipe, overrides = METHODS[method]
+    recipe, overrides = task_methods(task)[method]
     run_dir = out / method / f"seed{seed}"
     if not (run_dir / "wall_seconds.txt").exists():
         cmd = [
@@ -115,7 +134,7 @@ def summarise(results: list[dict]) -> dict:
     return summary
 
 
-def plot(results: list[dict], path: Path, frames: int) -> None:
+def plot(results: list[dict], path: Path, frames: int, title: str = "Visual Reacher") -> None:
     """Mean ± std of the final distance against env steps, one line per method."""
     import matplotlib
 
@@ -135,10 +154,11 @@ def plot(results: list[dict], path: Path, frames: int) -> None:
         ax.plot(steps, mean, marker="o", ms=3, label=f"{LABELS[method]} ({len(runs)} seeds)")
         low = [m - s for m, s in zip(mean, std)]
         ax.fill_between(steps, low, [m + s for m, s in zip(mean, std)], alpha=0.15)
-    ax.axhline(0.05, color="grey", lw=0.8, ls="--", label="success (0.05 m)")
+    if title == TASKS["reacher"]["title"]:
+        ax.axhline(0.05, color="grey", lw=0.8, ls="--", label="success (0.05 m)")
     ax.set_xlabel("env steps")
     ax.set_ylabel("final distance to goal (m)")
-    ax.set_title(f"Visual Reacher, {frames} env steps (mean ± std over seeds)")
+    ax.set_title(f"{title}, {frames} env steps (mean ± std over seeds)")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7)
     fig.tight_layout()
@@ -183,7 +203,10 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     parser.add_argument("--frames", type=int, default=50000)
-    parser.add_argument("--methods", nargs="+", default=ORDER, choices=list(METHODS))
+    parser.add_argument("--methods", nargs="+", default=None, choices=list(METHODS))
+    parser.add_argument(
+        "--task", default="reacher", choices=list(TASKS), help="pusher, jaco: rig and random"
+    )
     parser.add_argument("--utd4", action="store_true", help="also RIG at utd=4, first seed")
     parser.add_argument("--out", default="runs/bench_rig_reacher")
     parser.add_argument("--results", default="benchmarks/results")
@@ -191,6 +214,13 @@ def main() -> None:
     parser.add_argument("--goal-demo", default=None, help="RUN_DIR: only the goal-image demo")
     args, extra = parser.parse_known_args()
     out, results_dir = Path(args.out), Path(args.results)
+    allowed = list(task_methods(args.task))
+    args.methods = args.methods or [m for m in ORDER if m in allowed]
+    if set(args.methods) - set(allowed):
+        parser.error(f"--task {args.task} runs only {allowed}, got --methods {args.methods}.")
+    name = f"rig_{args.task}"
+    if args.task != "reacher":
+        out = out.parent / f"{out.name}_{args.task}"
     results_dir.mkdir(parents=True, exist_ok=True)
     if args.goal_demo:
         demo = goal_demo(Path(args.goal_demo), results_dir, seed=123, episodes=5)
@@ -209,7 +239,7 @@ def main() -> None:
     results, t0 = [], time.perf_counter()
     for method, seed in jobs:
         frames = args.utd4_frames if method == "rig_utd4" and args.utd4_frames else args.frames
-        results.append(run(method, seed, frames, out, extra))
+        results.append(run(method, seed, frames, out, extra, args.task))
         r = results[-1]
         print(
             f"{method} seed {seed}: final distance {r['curve'][-1][1]:.3f} m, "
@@ -225,7 +255,7 @@ def main() -> None:
                 "env_steps": args.frames,
                 "seeds": args.seeds,
                 "eval_goals": 8,
-                "success_threshold_m": 0.05,
+                "success_threshold_m": TASKS[args.task]["threshold"],
                 "runs_done": len(results),
                 "runs_planned": len(jobs),
             },
@@ -233,8 +263,8 @@ def main() -> None:
             "total_wall_s": time.perf_counter() - t0,
             "runs": results,
         }
-        (results_dir / "rig_reacher.json").write_text(json.dumps(payload, indent=2))
-        plot(results, results_dir / "rig_reacher.png", args.frames)
+        (results_dir / f"{name}.json").write_text(json.dumps(payload, indent=2))
+        plot(results, results_dir / f"{name}.png", args.frames, TASKS[args.task]["title"])
     summary = summarise(results)
     print("\n| method | final distance (mean ± std) | per seed | success (mean) |")
     print("|---|---|---|---|")
