@@ -93,6 +93,16 @@ DESIGNS: dict[str, dict] = {
 RECIPE_DESIGN = "wide_near"
 #: The hand-written controllers (``--hand``).
 HANDS = ("geometric", "swing")
+#: Memories of the primitive that brought the robot into its state (``--memory``): the
+#: primitive's class, per primitive index, appended to the discrete state. ``turn``: straight
+#: (both wheels alike, and the start), turning right (left wheel faster), turning left.
+_TURN = [0 if p.left_speed == p.right_speed else 1 if p.left_speed > p.right_speed else 2
+         for p in PRIMITIVES]  # fmt: skip
+MEMORIES = {
+    "none": [0] * len(PRIMITIVES),
+    "turn": _TURN,
+    "action": [a + 1 for a in range(len(PRIMITIVES))],
+}
 
 
 def design_of(name: str, env_sets: list[str], state_sets: list[str]) -> dict:
@@ -127,6 +137,8 @@ class Player:
     """
 
     def __init__(self, design: dict, seed: int, mission: float = 1.0):
+        self.memory = np.asarray(MEMORIES[design.get("memory", "none")])
+        self.kinds = int(self.memory.max()) + 1
         env_cfg = {**design["env"], "mission": mission}
         self.env = make_soccer_env(
             env_cfg, (BALL_GOAL,), seed=seed, max_repeats=1, design=design["state"]
@@ -135,6 +147,7 @@ class Player:
         self.steps = [t for t in self.env.transform if hasattr(t, "step_arrays")]
         self.states: DiscretizeState = self.steps[0]
         self.action = TensorDict({"action": EYE[0]}, [])
+        self.num_states = self.states.num_states * self.kinds
 
     def trial(self, choose, record=None) -> str:
         """Play one trial; ``choose(state_index, true_state)`` gives the primitive.
@@ -144,11 +157,16 @@ class Player:
         """
         td = self.env.reset()
         last = {k: v.numpy() for k, v in td.items()}
+        seen, kind, a = -1, 0, 0
         while True:
             s, true = int(last[BALL_GOAL]), last["state"]
+            if s != seen:  # the memory: the primitive that brought the robot into s
+                seen, kind = s, (0 if seen < 0 else int(self.memory[a]))
+            s = s * self.kinds + kind
             if record is not None:
                 record(s, true)
-            self.action["action"] = EYE[choose(s, true)]
+            a = choose(s, true)
+            self.action["action"] = EYE[a]
             arrays = self.base.step_arrays(self.action)
             for t in self.steps:
                 t.step_arrays(last, arrays)
@@ -196,7 +214,7 @@ def play(design: dict, choose, *, seed: int, trials: int) -> dict:
 def dagger(design: dict, *, seed: int, rounds: int, trials: int, default: np.ndarray) -> dict:
     """Imitate the true-state controller on the discrete state (see the module docstring)."""
     player = Player(design, seed=1000 * seed + 1)
-    n = player.states.num_states
+    n = player.num_states
     counts = np.zeros((n, len(PRIMITIVES)))
 
     def label(s, true):
@@ -422,6 +440,7 @@ def planning(
     actions: int,
     epsilon: float,
     min_visits: int = 1,
+    gamma: float = GAMMA,
 ) -> dict:
     """Value iteration on a model estimated from LEM-style starts (see the module docstring).
 
@@ -434,7 +453,9 @@ def planning(
     env = make_soccer_env(
         design["env"], (BALL_GOAL,), seed=2000 * seed + 7, max_repeats=30, design=design["state"]
     )
-    n, k = env.transform[0].num_states, len(PRIMITIVES)
+    memory = np.asarray(MEMORIES[design.get("memory", "none")])
+    kinds = int(memory.max()) + 1
+    n, k = env.transform[0].num_states * kinds, len(PRIMITIVES)
     rng = np.random.default_rng(seed)
     visits = np.zeros((n, k))
     reward = np.zeros((n, k))
@@ -444,44 +465,52 @@ def planning(
     taken = 0
     while taken < actions:
         env.base_env.set_mission(float(rng.choice(missions)))
-        td = env.reset()
+        td, kind = env.reset(), 0
         while taken < actions:
-            s = int(td[BALL_GOAL])
+            s = int(td[BALL_GOAL]) * kinds + kind
             a = int(rng.integers(k)) if rng.random() < epsilon else int(behaviour[s])
             td["action"] = EYE[a]
             nxt = env.step(td)["next"]
             taken += 1
-            s2, end = int(nxt[BALL_GOAL]), bool(nxt["terminated"].any())
+            kind = int(memory[a])
+            s2, end = int(nxt[BALL_GOAL]) * kinds + kind, bool(nxt["terminated"].any())
             visits[s, a] += 1
             reward[s, a] += float(nxt["scored"].any())
             key = -1 if end else s2  # -1: the absorbing end
             moves.setdefault((s, a), Counter())[key] += 1
-            discount.setdefault((s, a, key), []).append(GAMMA ** int(nxt["repeats"]))
+            discount.setdefault((s, a, key), []).append(gamma ** int(nxt["repeats"]))
             if bool(nxt["done"].any()):
                 break
             td = nxt
     env.close()
-    # P[s, a, s'] * gamma^repeats, as sparse rows
-    rows = {
-        (s, a): [
-            (s2, c / visits[s, a] * float(np.mean(discount[(s, a, s2)])))
-            for s2, c in to.items()
-            if s2 >= 0
-        ]
-        for (s, a), to in moves.items()
-    }
+    # P[s, a, s'] * gamma^repeats, as sparse rows: (pair, next state, weight)
+    pair_of = {sa: i for i, sa in enumerate(moves)}
+    entries = [
+        (pair_of[sa], s2, c / visits[sa] * float(np.mean(discount[(*sa, s2)])))
+        for sa, to in moves.items()
+        for s2, c in to.items()
+        if s2 >= 0
+    ]
+    rows_at, next_at, weight = (np.array(v) for v in zip(*entries))
+    pair_s = np.array([sa[0] for sa in moves])
+    pair_a = np.array([sa[1] for sa in moves])
     mean_reward = reward / np.maximum(visits, 1)
     # a state's candidates: its pairs tried min_visits times, or all its pairs if none was
     trusted = visits >= min_visits
     trusted |= ~trusted.any(1, keepdims=True)
+    keep = trusted[pair_s, pair_a]
     value = np.zeros(n)
     q = np.full((n, k), -np.inf)
-    for _ in range(500):
-        for (s, a), row in rows.items():
-            if trusted[s, a]:
-                q[s, a] = mean_reward[s, a] + sum(p * value[s2] for s2, p in row)
+    sweeps = 0
+    while sweeps < 20000:
+        sweeps += 1
+        backup = np.bincount(rows_at, weights=weight * value[next_at], minlength=len(moves))
+        q[pair_s[keep], pair_a[keep]] = (mean_reward[pair_s, pair_a] + backup)[keep]
         new = np.where(np.isfinite(q).any(1), q.max(1), 0.0)
-        if np.abs(new - value).max() < 1e-6:
+        # converged where no value moves by more than a millionth of itself (far states'
+        # values are tiny at a discount per primitive, so an absolute tolerance stops early)
+        if np.all(np.abs(new - value) <= 1e-6 * np.abs(new) + 1e-30):
+            value = new
             break
         value = new
     known = np.isfinite(q).any(1)
@@ -490,9 +519,11 @@ def planning(
         "table": table,
         "actions": actions,
         "goals_seen": int(reward.sum()),
-        "pairs": len(rows),
+        "pairs": len(moves),
         "states_known": int(known.sum()),
         "min_visits": min_visits,
+        "gamma": gamma,
+        "sweeps": sweeps,
     }
 
 
@@ -517,21 +548,30 @@ def main() -> None:
     )
     parser.add_argument("--hand", choices=HANDS, default="geometric", help="hand-written")
     parser.add_argument("--agreement", type=int, default=0, help="pixel-path steps (0: none)")
+    parser.add_argument(
+        "--plan-gamma", type=float, default=GAMMA, help="planning's discount per primitive"
+    )
+    parser.add_argument(
+        "--memory", choices=sorted(MEMORIES), default="none",
+        help="the last primitive's class, appended to the state",
+    )  # fmt: skip
     parser.add_argument("--out", type=Path, default=RESULTS)
     args = parser.parse_args()
     torch.set_num_threads(1)
-    design = design_of(args.design, args.env, args.state)
+    design = {**design_of(args.design, args.env, args.state), "memory": args.memory}
     prefix = args.name or args.design
     t0 = time.perf_counter()
     per_seed = []
     for seed in args.seeds:
         t = time.perf_counter()
         eval_seed = 10_000 + seed
-        states = Player(design, 0).states
+        player = Player(design, 0)
+        states = player.states
         if args.hand == "geometric":
             hand = geometric_table(states, design["env"])
         else:
             hand = swing_table(states)
+        hand = np.repeat(hand, player.kinds)  # the same primitive whatever the memory
         found = {"handwritten": {"table": hand}}
         if "dagger" in args.methods:
             found["dagger"] = dagger(
@@ -545,9 +585,10 @@ def main() -> None:
                 actions=args.plan_actions,
                 epsilon=args.epsilon,
                 min_visits=args.plan_min_visits,
+                gamma=args.plan_gamma,
             )
         found = {m: found[m] for m in args.methods}
-        row = {"seed": seed, "states": states.num_states}
+        row = {"seed": seed, "states": player.num_states}
         row["oracle"] = play(design, oracle, seed=eval_seed, trials=args.trials)
         for method, info in found.items():
             table = info.pop("table")
@@ -584,6 +625,8 @@ def main() -> None:
         "planning_actions": args.plan_actions,
         "planning_epsilon": args.epsilon,
         "planning_min_visits": args.plan_min_visits,
+        "planning_gamma": args.plan_gamma,
+        "memory": args.memory,
         "methods": args.methods,
         "hand": args.hand,
         "seconds": time.perf_counter() - t0,

@@ -79,6 +79,8 @@ NOW = [*DEMOS, *RELATIVE, "algo.n_steps=30", *BALL_IN, *G95]
 #: half the training trials finished by the true-state controller after a roll-in of up to 60
 #: learner actions (AggreVaTe's roll-in/roll-out, algo.handover_share)
 HANDOVER = ["algo.handover_share=0.5", "algo.handover_actions=60"]
+#: the state transform of a memory of one action (reverie.transforms.PreviousAction)
+PREVIOUS = "algo.state_transforms=[{_target_:reverie.transforms.PreviousAction,num_actions:9}]"
 #: variant -> Hydra overrides of the recipe
 VARIANTS = {
     "recipe": [],  # the recipe before 2026-12-18 (BASE)
@@ -90,6 +92,9 @@ VARIANTS = {
     "actions_handover": [*NOW, *HANDOVER, *ACTIONS],
     # a trial that ends without a goal (the robot off the field) costs 1 (a goal pays 3)
     "failpen": [*NOW, "algo.failure_penalty=1.0"],
+    # ... and a memory of one action: the state is the camera state times the primitive that
+    # led into it (PreviousAction), which breaks part of the aliasing the value check finds
+    "failpen_prev": [*NOW, "algo.failure_penalty=1.0", PREVIOUS],
     "actions_failpen": [*NOW, "algo.failure_penalty=1.0", *ACTIONS],
     # ... and every action costs 0.01: a two-state cycle loses value with each turn
     "failpen_cost": [*NOW, "algo.failure_penalty=1.0", "algo.action_cost=0.01"],

@@ -20,6 +20,7 @@ _EXPORTS = {
     "LatentGoalSampler": "latent",
     "RepeatUntilStateChange": "primitives",
     "MergeStates": "primitives",
+    "PreviousAction": "primitives",
     "latent_distance": "rewards",
     "LatentDistanceReward": "rewards",
     "AIL_REWARDS": "rewards",

@@ -8,6 +8,8 @@ seldom leaves the state "goal far" and the transitions look random.
   until the discrete state changes, the episode ends or a cap is reached.
 - :class:`MergeStates` relabels a fine discrete state into a coarser partition (for example the
   one built by :func:`reverie.algos.statespace.action_based_states`).
+- :class:`PreviousAction` folds the action that led into a state into the state's index: a
+  memory of one action, for a camera state that aliases how the robot got there.
 """
 
 from __future__ import annotations
@@ -18,13 +20,13 @@ import numpy as np
 import torch
 from tensordict import TensorDictBase
 from tensordict.utils import NestedKey
-from torchrl.data import Bounded
+from torchrl.data import Bounded, Categorical
 from torchrl.envs import Transform
 
 from reverie._shim import complete_done
 from reverie.envs.arrays import ArrayStepEnv, ArrayStepTransform
 
-__all__ = ["RepeatUntilStateChange", "MergeStates"]
+__all__ = ["RepeatUntilStateChange", "MergeStates", "PreviousAction"]
 
 
 class RepeatUntilStateChange(Transform):
@@ -298,3 +300,101 @@ class MergeStates(Transform):
                 device=spec.device,
             )
         return observation_spec
+
+
+class PreviousAction(Transform):
+    """Fold the action that led into each state into a discrete state: ``state * kinds + kind``.
+
+    A camera state pools scenes that differ in how the robot reached them (a spin that brings
+    the ball to the centre, or a push), and a value learner that takes it for Markov pools
+    their values too. This transform gives the state a memory of one action: ``kind`` is
+    ``groups[a] + 1`` for the action ``a`` whose step led to the state, and 0 after a reset.
+    Append it after :class:`RepeatUntilStateChange`, so that ``a`` is a whole action; its
+    inverse hands the plain state back to the transforms before it, so the repeats still end
+    when the plain state changes.
+
+    The action is read from ``action_key``, one-hot (the last dimension) or an index.
+
+    Args:
+        num_actions: the number of actions.
+        groups: the memory's class of each action (values ``0 .. g - 1``); default: each
+            action its own. ``kinds`` is then ``g + 1``.
+        in_keys: the discrete state (default ``["discrete_state"]``), overwritten.
+        action_key: the action entry.
+
+    Example:
+        >>> from torchrl.envs import Compose, TransformedEnv
+        >>> from reverie.envs import make_env
+        >>> from reverie.transforms.vision import DiscretizeState
+        >>> env = TransformedEnv(
+        ...     make_env("soccer_shoot", render=False, seed=0),
+        ...     Compose(DiscretizeState(), RepeatUntilStateChange(), PreviousAction(9)),
+        ... )
+        >>> env.observation_spec["discrete_state"].space.n  # 319 camera states x (9 + 1)
+        3190
+        >>> int(env.reset()["discrete_state"]) % 10  # no action yet
+        0
+    """
+
+    def __init__(
+        self,
+        num_actions: int,
+        *,
+        groups: Sequence[int] | None = None,
+        in_keys: Sequence[NestedKey] | None = None,
+        action_key: NestedKey = "action",
+    ):
+        if int(num_actions) < 1:
+            raise ValueError(f"num_actions must be >= 1, got {num_actions!r}.")
+        groups = list(range(int(num_actions))) if groups is None else [int(g) for g in groups]
+        if len(groups) != int(num_actions) or min(groups) < 0:
+            raise ValueError(
+                f"groups must give each of the {num_actions} actions a class >= 0, got {groups}."
+            )
+        in_keys = list(in_keys) if in_keys is not None else ["discrete_state"]
+        super().__init__(in_keys=in_keys, out_keys=list(in_keys))
+        self.action_key = action_key
+        self.register_buffer("kind", torch.tensor(groups, dtype=torch.int64) + 1)
+        self.kinds = int(self.kind.max()) + 1
+
+    def _kind_of(self, action: torch.Tensor) -> torch.Tensor:
+        n = len(self.kind)
+        if action.dtype == torch.bool or (action.shape and action.shape[-1] == n and n > 1):
+            action = action.long().argmax(-1)
+        return self.kind[action.long()]
+
+    def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
+        kind = self._kind_of(tensordict.get(self.action_key))
+        for key in self.in_keys:
+            state = next_tensordict.get(key)
+            next_tensordict.set(key, state * self.kinds + kind.reshape(state.shape))
+        return next_tensordict
+
+    def _reset(
+        self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase
+    ) -> TensorDictBase:
+        for key in self.in_keys:
+            tensordict_reset.set(key, tensordict_reset.get(key) * self.kinds)
+        return tensordict_reset
+
+    def _inv_call(self, tensordict: TensorDictBase) -> TensorDictBase:
+        # the transforms before this one (the repeats' state comparison) see the plain state
+        for key in self.in_keys:
+            if key in tensordict.keys(True):
+                tensordict.set(key, tensordict.get(key) // self.kinds)
+        return tensordict
+
+    def transform_observation_spec(self, observation_spec):
+        """The state has ``kinds`` times the states."""
+        for key in self.in_keys:
+            old = observation_spec[key]
+            n = getattr(old.space, "n", None)  # a Categorical's, else a Bounded's high + 1
+            n = int(old.space.high.max()) + 1 if n is None else int(n)
+            observation_spec[key] = Categorical(
+                n * self.kinds, shape=old.shape, dtype=torch.int64, device=old.device
+            )
+        return observation_spec
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        """Not available: the memory needs the env's steps, so it only works inside one."""
+        raise RuntimeError("PreviousAction only works appended to a TransformedEnv.")

@@ -10,7 +10,7 @@ from torchrl.data.replay_buffers import SamplerWithoutReplacement
 from torchrl.envs import Compose, TransformedEnv
 from torchrl.envs.utils import check_env_specs
 
-from reverie.transforms.primitives import MergeStates, RepeatUntilStateChange
+from reverie.transforms.primitives import MergeStates, PreviousAction, RepeatUntilStateChange
 from tests.transforms._corridor import Bins, Corridor
 
 RIGHT, LEFT, STAY = (torch.nn.functional.one_hot(torch.tensor(i), 3).bool() for i in range(3))
@@ -210,3 +210,49 @@ def test_the_repeats_match_primitives_stepped_one_by_one(keeper):
             td = step_mdp(td.set("next", out))
     # the comparison covered actions of one primitive, of several and at the cap
     assert min(counts) == 1 and cap in counts and any(1 < c < cap for c in counts)
+
+
+def _soccer(*extra):
+    from reverie.envs.soccer import SoccerShootEnv
+    from reverie.transforms.vision import DiscretizeState
+
+    env = SoccerShootEnv(render=False, mission=0.5, time_limit=120, seed=3)
+    return TransformedEnv(env, Compose(DiscretizeState(), RepeatUntilStateChange(), *extra))
+
+
+def test_previous_action_folds_the_last_action_into_the_soccer_state():
+    check_env_specs(_soccer(PreviousAction(9)))
+    plain, folded = _soccer(), _soccer(PreviousAction(9))
+    assert folded.observation_spec["discrete_state"].space.n == 319 * 10
+    actions = torch.randint(0, 9, (25,), generator=torch.Generator().manual_seed(1))
+    a, b = plain.reset(), folded.reset()
+    assert int(b["discrete_state"]) == 10 * int(a["discrete_state"])  # kind 0: no action yet
+    for i in actions.tolist():
+        a["action"] = b["action"] = torch.nn.functional.one_hot(torch.tensor(i), 9).bool()
+        out_a, a = plain.step_and_maybe_reset(a)
+        out_b, b = folded.step_and_maybe_reset(b)
+        # the same play (the repeats end where the plain state changes), and the memory
+        assert int(out_b["next", "repeats"]) == int(out_a["next", "repeats"])
+        state_a, state_b = int(out_a["next", "discrete_state"]), int(out_b["next", "discrete_state"])
+        assert state_b == 10 * state_a + i + 1
+        assert int(b["discrete_state"]) % 10 == (0 if out_a["next", "done"] else i + 1)
+
+
+def test_previous_action_sizes_a_tabular_learners_table():
+    from reverie.algos.tabular import BALL_GOAL, state_sizes
+
+    node = {"_target_": "reverie.transforms.PreviousAction", "num_actions": 9}
+    assert state_sizes((BALL_GOAL,), extra=[node]) == [3190]  # algo.state_transforms=[node]
+
+
+def test_previous_action_groups_and_bad_input():
+    turn = PreviousAction(3, groups=[0, 1, 1])  # straight; the two turns alike
+    assert turn.kinds == 3
+    assert turn._kind_of(torch.tensor([[False, False, True]])).tolist() == [2]
+    assert turn._kind_of(torch.tensor(0)).tolist() == 1
+    with pytest.raises(ValueError, match="groups must give each of the 3 actions"):
+        PreviousAction(3, groups=[0, 1])
+    with pytest.raises(ValueError, match="num_actions must be >= 1, got 0"):
+        PreviousAction(0)
+    with pytest.raises(RuntimeError, match="appended to a TransformedEnv"):
+        turn(TensorDict({"discrete_state": torch.tensor(1)}, []))
