@@ -233,8 +233,8 @@ def test_previous_action_folds_the_last_action_into_the_soccer_state():
         out_b, b = folded.step_and_maybe_reset(b)
         # the same play (the repeats end where the plain state changes), and the memory
         assert int(out_b["next", "repeats"]) == int(out_a["next", "repeats"])
-        state_a, state_b = int(out_a["next", "discrete_state"]), int(out_b["next", "discrete_state"])
-        assert state_b == 10 * state_a + i + 1
+        state_a = int(out_a["next", "discrete_state"])
+        assert int(out_b["next", "discrete_state"]) == 10 * state_a + i + 1
         assert int(b["discrete_state"]) % 10 == (0 if out_a["next", "done"] else i + 1)
 
 
