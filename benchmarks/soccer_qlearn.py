@@ -6,7 +6,8 @@ recipe's. For each seed:
 
 - ``grid_lem`` (``qlearn_shoot_lem``): the hand-designed ball-goal states, with Learning from
   Easy Missions;
-- ``grid_nolem`` (``qlearn_shoot``): the same from arbitrary starts throughout (no LEM);
+- ``grid_nolem`` (``qlearn_shoot_lem`` with ``algo.lem=false``): the same learner and budget
+  from arbitrary starts throughout (no LEM);
 - ``actions`` (``qlearn_shoot_actionstates``): the grid learned first, its cells merged by their
   greedy action, then the merged states learned;
 - ``avoid`` (``qlearn_avoid``): the keeper-avoiding table on the keeper states (gamma 0.1);
@@ -27,7 +28,12 @@ shooting tables are also evaluated per mission level of the starts, with a scrip
 beside them, and from arbitrary starts as the paper's trials run: sampling the Boltzmann policy
 at the schedule's final temperature (0.02) until a goal or the field line, cut at 5000 steps.
 
-Writes ``benchmarks/results/soccer_qlearn.json`` and ``soccer_qlearn_lem.png``. With
+Writes ``benchmarks/results/soccer_qlearn.json`` (``--results``: another folder) and
+``soccer_qlearn_lem.png``; the JSON is rewritten after every finished run, marked
+``partial`` until the last, so that a stop loses little. Its ``summary`` maps issue 12's
+method names (``grid_lem``, ``actionstates_lem``, ``only_qg``, ``keeper_sum``,
+``keeper_switch``, ``keeper_learn``, ...) to per-seed finals. ``--tables`` picks the tables
+learned first (``grid_nolem`` is ``grid_lem``'s learner and budget without LEM). With
 ``--table1-only`` it runs only the three shooting learners and keeps Table 2, its curves and its
 runs from the JSON already there (recorded under ``table2_from``).
 
@@ -66,7 +72,7 @@ RESULTS = Path(__file__).parent / "results"
 #: the tables learned first, per seed: name -> recipe
 TABLES = {
     "grid_lem": "qlearn_shoot_lem",
-    "grid_nolem": "qlearn_shoot",
+    "grid_nolem": "qlearn_shoot_lem",  # the same learner and budget, with algo.lem=false
     "grid_lem_1step": "qlearn_shoot_lem",  # the paper's one-step update (algo.n_steps=1)
     "actions": "qlearn_shoot_actionstates",
     "avoid": "qlearn_avoid",
@@ -82,6 +88,21 @@ CURVES = ("grid_lem", "grid_nolem", "learn", "learn_nolem")
 #: Table 2 is also measured from these easier starts (suffix ``_easy``), where Q_g does shoot
 EASY_MISSION = 0.25
 TABLE2 = ("only_q_g", "sum", "switch", "learn", "learn_nolem")
+#: the tables the coordinations read (``--tables`` must keep them for Table 2)
+NEEDED = ("grid_lem", "avoid")
+#: run name -> method name of the results' ``summary`` (issue 12's names)
+SUMMARY_NAMES = {
+    "grid_lem": "grid_lem",
+    "grid_nolem": "grid_nolem",
+    "grid_lem_1step": "grid_lem_1step",
+    "actions": "actionstates_lem",
+    "only_q_g": "only_qg",
+    "sum": "keeper_sum",
+    "switch": "keeper_switch",
+    "learn": "keeper_learn",
+    "learn_nolem": "keeper_learn_nolem",
+}
+MACHINE = "x86_64 CPU, 2 cores, no GPU (the dev box)"
 
 
 def _compose(recipe: str, overrides: list[str], *, check: bool = True) -> DictConfig:
@@ -227,6 +248,8 @@ def run_job(job: tuple[int, str, str, int, float, str]) -> dict:
         overrides += [*tables, "total_frames=0"]
     if name == "grid_lem_1step":
         overrides.append("algo.n_steps=1")
+    if name == "grid_nolem":
+        overrides.append("algo.lem=false")
     if name == "learn_nolem":
         overrides += ["algo.lem_keeper_speeds=[1.0]"]
     if name in ("learn", "learn_nolem"):
@@ -264,6 +287,8 @@ def run_job(job: tuple[int, str, str, int, float, str]) -> dict:
             out["final_mission"] = _last(run, "train/mission")
         if name == "actions":
             out["num_states"] = int(load_checkpoint(run)["partition"].max()) + 1
+        elif name in ("grid_lem", "grid_nolem", "grid_lem_1step"):
+            out["num_states"] = int(load_checkpoint(run)["tables"]["main"].shape[0])
         if name in ("grid_lem", "grid_nolem", "grid_lem_1step", "actions"):
             ckpt = load_checkpoint(run)
             partition = ckpt["partition"] if name == "actions" else None
@@ -300,6 +325,71 @@ def speed(actions: int, extra: list[str] = ()) -> dict[str, float]:
     return {"actions_per_s": fps, "primitive_steps_per_s": fps * steps / actions}
 
 
+def summary_of(runs: dict[tuple[int, str], dict], seeds: list[int]) -> dict[str, dict]:
+    """Method -> metric -> per-seed finals, for every run name that has finished on a seed.
+
+    ``success`` is in % of the final evaluation's trials; ``steps_between_collisions`` and
+    ``steps_to_success`` are in primitive steps (NaN where no trial scored). Runs from the
+    easier starts keep their ``_easy`` suffix.
+    """
+    out: dict[str, dict] = {}
+    names = sorted({name for _, name in runs if name != "avoid"})
+    for name in names:
+        base = name.removesuffix("_easy")
+        method = SUMMARY_NAMES.get(base, base) + name[len(base) :]
+        done = [s for s in seeds if (s, name) in runs]
+        rows = [runs[(s, name)] for s in done]
+        out[method] = {
+            "seeds": done,
+            "success": [100.0 * float(r.get("eval/success_rate", math.nan)) for r in rows],
+            "steps_between_collisions": [
+                float(r.get("eval/steps_between_collisions", math.nan)) for r in rows
+            ],
+            "steps_to_success": [float(r.get("eval/steps_to_success", math.nan)) for r in rows],
+        }
+    return out
+
+
+def _command(args) -> str:
+    command = "nice .venv/bin/python benchmarks/soccer_qlearn.py"
+    command += f" --seeds {' '.join(map(str, args.seeds))} --episodes {args.episodes}"
+    command += f" --jobs {args.jobs}"
+    if args.scale != 1.0:
+        command += f" --scale {args.scale}"
+    if list(args.tables) != list(TABLES):
+        command += f" --tables {' '.join(args.tables)}"
+    if args.table1_only:
+        command += " --table1-only"
+    return command
+
+
+def _header(args, t0: float, runs: dict[tuple[int, str], dict]) -> dict:
+    """The results' ``command``, ``date``, ``machine``, ``budget`` and ``summary``."""
+    actions = {name: r["actions"] for (_, name), r in sorted(runs.items()) if "actions" in r}
+    return {
+        "command": _command(args),
+        "date": time.strftime("%Y-%m-%d"),
+        "machine": MACHINE,
+        "budget": {
+            "seeds": list(args.seeds),
+            "eval_episodes": args.episodes,
+            "scale": args.scale,
+            "actions_per_run": actions,
+            "max_primitive_steps_per_run": max(
+                (
+                    r["primitive_steps"]
+                    for r in runs.values()
+                    if not math.isnan(r.get("primitive_steps", math.nan))
+                ),
+                default=0.0,
+            ),
+        },
+        "summary": summary_of(runs, list(args.seeds)),
+        "mode": "rendering-free (render=false: blobs from the camera geometry)",
+        "wall_seconds": time.perf_counter() - t0,
+    }
+
+
 def _stat(values: list[float]) -> dict[str, float]:
     values = [v for v in values if not math.isnan(v)]
     if not values:
@@ -323,6 +413,8 @@ def _plot(curves_of: dict[str, list], path: Path, table1: dict | None = None) ->
     titles = ("Shooting, no keeper", "Shooting past the keeper (learn)")
     for ax, panel, title in zip(axes, panels, titles):
         for name, label in panel:
+            if name not in curves_of:
+                continue
             curves = curves_of[name]
             xs = [x for x, _ in curves[0]]
             ys = [[c[i][1] * 100 for c in curves if i < len(c)] for i in range(len(xs))]
@@ -343,6 +435,8 @@ def _plot(curves_of: dict[str, list], path: Path, table1: dict | None = None) ->
             ("scripted_chaser", "scripted ball-chaser"),
         )
         for entry, label in rows:
+            if entry not in table1:
+                continue
             stats = table1[entry]["by_mission"]
             xs = [float(m) for m in stats]
             ys = [stats[m]["mean"] * 100 for m in stats]
@@ -361,12 +455,21 @@ def _plot(curves_of: dict[str, list], path: Path, table1: dict | None = None) ->
 
 def main() -> None:
     """Run the seeds, then write the tables and the figure."""
+    global RESULTS
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     parser.add_argument("--episodes", type=int, default=50, help="evaluation trials")
     parser.add_argument("--jobs", type=int, default=2)
     parser.add_argument(
         "--scale", type=float, default=1.0, help="multiply the recipes' budgets (smoke runs)"
+    )
+    parser.add_argument("--results", type=Path, default=None, help="folder of the results")
+    parser.add_argument(
+        "--tables",
+        nargs="+",
+        choices=list(TABLES),
+        default=list(TABLES),
+        help="the tables learned first (Table 2 needs grid_lem and avoid)",
     )
     parser.add_argument(
         "--table1-only",
@@ -386,6 +489,7 @@ def main() -> None:
         "--replot", action="store_true", help="only redraw the figure from the JSON"
     )
     args = parser.parse_args()
+    RESULTS = args.results or RESULTS
     if args.replot:
         kept = json.loads((RESULTS / "soccer_qlearn.json").read_text())
         _plot(kept["curves"], RESULTS / "soccer_qlearn_lem.png", kept["table1"])
@@ -399,7 +503,13 @@ def main() -> None:
     if args.table1_only:
         kept = json.loads((RESULTS / "soccer_qlearn.json").read_text())
     with tempfile.TemporaryDirectory() as root:
-        tables = {n: r for n, r in TABLES.items() if not (args.table1_only and n == "avoid")}
+        tables = {
+            n: r
+            for n, r in TABLES.items()
+            if n in args.tables and not (args.table1_only and n == "avoid")
+        }
+        if not args.table1_only and set(NEEDED) - set(tables):
+            parser.error(f"--tables must keep {NEEDED} for Table 2, got {args.tables}.")
         phases = [
             [
                 (s, n, r, args.episodes, args.scale, root)
@@ -422,43 +532,41 @@ def main() -> None:
                 for out in pool.imap_unordered(run_job, jobs):
                     runs[(out["seed"], out["name"])] = out
                     print(f"seed {out['seed']} {out['name']}: {out['seconds']:.0f} s", flush=True)
+                    if not args.table1_only:  # what is done so far, so that a stop loses little
+                        partial = _header(args, t0, runs)
+                        partial["partial"] = True
+                        partial["per_seed"] = [runs[key] for key in sorted(runs)]
+                        (RESULTS / "soccer_qlearn.json").write_text(json.dumps(partial, indent=2))
     seeds = args.seeds
 
     def stat(name: str, key: str) -> dict[str, float]:
         return _stat([float(runs[(s, name)][key]) for s in seeds])
 
-    table1 = {
-        "hand_grid": {
-            "num_states": 319,
-            "learning_actions": runs[(seeds[0], "grid_lem")]["actions"],
-            "primitive_steps": stat("grid_lem", "primitive_steps"),
-            "success_rate": stat("grid_lem", "eval/success_rate"),
-        },
-        "hand_grid_one_step": {
-            "num_states": 319,
-            "learning_actions": runs[(seeds[0], "grid_lem_1step")]["actions"],
-            "primitive_steps": stat("grid_lem_1step", "primitive_steps"),
-            "success_rate": stat("grid_lem_1step", "eval/success_rate"),
-        },
-        "hand_grid_no_lem": {
-            "num_states": 319,
-            "learning_actions": runs[(seeds[0], "grid_nolem")]["actions"],
-            "primitive_steps": stat("grid_nolem", "primitive_steps"),
-            "success_rate": stat("grid_nolem", "eval/success_rate"),
-        },
-        "action_based": {
-            "num_states": stat("actions", "num_states"),
-            "learning_actions": runs[(seeds[0], "actions")]["actions"],
-            "primitive_steps": stat("actions", "primitive_steps"),
-            "success_rate": stat("actions", "eval/success_rate"),
-        },
+    table1 = {}
+
+    def table1_row(name: str) -> dict:
+        states = (
+            stat(name, "num_states")
+            if name == "actions"
+            else {"mean": runs[(seeds[0], name)]["num_states"], "std": 0.0, "n": len(seeds)}
+        )
+        return {
+            "num_states": states,
+            "learning_actions": runs[(seeds[0], name)]["actions"],
+            "primitive_steps": stat(name, "primitive_steps"),
+            "success_rate": stat(name, "eval/success_rate"),
+        }
+
+    rows_of = {
+        "hand_grid": "grid_lem",
+        "hand_grid_one_step": "grid_lem_1step",
+        "hand_grid_no_lem": "grid_nolem",
+        "action_based": "actions",
     }
-    for entry, name in (
-        ("hand_grid", "grid_lem"),
-        ("hand_grid_one_step", "grid_lem_1step"),
-        ("hand_grid_no_lem", "grid_nolem"),
-        ("action_based", "actions"),
-    ):
+    for entry, name in rows_of.items():
+        if (seeds[0], name) not in runs:
+            continue
+        table1[entry] = table1_row(name)
         for key in ("by_mission", "timeouts_by_mission"):
             table1[entry][key] = {
                 str(m): _stat([runs[(s, name)][key][str(m)] for s in seeds]) for m in MISSIONS
@@ -495,17 +603,8 @@ def main() -> None:
         per_seed, table2_from = [], None
     RESULTS.mkdir(exist_ok=True)
     _plot(curves, RESULTS / "soccer_qlearn_lem.png", table1)
-    command = "nice .venv/bin/python benchmarks/soccer_qlearn.py"
-    command += f" --seeds {' '.join(map(str, seeds))} --episodes {args.episodes} --jobs {args.jobs}"
-    if args.scale != 1.0:
-        command += f" --scale {args.scale}"
-    if args.table1_only:
-        command += " --table1-only"
     result = {
-        "command": command,
-        "mode": "rendering-free (render=false: blobs from the camera geometry)",
-        "date": time.strftime("%Y-%m-%d"),
-        "wall_seconds": time.perf_counter() - t0,
+        **_header(args, t0, runs),
         "table1": table1,
         "table2": table2,
         "curves": curves,
