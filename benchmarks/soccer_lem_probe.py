@@ -290,6 +290,7 @@ def _probe(run: Path, seed: int, episodes: int) -> dict[str, float]:
             design=design,
             partition=partition,
             mission=level,
+            extra=list(cfg.algo.get("state_transforms") or []),
         )
         torch.manual_seed(seed)
         result = evaluate_soccer(
