@@ -21,7 +21,10 @@ learning:
   ``--epsilon`` random actions; ``--plan-min-visits`` keeps pairs tried fewer times out of
   the maximum. On an aliased state this is the fixed point a value learner with endless
   replay approaches (the certainty-equivalent MDP's best policy), so it also tells whether
-  a design is near enough to Markov for Q-learning, not only whether it can express a policy;
+  a design is near enough to Markov for Q-learning, not only whether it can express a policy.
+  ``--plan-gamma`` sets its discount per primitive; ``--memory turn`` or ``action`` appends
+  the primitive that brought the robot into its state (:data:`MEMORIES`) to every method's
+  state, as ``reverie.transforms.PreviousAction`` does for a learner;
 - ``ceiling``: the best of the three (of those run, ``--methods``), per seed.
 
 Each policy is then played from arbitrary starts (mission 1), ``--trials`` trials per seed on

@@ -20,7 +20,7 @@ import numpy as np
 import torch
 from tensordict import TensorDictBase
 from tensordict.utils import NestedKey
-from torchrl.data import Bounded, Categorical
+from torchrl.data import Bounded, Categorical, OneHot
 from torchrl.envs import Transform
 
 from reverie._shim import complete_done
@@ -313,7 +313,8 @@ class PreviousAction(Transform):
     inverse hands the plain state back to the transforms before it, so the repeats still end
     when the plain state changes.
 
-    The action is read from ``action_key``, one-hot (the last dimension) or an index.
+    The action is read from ``action_key``: one-hot (the last dimension) where the env's action
+    spec is ``OneHot`` (outside an env: where it is a bool tensor), else an index.
 
     Args:
         num_actions: the number of actions.
@@ -356,12 +357,21 @@ class PreviousAction(Transform):
         self.action_key = action_key
         self.register_buffer("kind", torch.tensor(groups, dtype=torch.int64) + 1)
         self.kinds = int(self.kind.max()) + 1
+        self._spec_one_hot: bool | None = None
 
     def _kind_of(self, action: torch.Tensor) -> torch.Tensor:
-        n = len(self.kind)
-        if action.dtype == torch.bool or (action.shape and action.shape[-1] == n and n > 1):
+        if self._one_hot(action):
             action = action.long().argmax(-1)
         return self.kind[action.long()]
+
+    def _one_hot(self, action: torch.Tensor) -> bool:
+        """Whether ``action`` is one-hot: by the env's action spec, else a bool tensor is."""
+        if self._spec_one_hot is None:
+            parent = self.parent  # looked up once: a transform's parent is rebuilt per call
+            if parent is None or self.action_key not in parent.full_action_spec.keys(True):
+                return action.dtype == torch.bool
+            self._spec_one_hot = isinstance(parent.full_action_spec[self.action_key], OneHot)
+        return self._spec_one_hot
 
     def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
         kind = self._kind_of(tensordict.get(self.action_key))
