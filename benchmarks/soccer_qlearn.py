@@ -26,7 +26,8 @@ coordinations that reuse them. Evaluation is greedy, from arbitrary starts (miss
 trial ending at a goal, off the field or at the env's limit of 500 primitive steps. The four
 shooting tables are also evaluated per mission level of the starts, with a scripted ball-chaser
 beside them, and from arbitrary starts as the paper's trials run: sampling the Boltzmann policy
-at the schedule's final temperature (0.02) until a goal or the field line, cut at 5000 steps.
+at the schedule's final temperature (relative where the recipe's is) until a goal or the field
+line, cut at 5000 steps.
 
 Writes ``benchmarks/results/soccer_qlearn.json`` (``--results``: another folder) and
 ``soccer_qlearn_lem.png``; the JSON is rewritten after every finished run, marked
@@ -48,6 +49,7 @@ Usage::
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import multiprocessing
@@ -61,10 +63,17 @@ from omegaconf import DictConfig
 from tensordict.nn import TensorDictSequential
 from torchrl.envs import ExplorationType
 
-from reverie.algos.tabular import BALL_GOAL, evaluate_soccer, make_soccer_env, train_qlearn
+from reverie.algos.tabular import (
+    BALL_GOAL,
+    design_state,
+    evaluate_soccer,
+    make_soccer_env,
+    train_qlearn,
+)
 from reverie.modules.qtable import BoltzmannPolicy, QTable
 from reverie.pipeline.checkpoint import load_checkpoint
 from reverie.pipeline.cli import compose_run_config, validate
+from reverie.pipeline.config import choice
 from reverie.pipeline.evaluate import eval_seed
 from reverie.pipeline.recorder import MetricsCSV
 
@@ -147,19 +156,31 @@ MISSIONS = (0.0, 0.25, 0.5, 0.75, 1.0)
 
 
 class _Chaser(torch.nn.Module):
-    """A three-rule policy on the discrete state: turn to the ball's side, push when centred."""
+    """A three-rule policy on the discrete state: turn to the ball's side, push when centred.
+
+    Args:
+        design: the run's ``DiscretizeState`` keywords (:func:`design_state`); the ball's
+            position bins left of the middle one count as left, right of it as right.
+    """
 
     TURN = {"left": 6, "right": 2, "centre": 0}  # back-forward, forward-back, forward-forward
 
-    def __init__(self):
+    def __init__(self, design: dict | None = None):
         super().__init__()
         from reverie.transforms.vision import DiscretizeState
 
-        self.states = DiscretizeState()
+        self.states = DiscretizeState(**(design or {}))
+        self.middle = len(self.states.bounds("position", "ball")) / 2
 
     def forward(self, td):
-        ball = self.states.decode(int(td["discrete_state"]))["ball"]
-        side = ball[1] if ball[0] == "lost" else ball[0]
+        s = int(td["discrete_state"])
+        ball = self.states.digits(s)["ball"]
+        if ball is None:
+            side = self.states.decode(s)["ball"][-1]
+        else:
+            side = (
+                "centre" if ball[0] == self.middle else "left" if ball[0] < self.middle else "right"
+            )
         return td.set(
             "action", torch.nn.functional.one_hot(torch.tensor(self.TURN[side]), 9).bool()
         )
@@ -175,6 +196,7 @@ def _eval_env(cfg: DictConfig, partition, *, seed: int, **env_overrides):
         (BALL_GOAL,),
         seed=seed + 2_000_003,
         max_repeats=int(cfg.algo.max_repeats),
+        design=design_state(choice(cfg.algo.design), cfg.env),
         partition=partition,
         extra=list(cfg.algo.get("state_transforms") or []),
     )
@@ -182,11 +204,15 @@ def _eval_env(cfg: DictConfig, partition, *, seed: int, **env_overrides):
     return env
 
 
-def table_policy(table: torch.Tensor, temperature: float = 1.0) -> TensorDictSequential:
+def table_policy(
+    table: torch.Tensor, temperature: float = 1.0, relative: bool = False
+) -> TensorDictSequential:
     """A learned table with its Boltzmann policy: greedy when deterministic, else sampled."""
     q = QTable(table.shape[0], table.shape[1])
     q.table.data.copy_(table)
-    pi = BoltzmannPolicy(table.shape[1], temperature_init=temperature, temperature_end=temperature)
+    pi = BoltzmannPolicy(
+        table.shape[1], temperature_init=temperature, temperature_end=temperature, relative=relative
+    )
     return TensorDictSequential(q, pi)
 
 
@@ -227,8 +253,6 @@ def by_mission(
 
 #: trials of the paper's kind: they end at a goal or off the field, in practice never in time
 LONG_LIMIT = 5000
-#: the temperature of the sampled evaluation, the end of the training schedule
-SAMPLED_T = 0.02
 
 
 def run_job(job: tuple[int, str, str, int, float, str]) -> dict:
@@ -271,14 +295,20 @@ def run_job(job: tuple[int, str, str, int, float, str]) -> dict:
     if name == "only_q_g":
         cfg = _compose("qlearn_keeper_sum", overrides)
         env = make_soccer_env(
-            cfg.env, (BALL_GOAL,), seed=eval_seed(seed), max_repeats=int(cfg.algo.max_repeats)
+            cfg.env,
+            (BALL_GOAL,),
+            seed=eval_seed(seed),
+            max_repeats=int(cfg.algo.max_repeats),
+            design=design_state(choice(cfg.algo.design), cfg.env),
         )
         policy = table_policy(load_checkpoint(base / "grid_lem")["tables"]["main"])
         torch.manual_seed(seed)
         out.update(evaluate_soccer(env, policy, episodes=episodes, max_steps=cfg.eval_max_steps))
     else:
         cfg = _compose(recipe, overrides, check=name not in ("sum", "switch"))
-        train_qlearn(cfg, run)
+        if not (run / "done.txt").exists():  # a finished run of an earlier --root is kept
+            train_qlearn(cfg, run)
+            (run / "done.txt").write_text(f"{time.perf_counter() - t0:.1f}\n")
         out.update(_final(run) if name != "avoid" else {})
         out["actions"] = int(cfg.total_frames)
         out["primitive_steps"] = _last(run, "train/primitive_steps")
@@ -296,13 +326,18 @@ def run_job(job: tuple[int, str, str, int, float, str]) -> dict:
             greedy = by_mission(cfg, table_policy(table), partition, seed=seed, episodes=episodes)
             out["by_mission"] = greedy["by_mission"]
             out["timeouts_by_mission"] = greedy["timeouts_by_mission"]
-            # the paper's trials: its Boltzmann policy, ended only by a goal or the field line
+            # the paper's trials: its Boltzmann policy at the schedule's final temperature,
+            # ended only by a goal or the field line
+            temperature = float(cfg.algo.temperature_end)
+            relative = bool(cfg.algo.get("temperature_relative", False))
             out["sampled_long"] = by_mission(
-                cfg, table_policy(table, SAMPLED_T), partition, seed=seed, episodes=episodes,
+                cfg, table_policy(table, temperature, relative), partition, seed=seed,
+                episodes=episodes,
                 missions=(1.0,), exploration=ExplorationType.RANDOM, time_limit=LONG_LIMIT,
             )  # fmt: skip
             if name == "grid_lem":
-                chaser = by_mission(cfg, _Chaser(), None, seed=seed, episodes=episodes)
+                design = design_state(choice(cfg.algo.design), cfg.env)
+                chaser = by_mission(cfg, _Chaser(design), None, seed=seed, episodes=episodes)
                 out["chaser_by_mission"] = chaser["by_mission"]
                 out["chaser_timeouts_by_mission"] = chaser["timeouts_by_mission"]
     out["seconds"] = time.perf_counter() - t0
@@ -358,6 +393,8 @@ def _command(args) -> str:
         command += f" --scale {args.scale}"
     if list(args.tables) != list(TABLES):
         command += f" --tables {' '.join(args.tables)}"
+    if args.root is not None:
+        command += " --root DIR"
     if args.table1_only:
         command += " --table1-only"
     return command
@@ -465,6 +502,13 @@ def main() -> None:
     )
     parser.add_argument("--results", type=Path, default=None, help="folder of the results")
     parser.add_argument(
+        "--root",
+        type=Path,
+        default=None,
+        help="keep the run folders here (default: a temporary folder); a run holding done.txt "
+        "is evaluated again, not trained",
+    )
+    parser.add_argument(
         "--tables",
         nargs="+",
         choices=list(TABLES),
@@ -490,6 +534,7 @@ def main() -> None:
     )
     args = parser.parse_args()
     RESULTS = args.results or RESULTS
+    RESULTS.mkdir(parents=True, exist_ok=True)
     if args.replot:
         kept = json.loads((RESULTS / "soccer_qlearn.json").read_text())
         _plot(kept["curves"], RESULTS / "soccer_qlearn_lem.png", kept["table1"])
@@ -502,7 +547,11 @@ def main() -> None:
     kept: dict = {}
     if args.table1_only:
         kept = json.loads((RESULTS / "soccer_qlearn.json").read_text())
-    with tempfile.TemporaryDirectory() as root:
+    with contextlib.ExitStack() as stack:
+        if args.root is None:  # a temporary root, gone at the end
+            root = stack.enter_context(tempfile.TemporaryDirectory())
+        else:
+            root = str(args.root)
         tables = {
             n: r
             for n, r in TABLES.items()
