@@ -108,6 +108,12 @@ MEMORIES = {
 }
 
 
+def memory_of(design: dict) -> tuple[np.ndarray, int]:
+    """The design's memory (:data:`MEMORIES`): each primitive's class, and how many there are."""
+    memory = np.asarray(MEMORIES[design.get("memory", "none")])
+    return memory, int(memory.max()) + 1
+
+
 def design_of(name: str, env_sets: list[str], state_sets: list[str]) -> dict:
     """The named design with ``key=value`` overrides (values are JSON, else strings)."""
     if name not in DESIGNS:
@@ -140,8 +146,7 @@ class Player:
     """
 
     def __init__(self, design: dict, seed: int, mission: float = 1.0):
-        self.memory = np.asarray(MEMORIES[design.get("memory", "none")])
-        self.kinds = int(self.memory.max()) + 1
+        self.memory, self.kinds = memory_of(design)
         env_cfg = {**design["env"], "mission": mission}
         self.env = make_soccer_env(
             env_cfg, (BALL_GOAL,), seed=seed, max_repeats=1, design=design["state"]
@@ -456,8 +461,7 @@ def planning(
     env = make_soccer_env(
         design["env"], (BALL_GOAL,), seed=2000 * seed + 7, max_repeats=30, design=design["state"]
     )
-    memory = np.asarray(MEMORIES[design.get("memory", "none")])
-    kinds = int(memory.max()) + 1
+    memory, kinds = memory_of(design)
     n, k = env.transform[0].num_states * kinds, len(PRIMITIVES)
     rng = np.random.default_rng(seed)
     visits = np.zeros((n, k))
