@@ -8,7 +8,8 @@ After each finished run it rewrites ``rig_reacher.json`` (and the plot) from eve
 far, so a stop loses at most the run in flight; a run whose folder holds a finished checkpoint
 is not run again. ``--utd4`` adds RIG at 4 updates per env step (rlkit's setting) for the
 first seed. ``--task pusher`` or ``jaco`` runs RIG's recipe for that task against the same
-recipe acting at random, into ``rig_pusher.json`` or ``rig_jaco.json``.
+recipe acting at random and on true states (the oracle), into ``rig_pusher.json`` or
+``rig_jaco.json``.
 
     python benchmarks/rig_reacher.py --seeds 0 1 2 --frames 50000 --utd4
     python benchmarks/rig_reacher.py --task pusher --seeds 0 --frames 20000
@@ -58,11 +59,19 @@ TASKS = {
 
 
 def task_methods(task: str) -> dict[str, tuple[str, list[str]]]:
-    """Method -> (recipe, overrides) for ``task``: all five on reacher, rig and random else."""
+    """Method -> (recipe, overrides) for ``task``: all five on reacher; else rig, random, oracle.
+
+    The other tasks' oracle is their RIG recipe on true states with the true distance as the
+    reward (as ``oracle_reacher`` is reacher's): the ceiling of TD3 on the task's control.
+    """
     if task == "reacher":
         return METHODS
     recipe = TASKS[task]["recipe"]
-    return {"rig": (recipe, []), "random": (recipe, ["algo.random_policy=true"])}
+    return {
+        "rig": (recipe, []),
+        "random": (recipe, ["algo.random_policy=true"]),
+        "oracle": (recipe, ["algo.reward=state", "algo.relabel=[0.5,0.5,0.0,0.0]"]),
+    }
 
 
 def run(
@@ -205,7 +214,7 @@ def main() -> None:
     parser.add_argument("--frames", type=int, default=50000)
     parser.add_argument("--methods", nargs="+", default=None, choices=list(METHODS))
     parser.add_argument(
-        "--task", default="reacher", choices=list(TASKS), help="pusher, jaco: rig and random"
+        "--task", default="reacher", choices=list(TASKS), help="pusher, jaco: rig, random, oracle"
     )
     parser.add_argument("--utd4", action="store_true", help="also RIG at utd=4, first seed")
     parser.add_argument("--out", default="runs/bench_rig_reacher")
