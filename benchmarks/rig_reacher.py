@@ -13,6 +13,10 @@ recipe acting at random and on true states (the oracle), into ``rig_pusher.json`
 
     python benchmarks/rig_reacher.py --seeds 0 1 2 --frames 50000 --utd4
     python benchmarks/rig_reacher.py --task pusher --seeds 0 --frames 20000
+    python benchmarks/rig_reacher.py --merge A/rig_reacher.json B/rig_reacher.json
+
+``--merge`` joins the results of calls run side by side (each with its own ``--results``)
+into one ``rig_<task>.json`` under ``--results``.
 """
 
 from __future__ import annotations
@@ -208,6 +212,51 @@ def goal_demo(run_dir: Path, results_dir: Path, *, seed: int, episodes: int) -> 
     }
 
 
+def print_table(summary: dict) -> None:
+    """The summary as a Markdown table: final distance (mean ± std, per seed) and success."""
+    print("\n| method | final distance (mean ± std) | per seed | success (mean) |")
+    print("|---|---|---|---|")
+    for method, row in summary.items():
+        finals = row["final_distance"]
+        std = statistics.pstdev(finals) if len(finals) > 1 else 0.0
+        seeds = ", ".join(f"{f:.3f}" for f in finals)
+        print(
+            f"| {LABELS[method]} | {statistics.mean(finals):.3f} ± {std:.3f} | {seeds} | "
+            f"{statistics.mean(row['success']):.2f} |"
+        )
+
+
+def merge(paths: list[Path], out: Path, title: str) -> dict:
+    """One results file from several calls' files (e.g. two run side by side).
+
+    Every call must have the same budget of env steps. A (method, seed) run found in two
+    files is taken from the later one. The commands are joined with `` ; ``.
+    """
+    parts = [json.loads(Path(p).read_text()) for p in paths]
+    steps = {p["budget"]["env_steps"] for p in parts}
+    if len(steps) != 1:
+        raise SystemExit(f"--merge needs files of one budget, got env_steps {sorted(steps)}.")
+    runs = {}
+    for part in parts:
+        runs.update({(r["method"], r["seed"]): r for r in part["runs"]})
+    results = sorted(runs.values(), key=lambda r: (r["method"], r["seed"]))
+    budget = {**parts[0]["budget"], "runs_done": len(results)}
+    budget["seeds"] = sorted({r["seed"] for r in results})
+    budget.pop("runs_planned", None)
+    payload = {
+        "command": " ; ".join(p["command"] for p in parts),
+        "date": str(date.today()),
+        "machine": parts[0]["machine"],
+        "budget": budget,
+        "summary": summarise(results),
+        "total_wall_s": sum(p.get("total_wall_s", 0.0) for p in parts),
+        "runs": results,
+    }
+    out.write_text(json.dumps(payload, indent=2))
+    plot(results, out.with_suffix(".png"), budget["env_steps"], title)
+    return payload
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
@@ -221,6 +270,9 @@ def main() -> None:
     parser.add_argument("--results", default="benchmarks/results")
     parser.add_argument("--utd4-frames", type=int, default=None, help="its budget (default all)")
     parser.add_argument("--goal-demo", default=None, help="RUN_DIR: only the goal-image demo")
+    parser.add_argument(
+        "--merge", nargs="+", default=None, help="FILE...: join calls' results into --results"
+    )
     args, extra = parser.parse_known_args()
     out, results_dir = Path(args.out), Path(args.results)
     allowed = list(task_methods(args.task))
@@ -231,6 +283,11 @@ def main() -> None:
     if args.task != "reacher":
         out = out.parent / f"{out.name}_{args.task}"
     results_dir.mkdir(parents=True, exist_ok=True)
+    if args.merge:
+        payload = merge([Path(p) for p in args.merge], results_dir / f"{name}.json",
+                        TASKS[args.task]["title"])  # fmt: skip
+        print_table(payload["summary"])
+        return
     if args.goal_demo:
         demo = goal_demo(Path(args.goal_demo), results_dir, seed=123, episodes=5)
         (results_dir / "rig_goal_demo.json").write_text(json.dumps(demo, indent=2))
@@ -274,17 +331,7 @@ def main() -> None:
         }
         (results_dir / f"{name}.json").write_text(json.dumps(payload, indent=2))
         plot(results, results_dir / f"{name}.png", args.frames, TASKS[args.task]["title"])
-    summary = summarise(results)
-    print("\n| method | final distance (mean ± std) | per seed | success (mean) |")
-    print("|---|---|---|---|")
-    for method, row in summary.items():
-        finals = row["final_distance"]
-        std = statistics.pstdev(finals) if len(finals) > 1 else 0.0
-        seeds = ", ".join(f"{f:.3f}" for f in finals)
-        print(
-            f"| {LABELS[method]} | {statistics.mean(finals):.3f} ± {std:.3f} | {seeds} | "
-            f"{statistics.mean(row['success']):.2f} |"
-        )
+    print_table(summarise(results))
 
 
 if __name__ == "__main__":

@@ -24,7 +24,9 @@ learning:
   a design is near enough to Markov for Q-learning, not only whether it can express a policy.
   ``--plan-gamma`` sets its discount per primitive; ``--memory turn`` or ``action`` appends
   the primitive that brought the robot into its state (:data:`MEMORIES`) to every method's
-  state, as ``reverie.transforms.PreviousAction`` does for a learner;
+  state, as ``reverie.transforms.PreviousAction`` does for a learner; ``--memory goal``
+  appends the goal's true bearing while it is out of view (:data:`GOAL_SECTORS`), a
+  non-visual check of what carrying the goal's place would be worth;
 - ``ceiling``: the best of the three (of those run, ``--methods``), per seed.
 
 Each policy is then played from arbitrary starts (mission 1), ``--trials`` trials per seed on
@@ -108,10 +110,45 @@ MEMORIES = {
 }
 
 
-def memory_of(design: dict) -> tuple[np.ndarray, int]:
-    """The design's memory (:data:`MEMORIES`): each primitive's class, and how many there are."""
-    memory = np.asarray(MEMORIES[design.get("memory", "none")])
-    return memory, int(memory.max()) + 1
+#: ``--memory goal``, a non-visual check: while the goal is out of view, the goal mouth's true
+#: bearing from the robot's heading, in sectors of these edges (degrees, on each side beyond
+#: the lens's edge at 75); 0 while the goal is in view. It tells what a state that carried
+#: the goal's place out of view (an estimator, no longer the camera state) would be worth.
+GOAL_SECTORS = (110.0, 145.0)
+TRUE_MEMORIES = ("goal",)
+
+
+class Memory:
+    """What ``--memory`` appends to the discrete state: a class in ``0 .. kinds - 1``.
+
+    It is set when the discrete state changes (as ``reverie.transforms.PreviousAction`` sets
+    its class), so a repeated primitive ends where it would without it. For :data:`MEMORIES`
+    the class is the primitive's that brought the robot into its state (0 at the start); for
+    ``goal`` the goal's true bearing sector while the goal is out of view (:data:`GOAL_SECTORS`).
+    """
+
+    def __init__(self, name: str, states: DiscretizeState):
+        self.name = name
+        if name in TRUE_MEMORIES:
+            self.lost = np.array(
+                [states.decode(i)["goal"][0] == "lost" for i in range(states.num_states)]
+            )
+            self.kinds = 1 + 2 * (len(GOAL_SECTORS) + 1)
+        else:
+            self.by_action = np.asarray(MEMORIES[name])
+            self.kinds = int(self.by_action.max()) + 1
+
+    def kind(self, plain: int, true: np.ndarray, action: int, start: bool) -> int:
+        """The class of discrete state ``plain``, reached by ``action`` (none at ``start``)."""
+        if self.name not in TRUE_MEMORIES:
+            return 0 if start else int(self.by_action[action])
+        if not self.lost[plain]:
+            return 0
+        x, y, heading = (float(v) for v in true[:3])
+        bearing = math.degrees(math.atan2(-y, GOAL_X - x) - heading)
+        bearing = (bearing + 180.0) % 360.0 - 180.0  # positive: on the left
+        sector = int(np.searchsorted(GOAL_SECTORS, abs(bearing)))
+        return 1 + sector + (len(GOAL_SECTORS) + 1) * (bearing < 0)
 
 
 def design_of(name: str, env_sets: list[str], state_sets: list[str]) -> dict:
@@ -146,7 +183,6 @@ class Player:
     """
 
     def __init__(self, design: dict, seed: int, mission: float = 1.0):
-        self.memory, self.kinds = memory_of(design)
         env_cfg = {**design["env"], "mission": mission}
         self.env = make_soccer_env(
             env_cfg, (BALL_GOAL,), seed=seed, max_repeats=1, design=design["state"]
@@ -154,6 +190,8 @@ class Player:
         self.base = self.env.base_env
         self.steps = [t for t in self.env.transform if hasattr(t, "step_arrays")]
         self.states: DiscretizeState = self.steps[0]
+        self.memory = Memory(design.get("memory", "none"), self.states)
+        self.kinds = self.memory.kinds
         self.action = TensorDict({"action": EYE[0]}, [])
         self.num_states = self.states.num_states * self.kinds
 
@@ -168,8 +206,9 @@ class Player:
         seen, kind, a = -1, 0, 0
         while True:
             s, true = int(last[BALL_GOAL]), last["state"]
-            if s != seen:  # the memory: the primitive that brought the robot into s
-                seen, kind = s, (0 if seen < 0 else int(self.memory[a]))
+            if s != seen:  # the memory: set as the robot comes into s
+                kind = self.memory.kind(s, true, a, start=seen < 0)
+                seen = s
             s = s * self.kinds + kind
             if record is not None:
                 record(s, true)
@@ -461,7 +500,8 @@ def planning(
     env = make_soccer_env(
         design["env"], (BALL_GOAL,), seed=2000 * seed + 7, max_repeats=30, design=design["state"]
     )
-    memory, kinds = memory_of(design)
+    memory = Memory(design.get("memory", "none"), env.transform[0])
+    kinds = memory.kinds
     n, k = env.transform[0].num_states * kinds, len(PRIMITIVES)
     rng = np.random.default_rng(seed)
     visits = np.zeros((n, k))
@@ -472,14 +512,15 @@ def planning(
     taken = 0
     while taken < actions:
         env.base_env.set_mission(float(rng.choice(missions)))
-        td, kind = env.reset(), 0
+        td = env.reset()
+        kind = memory.kind(int(td[BALL_GOAL]), td["state"].numpy(), 0, start=True)
         while taken < actions:
             s = int(td[BALL_GOAL]) * kinds + kind
             a = int(rng.integers(k)) if rng.random() < epsilon else int(behaviour[s])
             td["action"] = EYE[a]
             nxt = env.step(td)["next"]
             taken += 1
-            kind = int(memory[a])
+            kind = memory.kind(int(nxt[BALL_GOAL]), nxt["state"].numpy(), a, start=False)
             s2, end = int(nxt[BALL_GOAL]) * kinds + kind, bool(nxt["terminated"].any())
             visits[s, a] += 1
             reward[s, a] += float(nxt["scored"].any())
@@ -559,8 +600,8 @@ def main() -> None:
         "--plan-gamma", type=float, default=GAMMA, help="planning's discount per primitive"
     )
     parser.add_argument(
-        "--memory", choices=sorted(MEMORIES), default="none",
-        help="the last primitive's class, appended to the state",
+        "--memory", choices=sorted((*MEMORIES, *TRUE_MEMORIES)), default="none",
+        help="appended to the state: the last primitive's class, or the goal's true bearing",
     )  # fmt: skip
     parser.add_argument("--out", type=Path, default=RESULTS)
     args = parser.parse_args()

@@ -87,3 +87,34 @@ def test_the_hand_written_controller_shoots_on_wide_near():
     table = soccer_ceiling.geometric_table(states, design["env"])
     choose = soccer_ceiling.table_chooser(table)
     assert soccer_ceiling.play(design, choose, seed=77, trials=10)["success"] >= 70.0
+
+
+def test_the_goal_memory_of_the_ceiling_check_follows_the_true_bearing():
+    # --memory goal: 0 while the goal is in view; out of view, the goal mouth's true bearing
+    # sector, on the side it lies (left: classes 1-3, right: 4-6)
+    sys.path.insert(0, str(Path(__file__).parents[2] / "benchmarks"))
+    import soccer_ceiling
+
+    design = {**soccer_ceiling.design_of("wide_near", [], []), "memory": "goal"}
+    player = soccer_ceiling.Player(design, seed=5)
+    memory = player.memory
+    assert player.kinds == 7 and player.num_states == 7 * 11484
+    goal_x = soccer_ceiling.GOAL_X
+    # the robot at the field's centre facing the goal, then facing away, left and right
+    for heading, lost, expected in (
+        (0.0, False, 0),  # in view
+        (-0.9 * math.pi, True, 3),  # facing back and right: the goal 162 degrees on the left
+        (0.9 * math.pi, True, 6),  # the mirror image: 162 degrees on the right
+        (-0.7 * math.pi, True, 2),  # 126 degrees on the left, the middle sector
+        (-math.pi / 2, True, 1),  # facing right: the goal 90 degrees on the left
+        (math.pi / 2, True, 4),  # facing left: the goal 90 degrees on the right
+    ):
+        plain = next(i for i in range(11484) if memory.lost[i] == lost)
+        true = np.array([goal_x - 1.0, 0.0, heading, 0, 0, 0, 0], np.float32)
+        assert memory.kind(plain, true, 0, start=True) == expected, heading
+    # in play: every state's class is 0 where the goal is in view, and some are not 0
+    classes = []
+    player.trial(lambda s, _: 2, lambda s, _: classes.append((s % 7, memory.lost[s // 7])))
+    player.env.close()
+    assert all(kind == 0 for kind, lost in classes if not lost)
+    assert any(kind > 0 for kind, lost in classes if lost)

@@ -1,0 +1,45 @@
+"""benchmarks/rig_reacher.py --merge: one results file from calls run side by side."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import pytest
+
+sys.path.insert(0, str(Path(__file__).parents[2] / "benchmarks"))
+import rig_reacher  # noqa: E402
+
+
+def _run(method: str, seed: int, final: float) -> dict:
+    return {"method": method, "seed": seed, "curve": [[100, 0.3, 0.0], [200, final, 0.5]]}
+
+
+def _part(path: Path, runs: list[dict], steps: int = 200, command: str = "call") -> Path:
+    budget = {"env_steps": steps, "seeds": [0], "runs_done": len(runs), "runs_planned": 9}
+    payload = {"command": command, "machine": "m", "budget": budget, "runs": runs}
+    path.write_text(json.dumps(payload))
+    return path
+
+
+def test_merge_joins_the_calls_runs_and_the_later_file_wins(tmp_path):
+    a = _part(tmp_path / "a.json", [_run("rig", 0, 0.2), _run("oracle", 0, 0.05)], command="A")
+    b = _part(tmp_path / "b.json", [_run("rig", 1, 0.1), _run("rig", 0, 0.15)], command="B")
+    out = tmp_path / "rig_reacher.json"
+    merged = rig_reacher.merge([a, b], out, "Visual Reacher")
+    assert json.loads(out.read_text()) == merged and out.with_suffix(".png").exists()
+    assert merged["command"] == "A ; B"
+    assert merged["summary"]["rig"] == {
+        "seeds": [0, 1], "final_distance": [0.15, 0.1], "success": [0.5, 0.5]
+    }  # fmt: skip
+    assert merged["summary"]["oracle"]["final_distance"] == [0.05]
+    assert merged["budget"]["runs_done"] == 3 and merged["budget"]["seeds"] == [0, 1]
+    assert "runs_planned" not in merged["budget"]
+
+
+def test_merge_refuses_files_of_different_budgets(tmp_path):
+    a = _part(tmp_path / "a.json", [_run("rig", 0, 0.2)], steps=200)
+    b = _part(tmp_path / "b.json", [_run("rig", 1, 0.2)], steps=300)
+    with pytest.raises(SystemExit, match=r"one budget, got env_steps \[200, 300\]"):
+        rig_reacher.merge([a, b], tmp_path / "out.json", "Visual Reacher")
