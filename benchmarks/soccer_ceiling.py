@@ -26,8 +26,7 @@ learning:
   the primitive that brought the robot into its state (:data:`MEMORIES`) to every method's
   state, as ``reverie.transforms.PreviousAction`` does for a learner; ``--memory goal``
   appends the goal's true bearing while it is out of view (:data:`GOAL_SECTORS`), a
-  non-visual check of what carrying the goal's place would be worth, and ``goal_odometry``
-  the same bearing estimated from the camera's last sighting and the robot's own turns;
+  non-visual check of what carrying the goal's place would be worth;
 - ``ceiling``: the best of the three (of those run, ``--methods``), per seed.
 
 Each policy is then played from arbitrary starts (mission 1), ``--trials`` trials per seed on
@@ -73,11 +72,8 @@ from reverie.envs.soccer import (
     GOAL_HEIGHT,
     GOAL_X,
     PRIMITIVES,
-    TIMESTEP,
-    TRACK,
     camera_fov,
 )
-from reverie.envs.soccer_blobs import BLOB_INDEX
 from reverie.pipeline import builders
 from reverie.pipeline.config import SoccerEnvConfig, choice
 from reverie.transforms.vision import ALIGNMENT, ColorBlobs, DiscretizeState
@@ -119,10 +115,7 @@ MEMORIES = {
 #: the lens's edge at 75); 0 while the goal is in view. It tells what a state that carried
 #: the goal's place out of view (an estimator, no longer the camera state) would be worth.
 GOAL_SECTORS = (110.0, 145.0)
-#: ``goal`` reads the true state; ``goal_odometry`` estimates the same bearing from the camera
-#: and the robot's own turns: the goal's bearing where the camera last saw it (its image
-#: ``x`` through the lens), minus every turn the robot has made since, by its wheel commands.
-TRUE_MEMORIES = ("goal", "goal_odometry")
+TRUE_MEMORIES = ("goal",)
 
 
 class Memory:
@@ -134,17 +127,8 @@ class Memory:
     ``goal`` the goal's true bearing sector while the goal is out of view (:data:`GOAL_SECTORS`).
     """
 
-    def __init__(self, name: str, states: DiscretizeState, env: dict | None = None):
-        self.name, self.bearing = name, None
-        if name == "goal_odometry":
-            env = env or {}
-            fov_x, _ = camera_fov(env.get("fovy", 45.0), env["width"], env["height"])
-            self.half_width = math.tan(math.radians(fov_x) / 2)
-            seconds = int(env.get("frame_skip", 5)) * TIMESTEP
-            # degrees the robot turns in one primitive step (left, counter-clockwise, > 0)
-            self.turns = np.degrees(
-                [(p.right_speed - p.left_speed) / TRACK * seconds for p in PRIMITIVES]
-            )
+    def __init__(self, name: str, states: DiscretizeState):
+        self.name = name
         if name in TRUE_MEMORIES:
             self.lost = np.array(
                 [states.decode(i)["goal"][0] == "lost" for i in range(states.num_states)]
@@ -154,35 +138,14 @@ class Memory:
             self.by_action = np.asarray(MEMORIES[name])
             self.kinds = int(self.by_action.max()) + 1
 
-    def observe(self, blobs: np.ndarray, action: int | None, repeats: int = 1) -> None:
-        """``goal_odometry``: update the estimate after ``repeats`` steps of ``action``.
-
-        ``blobs`` are the camera's features after them; ``action`` is ``None`` at a reset,
-        which forgets the estimate.
-        """
-        if self.name != "goal_odometry":
-            return
-        if blobs[BLOB_INDEX["goal_present"]] > 0.5:  # positive bearing: on the left
-            x = float(blobs[BLOB_INDEX["goal_x"]])
-            self.bearing = -math.degrees(math.atan(x * self.half_width))
-        elif action is None:
-            self.bearing = None
-        elif self.bearing is not None:
-            self.bearing -= float(self.turns[action]) * repeats
-
     def kind(self, plain: int, true: np.ndarray, action: int, start: bool) -> int:
         """The class of discrete state ``plain``, reached by ``action`` (none at ``start``)."""
         if self.name not in TRUE_MEMORIES:
             return 0 if start else int(self.by_action[action])
         if not self.lost[plain]:
             return 0
-        if self.name == "goal_odometry":
-            if self.bearing is None:  # not seen since the start
-                return 0
-            bearing = self.bearing
-        else:
-            x, y, heading = (float(v) for v in true[:3])
-            bearing = math.degrees(math.atan2(-y, GOAL_X - x) - heading)
+        x, y, heading = (float(v) for v in true[:3])
+        bearing = math.degrees(math.atan2(-y, GOAL_X - x) - heading)
         bearing = (bearing + 180.0) % 360.0 - 180.0  # positive: on the left
         sector = int(np.searchsorted(GOAL_SECTORS, abs(bearing)))
         return 1 + sector + (len(GOAL_SECTORS) + 1) * (bearing < 0)
@@ -227,7 +190,7 @@ class Player:
         self.base = self.env.base_env
         self.steps = [t for t in self.env.transform if hasattr(t, "step_arrays")]
         self.states: DiscretizeState = self.steps[0]
-        self.memory = Memory(design.get("memory", "none"), self.states, design["env"])
+        self.memory = Memory(design.get("memory", "none"), self.states)
         self.kinds = self.memory.kinds
         self.action = TensorDict({"action": EYE[0]}, [])
         self.num_states = self.states.num_states * self.kinds
@@ -241,7 +204,6 @@ class Player:
         td = self.env.reset()
         last = {k: v.numpy() for k, v in td.items()}
         seen, kind, a = -1, 0, 0
-        self.memory.observe(last["blobs"], None)
         while True:
             s, true = int(last[BALL_GOAL]), last["state"]
             if s != seen:  # the memory: set as the robot comes into s
@@ -256,7 +218,6 @@ class Player:
             for t in self.steps:
                 t.step_arrays(last, arrays)
             last = arrays
-            self.memory.observe(arrays["blobs"], a)
             if arrays["done"].any():
                 break
         if arrays["scored"].any():
@@ -539,7 +500,7 @@ def planning(
     env = make_soccer_env(
         design["env"], (BALL_GOAL,), seed=2000 * seed + 7, max_repeats=30, design=design["state"]
     )
-    memory = Memory(design.get("memory", "none"), env.transform[0], design["env"])
+    memory = Memory(design.get("memory", "none"), env.transform[0])
     kinds = memory.kinds
     n, k = env.transform[0].num_states * kinds, len(PRIMITIVES)
     rng = np.random.default_rng(seed)
@@ -552,7 +513,6 @@ def planning(
     while taken < actions:
         env.base_env.set_mission(float(rng.choice(missions)))
         td = env.reset()
-        memory.observe(td["blobs"].numpy(), None)
         kind = memory.kind(int(td[BALL_GOAL]), td["state"].numpy(), 0, start=True)
         while taken < actions:
             s = int(td[BALL_GOAL]) * kinds + kind
@@ -560,7 +520,6 @@ def planning(
             td["action"] = EYE[a]
             nxt = env.step(td)["next"]
             taken += 1
-            memory.observe(nxt["blobs"].numpy(), a, int(nxt["repeats"]))
             kind = memory.kind(int(nxt[BALL_GOAL]), nxt["state"].numpy(), a, start=False)
             s2, end = int(nxt[BALL_GOAL]) * kinds + kind, bool(nxt["terminated"].any())
             visits[s, a] += 1

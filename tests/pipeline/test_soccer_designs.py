@@ -118,28 +118,3 @@ def test_the_goal_memory_of_the_ceiling_check_follows_the_true_bearing():
     player.env.close()
     assert all(kind == 0 for kind, lost in classes if not lost)
     assert any(kind > 0 for kind, lost in classes if lost)
-
-
-def test_the_goal_odometry_memory_tracks_the_true_bearing_while_the_robot_spins():
-    # --memory goal_odometry: the bearing of the camera's last sighting minus the robot's own
-    # turns; spinning in place, only the sighting's error remains (the cut goal's centroid)
-    sys.path.insert(0, str(Path(__file__).parents[2] / "benchmarks"))
-    import soccer_ceiling
-
-    design = {**soccer_ceiling.design_of("wide_near", [], []), "memory": "goal_odometry"}
-    player = soccer_ceiling.Player(design, seed=5)
-    memory, errors = player.memory, []
-
-    def record(s, true):
-        if memory.lost[s // player.kinds] and memory.bearing is not None:
-            x, y, heading = (float(v) for v in true[:3])
-            bearing = math.degrees(math.atan2(-y, soccer_ceiling.GOAL_X - x) - heading)
-            errors.append((memory.bearing - bearing + 180.0) % 360.0 - 180.0)
-
-    for _ in range(2):
-        player.trial(lambda s, _: soccer_ceiling.SPIN_RIGHT, record)
-    player.env.close()
-    assert len(errors) > 100  # the goal went out of view and came back
-    assert np.percentile(np.abs(errors), 90) < 30.0
-    memory.observe(np.zeros(len(soccer_ceiling.BLOB_INDEX), np.float32), None)
-    assert memory.bearing is None  # a reset with the goal out of view forgets it
