@@ -134,7 +134,11 @@ def run(
 
 
 def summarise(results: list[dict]) -> dict:
-    """Method -> per-seed finals (final distance in metres, success share of the goals)."""
+    """Method -> per-seed finals (final distance in metres, success share of the goals).
+
+    ``last3_distance`` is the mean final distance of each run's last three evaluations, a
+    steadier figure than the last one alone (8 goals, one episode each).
+    """
     summary = {}
     for method in METHODS:
         runs = sorted((r for r in results if r["method"] == method), key=lambda r: r["seed"])
@@ -143,6 +147,7 @@ def summarise(results: list[dict]) -> dict:
                 "seeds": [r["seed"] for r in runs],
                 "final_distance": [r["curve"][-1][1] for r in runs],
                 "success": [r["curve"][-1][2] for r in runs],
+                "last3_distance": [statistics.mean(p[1] for p in r["curve"][-3:]) for r in runs],
             }
     return summary
 

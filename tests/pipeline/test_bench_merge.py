@@ -31,7 +31,8 @@ def test_merge_joins_the_calls_runs_and_the_later_file_wins(tmp_path):
     assert json.loads(out.read_text()) == merged and out.with_suffix(".png").exists()
     assert merged["command"] == "A ; B"
     assert merged["summary"]["rig"] == {
-        "seeds": [0, 1], "final_distance": [0.15, 0.1], "success": [0.5, 0.5]
+        "seeds": [0, 1], "final_distance": [0.15, 0.1], "success": [0.5, 0.5],
+        "last3_distance": [pytest.approx(0.225), pytest.approx(0.2)],
     }  # fmt: skip
     assert merged["summary"]["oracle"]["final_distance"] == [0.05]
     assert merged["budget"]["runs_done"] == 3 and merged["budget"]["seeds"] == [0, 1]
