@@ -140,6 +140,8 @@ class JacoEnv(PixelEnv):
     ) -> None:
         if task not in TASKS:
             raise ValueError(f"Unknown Jaco task {task!r}. Allowed tasks: {', '.join(TASKS)}.")
+        if not time_limit > 0:
+            raise ValueError(f"time_limit must be > 0 seconds, got {time_limit!r}.")
         goal_task = jaco_goal_task(task) if goals else None
         super().__init__(num_envs=num_envs, frame_skip=frame_skip, device=device)
         self.task, self.size, self.camera = task, size, camera

@@ -138,3 +138,19 @@ def test_make_env():
     env = make_env("jaco", task="reach_site_vision", size=SIZE, seed=0)
     assert isinstance(env, JacoEnv)
     assert env.reset()["pixels"].shape == (SIZE, SIZE, 3)
+
+
+def test_time_limit_from_the_config_and_a_bad_one():
+    # env.time_limit reaches the env through the pipeline's builder: 0.2 s is 5 steps
+    from omegaconf import OmegaConf
+
+    from reverie.pipeline import builders
+
+    cfg = OmegaConf.create({"name": "jaco", "task": "reach_site_vision", "size": SIZE,
+                            "time_limit": 0.2, "goals": False})  # fmt: skip
+    env = builders.make_env(cfg, seed=0)
+    td = env.rollout(20, break_when_any_done=True)
+    env.close()
+    assert td.shape == (5,) and bool(td["next", "truncated"][-1])
+    with pytest.raises(ValueError, match="time_limit must be > 0 seconds, got 0"):
+        JacoEnv(size=SIZE, time_limit=0)
