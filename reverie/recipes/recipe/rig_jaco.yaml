@@ -12,5 +12,7 @@ buffer:
   size: 100000  # transitions kept
 collector:
   frames_per_batch: 50  # one episode per batch
+env:
+  time_limit: 2.0  # seconds: 50 steps, as evaluated (state oracle at 20k: 0.047 m; 0.214 m at 250)
 algo:
   success_threshold: 0.05  # hand within 5 cm of the goal site
