@@ -251,7 +251,8 @@ def merge(paths: list[Path], out: Path, title: str) -> dict:
     payload = {
         "command": " ; ".join(p["command"] for p in parts),
         "date": str(date.today()),
-        "machine": parts[0]["machine"],
+        "machine": f"{parts[0]['machine']} per call; {len(parts)} calls merged, which may "
+        "have run side by side",
         "budget": budget,
         "summary": summarise(results),
         "total_wall_s": sum(p.get("total_wall_s", 0.0) for p in parts),

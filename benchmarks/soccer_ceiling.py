@@ -115,7 +115,7 @@ MEMORIES = {
 #: the lens's edge at 75); 0 while the goal is in view. It tells what a state that carried
 #: the goal's place out of view (an estimator, no longer the camera state) would be worth.
 GOAL_SECTORS = (110.0, 145.0)
-TRUE_MEMORIES = ("goal",)
+GOAL_MEMORY = "goal"
 
 
 class Memory:
@@ -129,7 +129,7 @@ class Memory:
 
     def __init__(self, name: str, states: DiscretizeState):
         self.name = name
-        if name in TRUE_MEMORIES:
+        if name == GOAL_MEMORY:
             self.lost = np.array(
                 [states.decode(i)["goal"][0] == "lost" for i in range(states.num_states)]
             )
@@ -140,7 +140,7 @@ class Memory:
 
     def kind(self, plain: int, true: np.ndarray, action: int, start: bool) -> int:
         """The class of discrete state ``plain``, reached by ``action`` (none at ``start``)."""
-        if self.name not in TRUE_MEMORIES:
+        if self.name != GOAL_MEMORY:
             return 0 if start else int(self.by_action[action])
         if not self.lost[plain]:
             return 0
@@ -600,7 +600,7 @@ def main() -> None:
         "--plan-gamma", type=float, default=GAMMA, help="planning's discount per primitive"
     )
     parser.add_argument(
-        "--memory", choices=sorted((*MEMORIES, *TRUE_MEMORIES)), default="none",
+        "--memory", choices=sorted((*MEMORIES, GOAL_MEMORY)), default="none",
         help="appended to the state: the last primitive's class, or the goal's true bearing",
     )  # fmt: skip
     parser.add_argument("--out", type=Path, default=RESULTS)
