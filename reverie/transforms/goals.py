@@ -68,7 +68,8 @@ class GoalRelabel(Transform):
             implementation uses 0.1 / 0.4 / 0.5 / 0 (the default).
         metric: ``"euclidean"`` or ``"mahalanobis"`` (with the encoder's variance).
         reward: ``"latent"`` (``-||z' - z_g||``) or ``"pixel_mse"`` (``-mean((x' - x_g)^2)``,
-            with prior and rollout goals decoded to images), the paper's pixel ablation.
+            with prior and rollout goals decoded to images and stored goals kept as they
+            were seen), the paper's pixel ablation.
         max_future: how far ahead (in stored transitions) a future goal is searched.
         pixels_key: the image key (``("next", pixels_key)`` for the next observation).
         latent_key: where observation latents go.
@@ -150,6 +151,7 @@ class GoalRelabel(Transform):
         self.var_key = var_key if metric == "mahalanobis" else None
         self.generator = generator
         self.encoded = 0  # images passed through the encoder, for throughput accounting
+        self.decoded = 0  # goal latents decoded to images (pixel_mse only)
         self._buffer: ReplayBuffer | None = None
 
     def attach(self, buffer: ReplayBuffer) -> GoalRelabel:
@@ -300,13 +302,19 @@ class GoalRelabel(Transform):
         z, _ = self._batch_latents(tensordict, index, ())
         z_next, z_next_var = self._batch_latents(tensordict, index, ("next",))
         goal = tensordict.get(self.goal_key).clone()
-        goal_images = None
+        goal_images = x_next = None
         prior = source == RelabelSource.prior
         if prior.any():
             goal[prior] = self.vae.sample_prior(int(prior.sum()), generator=self.generator)
         if self.reward == "pixel_mse":
-            # goals without an image of their own (prior, rollout) are decoded to one
-            goal_images = self.vae.decode(goal)
+            # the images as the decoder gives them back (through the VAE's blur, if any)
+            x_next = self.vae.target(tensordict.get(("next", self.pixels_key)))
+            goal_images = torch.empty_like(x_next)
+            # only goals without an image of their own (prior, rollout) are decoded to one
+            own = (source == RelabelSource.prior) | (source == RelabelSource.rollout)
+            if own.any():
+                goal_images[own] = self.vae.decode(goal[own])
+                self.decoded += int(own.sum())
         for src in stored:
             mask = source == src
             if not mask.any():
@@ -326,8 +334,6 @@ class GoalRelabel(Transform):
         tensordict.set(self.goal_key, goal)
         tensordict.set(("next", self.goal_key), goal)
         if self.reward == "pixel_mse":
-            # the images as the decoder gives them back (through the VAE's blur, if any)
-            x_next = self.vae.target(tensordict.get(("next", self.pixels_key)))
             reward = -(x_next - goal_images).pow(2).flatten(-3).mean(-1, keepdim=True)
         else:
             var = z_next_var if self.metric == "mahalanobis" else None

@@ -43,11 +43,12 @@ def _encode_rows(vae: VAE, td: TensorDict) -> TensorDict:
     return td
 
 
-def _buffer(vae: VAE, rollout: TensorDict, *, cache: bool, seed: int = 0):
+def _buffer(vae: VAE, rollout: TensorDict, *, cache: bool, seed: int = 0, reward="latent"):
     rb = TensorDictReplayBuffer(storage=LazyTensorStorage(100), batch_size=32)
     relabel = GoalRelabel(
         vae,
         fractions=[0.25, 0.25, 0.25, 0.25],
+        reward=reward,
         cache=cache,
         version_key=VERSION,
         generator=torch.Generator().manual_seed(seed),
@@ -166,3 +167,26 @@ def test_cache_needs_the_index_and_a_variance_key_for_mahalanobis(rollout):
     rows = _encode_rows(vae, rollout[:4])
     with pytest.raises(KeyError, match="index"):
         relabel(rows)
+
+
+def test_pixel_mse_decodes_only_goals_without_an_image(rollout):
+    torch.manual_seed(0)
+    vae = VAE(size=SIZE, latent_dim=4, depth=8)
+    rows = _encode_rows(vae, rollout)
+    rb, relabel = _buffer(vae, rows, cache=True, reward="pixel_mse")
+    rb.extend(rows)
+    batch = rb.sample()
+    source = batch["relabel_source"]
+    own = (source == 0) | (source == 2)  # rollout and prior goals have no image of their own
+    assert own.any() and (~own).any()
+    assert relabel.decoded == int(own.sum())
+    with torch.no_grad():
+        x_next = vae.target(batch["next", "pixels"]).flatten(1)
+        decoded = vae.decode(batch["goal", "latent"][own]).flatten(1)
+    mse = -(x_next[own] - decoded).pow(2).mean(-1, keepdim=True)
+    torch.testing.assert_close(batch["next", "reward"][own], mse, atol=1e-6, rtol=0)
+    # a future or buffer goal's image is a stored image as seen, not a decoding
+    seen = vae.target(torch.cat([rows["pixels"], rows["next", "pixels"]])).flatten(1)
+    stored_mse = -torch.cdist(x_next[~own], seen).pow(2) / seen.shape[1]
+    gap = (stored_mse - batch["next", "reward"][~own]).abs().min(-1).values
+    assert gap.max() < 1e-5, gap.max()
