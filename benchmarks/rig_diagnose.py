@@ -1,6 +1,11 @@
-"""What a finished RIG-family run on Visual Reacher learned, joint by joint.
+"""What a finished RIG-family run learned: its goal space on any task, joint by joint on reacher.
 
 For each run folder (its last checkpoint, its config and its replay):
+
+- **Goal-space probe** (latent runs, any task, e.g. Jaco): whether the latent distance orders
+  stored frames by the true distance of what they show (``goal_space_probe``).
+
+On Visual Reacher also:
 
 - **Latent probes** (latent runs only): the VAE's latent means of 3000 stored frames, and how
   well they locate each joint: the R² of a 5-nearest-neighbour regression (in latent space) of
@@ -81,6 +86,58 @@ def latent_probes(vae: VAE, replay: TensorDict, seed: int) -> dict:
 
 
 WRIST_BANDS = ((0.0, 0.25), (0.25, 0.5), (0.5, 1.0), (1.0, 1.5), (1.5, 2.0), (2.0, 2.5), (2.5, 4.0))
+
+
+def goal_space_probe(vae: VAE, replay: TensorDict, seed: int, threshold: float) -> dict:
+    """Whether the latent distance orders stored frames by the true distance of what they show.
+
+    Any task: ``achieved_goal`` is what the goal images show (reacher's fingertip, Jaco's
+    hand). Of 3000 stored frames, 200 serve in turn as the goal; for each, the rank correlation
+    over the other frames of latent distance against true distance, and the chance that a frame
+    within ``threshold`` of the goal is nearer in latent space than one beyond 3 ``threshold``
+    (1: the latent reward always prefers the reached frame; 0.5: it cannot tell them apart).
+    Also the 5-nearest-neighbour R² of each goal coordinate from the latents (held-out frames)
+    and the true error of the nearest latent neighbour, beside the frames' own spread.
+    """
+    gen = torch.Generator().manual_seed(seed)
+    rows = torch.randperm(len(replay), generator=gen)[:3000]
+    with torch.no_grad():
+        z = torch.cat(
+            [vae.encode(replay["pixels"][rows[i : i + 500]])[0] for i in range(0, len(rows), 500)]
+        )
+    g = replay["achieved_goal"][rows].float()
+    fit, test = slice(0, 2000), slice(2000, len(rows))
+    near = torch.cdist(z[test], z[fit]).topk(5, largest=False).indices
+    pred = g[fit][near].mean(1)
+    r2 = 1 - ((pred - g[test]) ** 2).mean(0) / g[test].var(0)
+    true, latent = torch.cdist(g, g), torch.cdist(z, z)
+    corr, prefer = [], []
+    for k in range(200):
+        others = torch.ones(len(rows), dtype=torch.bool)
+        others[k] = False
+        t, d = true[k, others], latent[k, others]
+        corr.append(float(torch.corrcoef(torch.stack([_ranks(t), _ranks(d)]))[0, 1]))
+        close, far = d[t < threshold], d[t > 3 * threshold]
+        if len(close) and len(far):
+            prefer.append(float((close[:, None] < far[None]).float().mean()))
+
+    def median(values: list[float]) -> float | None:
+        return round(sorted(values)[len(values) // 2], 3) if values else None
+
+    return {
+        "frames": len(rows),
+        "goal_spread_median_m": round(
+            float(true[torch.triu_indices(300, 300, 1).unbind()].median()), 4
+        ),
+        "knn_r2": [round(float(v), 3) for v in r2],
+        "nearest_latent_goal_error_m": round(
+            float((g[fit][near[:, 0]] - g[test]).norm(dim=-1).median()), 4
+        ),
+        "rank_correlation_median": median(corr),
+        "close_preferred_median": median(prefer),
+        "close_preferred_goals": len(prefer),
+        "threshold_m": threshold,
+    }
 
 
 def _ranks(x: torch.Tensor) -> torch.Tensor:
@@ -166,11 +223,15 @@ def diagnose(run_dir: Path, episodes: int, seed: int) -> dict:
         "frames": int(ckpt["frames"]),
         "reward": choice(algo.reward),
     }
+    reacher = cfg.env.name == "dmc" and cfg.env.get("domain", "reacher") == "reacher"
     if vae is not None:
         vae.load_state_dict(ckpt["vae"])
         vae.eval()
-        out["latent"] = latent_probes(vae, replay, seed)
-    out["endings"] = greedy_endings(cfg, vae, ckpt, episodes, seed)
+        out["goal_space"] = goal_space_probe(vae, replay, seed, float(algo.success_threshold))
+        if reacher:
+            out["latent"] = latent_probes(vae, replay, seed)
+    if reacher:
+        out["endings"] = greedy_endings(cfg, vae, ckpt, episodes, seed)
     actions = replay["action"][-3000:]
     out["replay_actions_saturated"] = round(float((actions.abs() > 0.95).float().mean()), 3)
     return out

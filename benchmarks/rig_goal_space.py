@@ -1,0 +1,145 @@
+"""Which VAE settings give a latent space that locates what the goal images show (any task).
+
+Takes a finished RIG run (its config and its replay of uint8 frames) and trains fresh VAEs on
+those stored frames, one per setting, with the recipe's own ``fit_vae`` (KL warm-up over the
+first half, the collapse guard), for ``--steps`` steps each. Each VAE, and the run's own
+trained one, then goes through ``rig_diagnose.goal_space_probe``: whether the latent distance
+orders stored frames by the true distance of what they show (``achieved_goal``: reacher's
+fingertip, Jaco's hand), how well the latents locate it (5-NN R², the nearest latent
+neighbour's true error), and how often a frame within the success threshold of a goal is
+nearer in latent space than one beyond three times it.
+
+A setting is a space-separated list of ``algo`` keys (``latent_dim=8 beta=0.1``). The frames'
+size is the run's: settings cannot change ``env.size``. This checks the representation alone,
+without a policy; a setting that locates the hand here is worth a training run.
+
+    python benchmarks/rig_goal_space.py RUN_DIR --steps 3000 --setting "latent_dim=16"
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import json
+import platform
+import sys
+import time
+from datetime import date
+from pathlib import Path
+
+import torch
+from omegaconf import OmegaConf
+from tensordict import TensorDict
+
+from reverie.algos.rig import build_vae, fit_vae
+from reverie.losses.vae import VAELoss
+from reverie.pipeline import builders
+from reverie.pipeline.checkpoint import load_checkpoint
+from reverie.pipeline.config import choice
+
+sys.path.insert(0, str(Path(__file__).parent))
+from rig_diagnose import goal_space_probe  # noqa: E402
+
+
+def parse_setting(text: str) -> dict[str, object]:
+    """``"latent_dim=8 beta=0.1"`` -> ``{"latent_dim": 8, "beta": 0.1}`` (YAML values)."""
+    out: dict[str, object] = {}
+    for item in text.split():
+        key, sep, value = item.partition("=")
+        if not sep or not key:
+            raise ValueError(f"a setting is KEY=VALUE items, got {item!r} in {text!r}.")
+        out[key] = _number(value)
+    return out
+
+
+def _number(value: str) -> object:
+    for kind in (int, float):
+        try:
+            return kind(value)
+        except ValueError:
+            pass
+    return value
+
+
+def train_setting(cfg, replay: TensorDict, setting: dict, steps: int, seed: int) -> tuple:
+    """A fresh VAE with ``setting``'s ``algo`` keys, fitted to the stored frames."""
+    cfg = copy.deepcopy(cfg)
+    for key, value in setting.items():
+        if key not in cfg.algo:
+            raise KeyError(f"unknown algo key {key!r} in setting {setting}.")
+        cfg.algo[key] = value
+    algo = cfg.algo
+    torch.manual_seed(seed)
+    vae = build_vae(cfg)
+    loss = VAELoss(vae, beta=algo.beta, free_bits=algo.free_bits)
+    optim = vae.track(builders.make_optimizer(algo.vae_optim, vae.parameters()))
+    gen = torch.Generator().manual_seed(seed)
+
+    def images(n: int) -> TensorDict:
+        rows = torch.randint(len(replay), (n,), generator=gen)
+        return TensorDict(pixels=replay["pixels"][rows], batch_size=[n])
+
+    t = time.perf_counter()
+    fit = fit_vae(
+        loss,
+        optim,
+        images,
+        steps,
+        beta=float(algo.beta),
+        batch_size=algo.vae_batch_size,
+        warmup=True,
+        threshold=algo.collapse_threshold,
+        check_every=algo.collapse_check_every,
+        action=choice(algo.collapse_action),
+        decay=algo.collapse_beta_decay,
+    )
+    vae.eval()
+    info = {"active_dims": int(fit["active"]), "restarts": int(fit["restarts"])}
+    info["train_s"] = round(time.perf_counter() - t, 1)
+    return vae, info
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("run", type=Path)
+    parser.add_argument("--setting", action="append", default=None, help="algo KEY=VALUE ...")
+    parser.add_argument("--steps", type=int, default=3000)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--probe-seed", type=int, default=999)
+    parser.add_argument("--json", default=None)
+    args = parser.parse_args()
+    if args.steps < 1:
+        parser.error(f"--steps must be >= 1, got {args.steps}.")
+    torch.set_num_threads(1)
+    ckpt = load_checkpoint(args.run)
+    cfg = OmegaConf.create(ckpt["config"])
+    threshold = float(cfg.algo.success_threshold)
+    replay = TensorDict.load_memmap(args.run / "buffer")
+    replay = replay[: int(ckpt["frames"])] if len(replay) > int(ckpt["frames"]) else replay
+    own = build_vae(cfg)
+    if own is None:
+        raise SystemExit(f"{args.run} is a state run: it has no VAE to probe.")
+    own.load_state_dict(ckpt["vae"])
+    own.eval()
+    rows = [{"setting": "the run's own VAE", "frames": int(ckpt["frames"])}]
+    rows[0]["goal_space"] = goal_space_probe(own, replay, args.probe_seed, threshold)
+    print(json.dumps(rows[-1]), flush=True)
+    for text in args.setting or ["latent_dim=4"]:
+        vae, info = train_setting(cfg, replay, parse_setting(text), args.steps, args.seed)
+        probe = goal_space_probe(vae, replay, args.probe_seed, threshold)
+        rows.append({"setting": text, "steps": args.steps, **info, "goal_space": probe})
+        print(json.dumps(rows[-1]), flush=True)
+        if args.json:
+            payload = {
+                "command": " ".join(["python", Path(sys.argv[0]).as_posix(), *sys.argv[1:]]),
+                "date": str(date.today()),
+                "machine": f"{platform.machine()} CPU, 1 torch thread",
+                "run": {"env": OmegaConf.to_container(cfg.env), "frames": int(ckpt["frames"])},
+                "budget": {"vae_steps": args.steps, "probe_frames": probe["frames"]},
+                "rows": rows,
+            }
+            Path(args.json).write_text(json.dumps(payload, indent=2))
+
+
+if __name__ == "__main__":
+    main()
