@@ -88,7 +88,7 @@ def latent_probes(vae: VAE, replay: TensorDict, seed: int) -> dict:
 WRIST_BANDS = ((0.0, 0.25), (0.25, 0.5), (0.5, 1.0), (1.0, 1.5), (1.5, 2.0), (2.0, 2.5), (2.5, 4.0))
 
 
-def goal_space_probe(vae: VAE, replay: TensorDict, seed: int, threshold: float) -> dict:
+def goal_space_probe(vae: VAE | None, replay: TensorDict, seed: int, threshold: float) -> dict:
     """Whether the latent distance orders stored frames by the true distance of what they show.
 
     Any task: ``achieved_goal`` is what the goal images show (reacher's fingertip, Jaco's
@@ -97,14 +97,19 @@ def goal_space_probe(vae: VAE, replay: TensorDict, seed: int, threshold: float) 
     within ``threshold`` of the goal is nearer in latent space than one beyond 3 ``threshold``
     (1: the latent reward always prefers the reached frame; 0.5: it cannot tell them apart).
     Also the 5-nearest-neighbour R² of each goal coordinate from the latents (held-out frames)
-    and the true error of the nearest latent neighbour, beside the frames' own spread.
+    and the true error of the nearest latent neighbour, beside the frames' own spread. With
+    ``vae=None`` the flattened raw pixels stand for the latents: the reference of what the
+    images themselves locate.
     """
     gen = torch.Generator().manual_seed(seed)
     rows = torch.randperm(len(replay), generator=gen)[:3000]
-    with torch.no_grad():
-        z = torch.cat(
-            [vae.encode(replay["pixels"][rows[i : i + 500]])[0] for i in range(0, len(rows), 500)]
-        )
+    if vae is None:  # the raw pixels as the code: what the images themselves tell apart
+        z = replay["pixels"][rows].flatten(1).float() / 255
+    else:
+        with torch.no_grad():
+            z = torch.cat(
+                [vae.encode(replay["pixels"][rows[i : i + 500]])[0] for i in range(0, 3000, 500)]
+            )
     g = replay["achieved_goal"][rows].float()
     fit, test = slice(0, 2000), slice(2000, len(rows))
     near = torch.cdist(z[test], z[fit]).topk(5, largest=False).indices

@@ -7,7 +7,8 @@ trained one, then goes through ``rig_diagnose.goal_space_probe``: whether the la
 orders stored frames by the true distance of what they show (``achieved_goal``: reacher's
 fingertip, Jaco's hand), how well the latents locate it (5-NN R², the nearest latent
 neighbour's true error), and how often a frame within the success threshold of a goal is
-nearer in latent space than one beyond three times it.
+nearer in latent space than one beyond three times it. The raw pixels go through the same
+probe first, as the reference of what the frames themselves locate.
 
 A setting is a space-separated list of ``algo`` keys (``latent_dim=8 beta=0.1``). The frames'
 size is the run's: settings cannot change ``env.size``. This checks the representation alone,
@@ -121,9 +122,10 @@ def main() -> None:
         raise SystemExit(f"{args.run} is a state run: it has no VAE to probe.")
     own.load_state_dict(ckpt["vae"])
     own.eval()
-    rows = [{"setting": "the run's own VAE", "frames": int(ckpt["frames"])}]
-    rows[0]["goal_space"] = goal_space_probe(own, replay, args.probe_seed, threshold)
-    print(json.dumps(rows[-1]), flush=True)
+    rows = [{"setting": "raw pixels"}, {"setting": "the run's own VAE"}]
+    for row, vae in zip(rows, (None, own)):
+        row["goal_space"] = goal_space_probe(vae, replay, args.probe_seed, threshold)
+        print(json.dumps(row), flush=True)
     for text in args.setting or ["latent_dim=4"]:
         vae, info = train_setting(cfg, replay, parse_setting(text), args.steps, args.seed)
         probe = goal_space_probe(vae, replay, args.probe_seed, threshold)
