@@ -107,18 +107,25 @@ def goal_space_probe(vae: VAE | None, replay: TensorDict, seed: int, threshold: 
         z = replay["pixels"][rows].flatten(1).float() / 255
     else:
         with torch.no_grad():
-            z = torch.cat(
-                [vae.encode(replay["pixels"][rows[i : i + 500]])[0] for i in range(0, 3000, 500)]
-            )
-    g = replay["achieved_goal"][rows].float()
-    fit, test = slice(0, 2000), slice(2000, len(rows))
+            z = torch.cat([vae.encode(replay["pixels"][part])[0] for part in rows.split(500)])
+    return probe_codes(z, replay["achieved_goal"][rows].float(), threshold)
+
+
+def probe_codes(z: torch.Tensor, g: torch.Tensor, threshold: float, goals: int = 200) -> dict:
+    """:func:`goal_space_probe`'s figures for codes ``z`` (N, D) of frames showing ``g`` (N, G).
+
+    The first two thirds of the rows fit the nearest-neighbour regression, the rest test it;
+    the first ``goals`` rows serve as goals.
+    """
+    n = len(z)
+    fit, test = slice(0, 2 * n // 3), slice(2 * n // 3, n)
     near = torch.cdist(z[test], z[fit]).topk(5, largest=False).indices
     pred = g[fit][near].mean(1)
     r2 = 1 - ((pred - g[test]) ** 2).mean(0) / g[test].var(0)
     true, latent = torch.cdist(g, g), torch.cdist(z, z)
     corr, prefer = [], []
-    for k in range(200):
-        others = torch.ones(len(rows), dtype=torch.bool)
+    for k in range(min(goals, n)):
+        others = torch.ones(n, dtype=torch.bool)
         others[k] = False
         t, d = true[k, others], latent[k, others]
         corr.append(float(torch.corrcoef(torch.stack([_ranks(t), _ranks(d)]))[0, 1]))
@@ -129,11 +136,10 @@ def goal_space_probe(vae: VAE | None, replay: TensorDict, seed: int, threshold: 
     def median(values: list[float]) -> float | None:
         return round(sorted(values)[len(values) // 2], 3) if values else None
 
+    pairs = torch.triu_indices(min(n, 300), min(n, 300), 1).unbind()
     return {
-        "frames": len(rows),
-        "goal_spread_median_m": round(
-            float(true[torch.triu_indices(300, 300, 1).unbind()].median()), 4
-        ),
+        "frames": n,
+        "goal_spread_median_m": round(float(true[pairs].median()), 4),
         "knn_r2": [round(float(v), 3) for v in r2],
         "nearest_latent_goal_error_m": round(
             float((g[fit][near[:, 0]] - g[test]).norm(dim=-1).median()), 4

@@ -10,7 +10,8 @@ neighbour's true error), and how often a frame within the success threshold of a
 nearer in latent space than one beyond three times it. The raw pixels go through the same
 probe first, as the reference of what the frames themselves locate.
 
-A setting is a space-separated list of ``algo`` keys (``latent_dim=8 beta=0.1``). The frames'
+A setting is a space-separated list of ``algo`` keys (``latent_dim=8 beta=0.1``); without
+any, only the raw pixels and the run's own VAE are probed. The frames'
 size is the run's: settings cannot change ``env.size``. This checks the representation alone,
 without a policy; a setting that locates the hand here is worth a training run.
 
@@ -126,21 +127,28 @@ def main() -> None:
     for row, vae in zip(rows, (None, own)):
         row["goal_space"] = goal_space_probe(vae, replay, args.probe_seed, threshold)
         print(json.dumps(row), flush=True)
-    for text in args.setting or ["latent_dim=4"]:
+    write(args, cfg, ckpt, rows)
+    for text in args.setting or []:
         vae, info = train_setting(cfg, replay, parse_setting(text), args.steps, args.seed)
         probe = goal_space_probe(vae, replay, args.probe_seed, threshold)
         rows.append({"setting": text, "steps": args.steps, **info, "goal_space": probe})
         print(json.dumps(rows[-1]), flush=True)
-        if args.json:
-            payload = {
-                "command": " ".join(["python", Path(sys.argv[0]).as_posix(), *sys.argv[1:]]),
-                "date": str(date.today()),
-                "machine": f"{platform.machine()} CPU, 1 torch thread",
-                "run": {"env": OmegaConf.to_container(cfg.env), "frames": int(ckpt["frames"])},
-                "budget": {"vae_steps": args.steps, "probe_frames": probe["frames"]},
-                "rows": rows,
-            }
-            Path(args.json).write_text(json.dumps(payload, indent=2))
+        write(args, cfg, ckpt, rows)
+
+
+def write(args, cfg, ckpt: dict, rows: list[dict]) -> None:
+    """Rewrite ``--json`` (if given) with every row so far."""
+    if not args.json:
+        return
+    payload = {
+        "command": " ".join(["python", Path(sys.argv[0]).as_posix(), *sys.argv[1:]]),
+        "date": str(date.today()),
+        "machine": f"{platform.machine()} CPU, 1 torch thread",
+        "run": {"env": OmegaConf.to_container(cfg.env), "frames": int(ckpt["frames"])},
+        "budget": {"vae_steps": args.steps, "probe_frames": rows[0]["goal_space"]["frames"]},
+        "rows": rows,
+    }
+    Path(args.json).write_text(json.dumps(payload, indent=2))
 
 
 if __name__ == "__main__":

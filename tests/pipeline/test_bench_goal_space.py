@@ -1,0 +1,33 @@
+"""The goal-space probe of benchmarks/rig_diagnose.py and rig_goal_space.py's settings."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+sys.path.insert(0, str(Path(__file__).parents[2] / "benchmarks"))
+import rig_diagnose  # noqa: E402
+import rig_goal_space  # noqa: E402
+
+
+def test_a_code_that_is_the_goal_orders_frames_perfectly_and_noise_does_not():
+    g = torch.rand(600, 2, generator=torch.Generator().manual_seed(0))
+    exact = rig_diagnose.probe_codes(2 * g, g, threshold=0.05, goals=50)
+    assert exact["rank_correlation_median"] == pytest.approx(1.0)
+    assert exact["close_preferred_median"] == pytest.approx(1.0)
+    assert min(exact["knn_r2"]) > 0.95 and exact["nearest_latent_goal_error_m"] < 0.05
+    noise = torch.rand(600, 2, generator=torch.Generator().manual_seed(1))
+    blind = rig_diagnose.probe_codes(noise, g, threshold=0.05, goals=50)
+    assert abs(blind["rank_correlation_median"]) < 0.2
+    assert 0.3 < blind["close_preferred_median"] < 0.7
+    assert max(blind["knn_r2"]) < 0.2 and blind["nearest_latent_goal_error_m"] > 0.2
+
+
+def test_settings_parse_to_numbers_and_bad_items_name_themselves():
+    setting = rig_goal_space.parse_setting("latent_dim=8 beta=0.05 collapse_action=warmup")
+    assert setting == {"latent_dim": 8, "beta": 0.05, "collapse_action": "warmup"}
+    with pytest.raises(ValueError, match="'beta'"):
+        rig_goal_space.parse_setting("latent_dim=8 beta")
