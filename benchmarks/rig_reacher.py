@@ -235,7 +235,8 @@ def merge(paths: list[Path], out: Path, title: str) -> dict:
     """One results file from several calls' files (e.g. two run side by side).
 
     Every call must have the same budget of env steps. A (method, seed) run found in two
-    files is taken from the later one. The commands are joined with `` ; ``.
+    files is taken from the later one. The commands are joined with `` ; ``; a file merged
+    before brings its own calls, so merging it again does not nest its ``machine``.
     """
     parts = [json.loads(Path(p).read_text()) for p in paths]
     steps = {p["budget"]["env_steps"] for p in parts}
@@ -248,10 +249,13 @@ def merge(paths: list[Path], out: Path, title: str) -> dict:
     budget = {**parts[0]["budget"], "runs_done": len(results)}
     budget["seeds"] = sorted({r["seed"] for r in results})
     budget.pop("runs_planned", None)
+    # a file merged before counts its own calls (one command each), and its machine once
+    commands = [c for p in parts for c in p["command"].split(" ; ")]
+    machine = parts[0]["machine"].split(" per call; ")[0]
     payload = {
-        "command": " ; ".join(p["command"] for p in parts),
+        "command": " ; ".join(commands),
         "date": str(date.today()),
-        "machine": f"{parts[0]['machine']} per call; {len(parts)} calls merged, which may "
+        "machine": f"{machine} per call; {len(commands)} calls merged, which may "
         "have run side by side",
         "budget": budget,
         "summary": summarise(results),

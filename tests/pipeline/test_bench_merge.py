@@ -44,3 +44,14 @@ def test_merge_refuses_files_of_different_budgets(tmp_path):
     b = _part(tmp_path / "b.json", [_run("rig", 1, 0.2)], steps=300)
     with pytest.raises(SystemExit, match=r"one budget, got env_steps \[200, 300\]"):
         rig_reacher.merge([a, b], tmp_path / "out.json", "Visual Reacher")
+
+
+def test_merging_a_merged_file_again_counts_its_calls_without_nesting(tmp_path):
+    a = _part(tmp_path / "a.json", [_run("rig", 0, 0.2)], command="A")
+    b = _part(tmp_path / "b.json", [_run("rig", 1, 0.1)], command="B")
+    first = rig_reacher.merge([a, b], tmp_path / "ab.json", "Visual Reacher")
+    c = _part(tmp_path / "c.json", [_run("her", 0, 0.3)], command="C")
+    again = rig_reacher.merge([tmp_path / "ab.json", c], tmp_path / "abc.json", "Visual Reacher")
+    assert first["machine"] == "m per call; 2 calls merged, which may have run side by side"
+    assert again["machine"] == "m per call; 3 calls merged, which may have run side by side"
+    assert again["command"] == "A ; B ; C" and again["budget"]["runs_done"] == 3
