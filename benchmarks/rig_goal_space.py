@@ -33,11 +33,10 @@ import torch
 from omegaconf import OmegaConf
 from tensordict import TensorDict
 
-from reverie.algos.rig import build_vae, fit_vae
+from reverie.algos.rig import build_vae, fit_vae_with
 from reverie.losses.vae import VAELoss
 from reverie.pipeline import builders
 from reverie.pipeline.checkpoint import load_checkpoint
-from reverie.pipeline.config import choice
 
 sys.path.insert(0, str(Path(__file__).parent))
 from rig_diagnose import goal_space_probe  # noqa: E402
@@ -82,19 +81,7 @@ def train_setting(cfg, replay: TensorDict, setting: dict, steps: int, seed: int)
         return TensorDict(pixels=replay["pixels"][rows], batch_size=[n])
 
     t = time.perf_counter()
-    fit = fit_vae(
-        loss,
-        optim,
-        images,
-        steps,
-        beta=float(algo.beta),
-        batch_size=algo.vae_batch_size,
-        warmup=True,
-        threshold=algo.collapse_threshold,
-        check_every=algo.collapse_check_every,
-        action=choice(algo.collapse_action),
-        decay=algo.collapse_beta_decay,
-    )
+    fit = fit_vae_with(algo, loss, optim, images, steps, beta=float(algo.beta), warmup=True)
     vae.eval()
     info = {"active_dims": int(fit["active"]), "restarts": int(fit["restarts"])}
     info["train_s"] = round(time.perf_counter() - t, 1)

@@ -57,6 +57,7 @@ __all__ = [
     "build_vae",
     "evaluate_rig_run",
     "fit_vae",
+    "fit_vae_with",
     "build_td3",
     "TD3Parts",
     "td3_update",
@@ -214,19 +215,7 @@ def _vae_round(
     def images(n: int) -> TensorDictBase:
         return rb.storage[torch.randint(len(rb), (n,))].select("pixels")
 
-    fit = fit_vae(
-        vae_loss,
-        vae_optim,
-        images,
-        steps,
-        beta=beta,
-        batch_size=algo.vae_batch_size,
-        warmup=warmup,
-        threshold=algo.collapse_threshold,
-        check_every=algo.collapse_check_every,
-        action=choice(algo.collapse_action),
-        decay=algo.collapse_beta_decay,
-    )
+    fit = fit_vae_with(algo, vae_loss, vae_optim, images, steps, beta=beta, warmup=warmup)
     logs = {"train/vae_restarts": fit["restarts"], "train/vae_active_dims": fit["active"]}
     logs["train/vae_beta"] = fit["beta"]
     logs.update({f"train/vae_spread_{d}": float(v) for d, v in enumerate(fit["spread"])})
@@ -438,6 +427,32 @@ def td3_update(
 
 
 COLLAPSE_ACTIONS = ("reinit", "warmup")
+
+
+def fit_vae_with(
+    algo: DictConfig,
+    vae_loss: VAELoss,
+    optim: torch.optim.Optimizer,
+    images: Callable[[int], TensorDictBase],
+    steps: int,
+    *,
+    beta: float,
+    warmup: bool,
+) -> dict[str, Any]:
+    """:func:`fit_vae` with the batch size and the collapse guard's keys of the ``algo`` node."""
+    return fit_vae(
+        vae_loss,
+        optim,
+        images,
+        steps,
+        beta=beta,
+        batch_size=algo.vae_batch_size,
+        warmup=warmup,
+        threshold=algo.collapse_threshold,
+        check_every=algo.collapse_check_every,
+        action=choice(algo.collapse_action),
+        decay=algo.collapse_beta_decay,
+    )
 
 
 @torch.no_grad()
