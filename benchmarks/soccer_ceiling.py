@@ -26,7 +26,8 @@ learning:
   the primitive that brought the robot into its state (:data:`MEMORIES`) to every method's
   state, as ``reverie.transforms.PreviousAction`` does for a learner; ``--memory goal``
   appends the goal's true bearing while it is out of view (:data:`GOAL_SECTORS`), a
-  non-visual check of what carrying the goal's place would be worth;
+  non-visual check of what carrying the goal's place would be worth, and ``--memory ball``
+  the ball's direction of motion as the robot enters its state (:data:`BALL_STILL`);
 - ``ceiling``: the best of the three (of those run, ``--methods``), per seed.
 
 Each policy is then played from arbitrary starts (mission 1), ``--trials`` trials per seed on
@@ -56,6 +57,7 @@ import time
 from collections import Counter
 from pathlib import Path
 
+import mujoco
 import numpy as np
 import soccer_oracle
 import torch
@@ -116,6 +118,12 @@ MEMORIES = {
 #: the goal's place out of view (an estimator, no longer the camera state) would be worth.
 GOAL_SECTORS = (110.0, 145.0)
 GOAL_MEMORY = "goal"
+#: ``--memory ball``, a non-visual check: how the ball moves as the robot enters its state,
+#: 0 below this speed (m/s), else its direction from the robot's heading in 4 quarters: ahead,
+#: to the left, behind, to the right. One camera frame cannot show it; the ball is a free body
+#: that rolls on after a push, while the robot is kinematic.
+BALL_STILL = 0.1
+BALL_MEMORY = "ball"
 
 
 class Memory:
@@ -127,9 +135,15 @@ class Memory:
     ``goal`` the goal's true bearing sector while the goal is out of view (:data:`GOAL_SECTORS`).
     """
 
-    def __init__(self, name: str, states: DiscretizeState):
-        self.name = name
-        if name == GOAL_MEMORY:
+    def __init__(self, name: str, states: DiscretizeState, base=None):
+        self.name, self.base = name, base
+        if name == BALL_MEMORY:
+            if base is None:
+                raise ValueError("--memory ball reads the ball's velocity: it needs the env.")
+            joint = mujoco.mj_name2id(base.model, mujoco.mjtObj.mjOBJ_JOINT, "ball")
+            self.ball_dof = int(base.model.jnt_dofadr[joint])
+            self.kinds = 5
+        elif name == GOAL_MEMORY:
             self.lost = np.array(
                 [states.decode(i)["goal"][0] == "lost" for i in range(states.num_states)]
             )
@@ -140,6 +154,13 @@ class Memory:
 
     def kind(self, plain: int, true: np.ndarray, action: int, start: bool) -> int:
         """The class of discrete state ``plain``, reached by ``action`` (none at ``start``)."""
+        if self.name == BALL_MEMORY:
+            vx, vy = self.base.data.qvel[self.ball_dof : self.ball_dof + 2]
+            if math.hypot(vx, vy) < BALL_STILL:
+                return 0
+            way = math.degrees(math.atan2(vy, vx) - float(true[2]))
+            way = (way + 180.0) % 360.0 - 180.0  # 0: the way the robot faces; positive: left
+            return 1 + int(((way + 45.0) % 360.0) // 90.0)  # ahead, left, behind, right
         if self.name != GOAL_MEMORY:
             return 0 if start else int(self.by_action[action])
         if not self.lost[plain]:
@@ -190,7 +211,7 @@ class Player:
         self.base = self.env.base_env
         self.steps = [t for t in self.env.transform if hasattr(t, "step_arrays")]
         self.states: DiscretizeState = self.steps[0]
-        self.memory = Memory(design.get("memory", "none"), self.states)
+        self.memory = Memory(design.get("memory", "none"), self.states, self.base)
         self.kinds = self.memory.kinds
         self.action = TensorDict({"action": EYE[0]}, [])
         self.num_states = self.states.num_states * self.kinds
@@ -500,7 +521,7 @@ def planning(
     env = make_soccer_env(
         design["env"], (BALL_GOAL,), seed=2000 * seed + 7, max_repeats=30, design=design["state"]
     )
-    memory = Memory(design.get("memory", "none"), env.transform[0])
+    memory = Memory(design.get("memory", "none"), env.transform[0], env.base_env)
     kinds = memory.kinds
     n, k = env.transform[0].num_states * kinds, len(PRIMITIVES)
     rng = np.random.default_rng(seed)
@@ -600,7 +621,7 @@ def main() -> None:
         "--plan-gamma", type=float, default=GAMMA, help="planning's discount per primitive"
     )
     parser.add_argument(
-        "--memory", choices=sorted((*MEMORIES, GOAL_MEMORY)), default="none",
+        "--memory", choices=sorted((*MEMORIES, GOAL_MEMORY, BALL_MEMORY)), default="none",
         help="appended to the state: the last primitive's class, or the goal's true bearing",
     )  # fmt: skip
     parser.add_argument("--out", type=Path, default=RESULTS)

@@ -118,3 +118,31 @@ def test_the_goal_memory_of_the_ceiling_check_follows_the_true_bearing():
     player.env.close()
     assert all(kind == 0 for kind, lost in classes if not lost)
     assert any(kind > 0 for kind, lost in classes if lost)
+
+
+def test_the_ball_memory_of_the_ceiling_check_reads_how_the_ball_moves():
+    # --memory ball: 0 for a still ball, else the way it rolls from the robot's heading
+    # (1 ahead, 2 left, 3 behind, 4 right), read from the real env's physics
+    sys.path.insert(0, str(Path(__file__).parents[2] / "benchmarks"))
+    import soccer_ceiling
+
+    design = {**soccer_ceiling.design_of("wide_near", [], []), "memory": "ball"}
+    player = soccer_ceiling.Player(design, seed=5)
+    memory, qvel = player.memory, player.base.data.qvel
+    assert player.kinds == 5 and player.num_states == 5 * 11484
+    player.env.reset()
+    dof = memory.ball_dof
+    for heading, velocity, expected in (
+        (0.0, (0.0, 0.0), 0),
+        (0.0, (0.05, 0.05), 0),  # under BALL_STILL
+        (0.0, (1.0, 0.1), 1),
+        (0.0, (0.0, 0.8), 2),
+        (0.0, (-0.5, 0.1), 3),
+        (0.0, (0.1, -0.6), 4),
+        (math.pi / 2, (0.0, 0.8), 1),  # facing +y, the ball rolling that way: ahead
+        (math.pi / 2, (0.8, 0.0), 4),  # facing +y, rolling to +x: on the robot's right
+    ):
+        qvel[dof : dof + 2] = velocity
+        true = np.array([0.0, 0.0, heading, 0, 0, 0, 0], np.float32)
+        assert memory.kind(0, true, 0, start=False) == expected, (heading, velocity)
+    player.env.close()
