@@ -50,21 +50,52 @@ from reverie.pipeline.config import choice
 WRIST_FOLDED = 2.6  # rad; reacher's wrist is limited to +-160 degrees (2.79 rad)
 
 
-def latent_probes(vae: VAE, replay: TensorDict, seed: int) -> dict:
-    """How well the VAE's latent means locate each joint and the fingertip (held-out frames)."""
+PROBE_FRAMES = 3000  # stored frames each probe encodes
+
+
+def load_replay(run_dir: Path, ckpt: dict) -> TensorDict:
+    """The run's stored transitions: its replay's filled rows.
+
+    A buffer larger than the run holds unwritten rows past its frames.
+    """
+    replay = TensorDict.load_memmap(run_dir / "buffer")
+    return replay[: min(len(replay), int(ckpt["frames"]))]
+
+
+def sample_codes(vae: VAE | None, replay: TensorDict, seed: int) -> tuple[torch.Tensor, ...]:
+    """``PROBE_FRAMES`` random stored rows and their codes.
+
+    The codes are the VAE's latent means, or with ``vae=None`` the flattened raw pixels (what
+    the images themselves tell apart).
+    """
     gen = torch.Generator().manual_seed(seed)
-    rows = torch.randperm(len(replay), generator=gen)[:3000]
+    rows = torch.randperm(len(replay), generator=gen)[:PROBE_FRAMES]
+    if vae is None:
+        return rows, replay["pixels"][rows].flatten(1).float() / 255
     with torch.no_grad():
-        z = torch.cat(
-            [vae.encode(replay["pixels"][rows[i : i + 500]])[0] for i in range(0, 3000, 500)]
-        )
+        return rows, torch.cat([vae.encode(replay["pixels"][part])[0] for part in rows.split(500)])
+
+
+def _neighbours(z: torch.Tensor) -> tuple[slice, slice, torch.Tensor]:
+    """The first two thirds of the codes fit, the rest test: each test code's 5 nearest."""
+    n = len(z)
+    fit, test = slice(0, 2 * n // 3), slice(2 * n // 3, n)
+    return fit, test, torch.cdist(z[test], z[fit]).topk(5, largest=False).indices
+
+
+def _knn_r2(y: torch.Tensor, fit: slice, test: slice, near: torch.Tensor) -> torch.Tensor:
+    """The R² of each column of ``y`` predicted by its 5 nearest codes' mean."""
+    pred = y[fit][near].mean(1)
+    return 1 - ((pred - y[test]) ** 2).mean(0) / y[test].var(0)
+
+
+def latent_probes(rows: torch.Tensor, z: torch.Tensor, replay: TensorDict) -> dict:
+    """How well the latent means ``z`` of stored ``rows`` locate each joint and the fingertip."""
     q = replay["state"][rows][:, :2]
     target = torch.stack([q[:, 0].cos(), q[:, 0].sin(), q[:, 1].cos(), q[:, 1].sin()], -1)
     tip = replay["achieved_goal"][rows]
-    fit, test = slice(0, 2000), slice(2000, 3000)
-    near = torch.cdist(z[test], z[fit]).topk(5, largest=False).indices
-    pred = target[fit][near].mean(1)
-    r2 = 1 - ((pred - target[test]) ** 2).mean(0) / target[test].var(0)
+    fit, test, near = _neighbours(z)
+    r2 = _knn_r2(target, fit, test, near)
     tip_error = (tip[fit][near[:, 0]] - tip[test]).norm(dim=-1).median()
     names = ("shoulder_cos", "shoulder_sin", "wrist_cos", "wrist_sin")
     # each joint's share of the latent distance: pairs of frames where one joint moved by
@@ -101,13 +132,7 @@ def goal_space_probe(vae: VAE | None, replay: TensorDict, seed: int, threshold: 
     ``vae=None`` the flattened raw pixels stand for the latents: the reference of what the
     images themselves locate.
     """
-    gen = torch.Generator().manual_seed(seed)
-    rows = torch.randperm(len(replay), generator=gen)[:3000]
-    if vae is None:  # the raw pixels as the code: what the images themselves tell apart
-        z = replay["pixels"][rows].flatten(1).float() / 255
-    else:
-        with torch.no_grad():
-            z = torch.cat([vae.encode(replay["pixels"][part])[0] for part in rows.split(500)])
+    rows, z = sample_codes(vae, replay, seed)
     return probe_codes(z, replay["achieved_goal"][rows].float(), threshold)
 
 
@@ -118,10 +143,8 @@ def probe_codes(z: torch.Tensor, g: torch.Tensor, threshold: float, goals: int =
     the first ``goals`` rows serve as goals.
     """
     n = len(z)
-    fit, test = slice(0, 2 * n // 3), slice(2 * n // 3, n)
-    near = torch.cdist(z[test], z[fit]).topk(5, largest=False).indices
-    pred = g[fit][near].mean(1)
-    r2 = 1 - ((pred - g[test]) ** 2).mean(0) / g[test].var(0)
+    fit, test, near = _neighbours(z)
+    r2 = _knn_r2(g, fit, test, near)
     true, latent = torch.cdist(g, g), torch.cdist(z, z)
     corr, prefer = [], []
     for k in range(min(goals, n)):
@@ -227,7 +250,7 @@ def diagnose(run_dir: Path, episodes: int, seed: int) -> dict:
     ckpt = load_checkpoint(run_dir)
     cfg = OmegaConf.create(ckpt["config"])
     algo = cfg.algo
-    replay = TensorDict.load_memmap(run_dir / "buffer")
+    replay = load_replay(run_dir, ckpt)
     vae = build_vae(cfg)
     out: dict = {
         "run": f"{run_dir.parent.name}/{run_dir.name}",
@@ -238,9 +261,11 @@ def diagnose(run_dir: Path, episodes: int, seed: int) -> dict:
     if vae is not None:
         vae.load_state_dict(ckpt["vae"])
         vae.eval()
-        out["goal_space"] = goal_space_probe(vae, replay, seed, float(algo.success_threshold))
+        rows, z = sample_codes(vae, replay, seed)  # one encoding for both probes
+        goal = replay["achieved_goal"][rows].float()
+        out["goal_space"] = probe_codes(z, goal, float(algo.success_threshold))
         if reacher:
-            out["latent"] = latent_probes(vae, replay, seed)
+            out["latent"] = latent_probes(rows, z, replay)
     if reacher:
         out["endings"] = greedy_endings(cfg, vae, ckpt, episodes, seed)
     actions = replay["action"][-3000:]

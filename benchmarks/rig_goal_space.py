@@ -39,27 +39,17 @@ from reverie.pipeline import builders
 from reverie.pipeline.checkpoint import load_checkpoint
 
 sys.path.insert(0, str(Path(__file__).parent))
-from rig_diagnose import goal_space_probe  # noqa: E402
+from rig_diagnose import goal_space_probe, load_replay  # noqa: E402
 
 
 def parse_setting(text: str) -> dict[str, object]:
     """``"latent_dim=8 beta=0.1"`` -> ``{"latent_dim": 8, "beta": 0.1}`` (YAML values)."""
-    out: dict[str, object] = {}
-    for item in text.split():
-        key, sep, value = item.partition("=")
+    items = text.split()
+    for item in items:
+        key, sep, _ = item.partition("=")
         if not sep or not key:
             raise ValueError(f"a setting is KEY=VALUE items, got {item!r} in {text!r}.")
-        out[key] = _number(value)
-    return out
-
-
-def _number(value: str) -> object:
-    for kind in (int, float):
-        try:
-            return kind(value)
-        except ValueError:
-            pass
-    return value
+    return OmegaConf.to_container(OmegaConf.from_dotlist(items))
 
 
 def train_setting(cfg, replay: TensorDict, setting: dict, steps: int, seed: int) -> tuple:
@@ -103,8 +93,7 @@ def main() -> None:
     ckpt = load_checkpoint(args.run)
     cfg = OmegaConf.create(ckpt["config"])
     threshold = float(cfg.algo.success_threshold)
-    replay = TensorDict.load_memmap(args.run / "buffer")
-    replay = replay[: int(ckpt["frames"])] if len(replay) > int(ckpt["frames"]) else replay
+    replay = load_replay(args.run, ckpt)
     own = build_vae(cfg)
     if own is None:
         raise SystemExit(f"{args.run} is a state run: it has no VAE to probe.")
