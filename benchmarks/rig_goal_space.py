@@ -74,6 +74,9 @@ def train_setting(cfg, replay: TensorDict, setting: dict, steps: int, seed: int)
     fit = fit_vae_with(algo, loss, optim, images, steps, beta=float(algo.beta), warmup=True)
     vae.eval()
     info = {"active_dims": int(fit["active"]), "restarts": int(fit["restarts"])}
+    # the guard's measure: a setting without the guard still says what it would have seen
+    info["spread_max"] = round(float(fit["spread"].max()), 4)
+    info["beta_end"] = float(fit["beta"])
     info["train_s"] = round(time.perf_counter() - t, 1)
     return vae, info
 
