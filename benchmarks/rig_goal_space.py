@@ -88,10 +88,17 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=3000)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--probe-seed", type=int, default=999)
+    parser.add_argument(
+        "--first", type=int, default=0,
+        help="train the fresh VAEs on the replay's first N frames only (0: all), e.g. the "
+        "frames a run pretrains on; the probe still reads the whole replay",
+    )  # fmt: skip
     parser.add_argument("--json", default=None)
     args = parser.parse_args()
     if args.steps < 1:
         parser.error(f"--steps must be >= 1, got {args.steps}.")
+    if args.first < 0:
+        parser.error(f"--first must be >= 0 (0: every frame), got {args.first}.")
     torch.set_num_threads(1)
     ckpt = load_checkpoint(args.run)
     cfg = OmegaConf.create(ckpt["config"])
@@ -107,8 +114,9 @@ def main() -> None:
         row["goal_space"] = goal_space_probe(vae, replay, args.probe_seed, threshold)
         print(json.dumps(row), flush=True)
     write(args, cfg, ckpt, rows)
+    fit_on = replay[: args.first] if args.first else replay
     for text in args.setting or []:
-        vae, info = train_setting(cfg, replay, parse_setting(text), args.steps, args.seed)
+        vae, info = train_setting(cfg, fit_on, parse_setting(text), args.steps, args.seed)
         probe = goal_space_probe(vae, replay, args.probe_seed, threshold)
         rows.append({"setting": text, "steps": args.steps, **info, "goal_space": probe})
         print(json.dumps(rows[-1]), flush=True)
@@ -124,7 +132,11 @@ def write(args, cfg, ckpt: dict, rows: list[dict]) -> None:
         "date": str(date.today()),
         "machine": f"{platform.machine()} CPU, 1 torch thread",
         "run": {"env": OmegaConf.to_container(cfg.env), "frames": int(ckpt["frames"])},
-        "budget": {"vae_steps": args.steps, "probe_frames": rows[0]["goal_space"]["frames"]},
+        "budget": {
+            "vae_steps": args.steps,
+            "vae_frames": args.first or "all",
+            "probe_frames": rows[0]["goal_space"]["frames"],
+        },
         "rows": rows,
     }
     Path(args.json).write_text(json.dumps(payload, indent=2))
