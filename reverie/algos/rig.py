@@ -449,6 +449,7 @@ def fit_vae_with(
         batch_size=algo.vae_batch_size,
         warmup=warmup,
         threshold=algo.collapse_threshold,
+        kl_threshold=algo.collapse_kl,
         check_every=algo.collapse_check_every,
         action=choice(algo.collapse_action),
         decay=algo.collapse_beta_decay,
@@ -461,6 +462,23 @@ def latent_spread(vae: VAE, pixels: torch.Tensor) -> torch.Tensor:
     return vae.encode(pixels)[0].flatten(0, -2).std(0)
 
 
+def collapsed(vae: VAE, pixels: torch.Tensor, threshold: float, kl_threshold: float) -> bool:
+    """Whether the posterior has collapsed onto the prior on ``pixels``.
+
+    It has when no latent dimension is alive. A dimension is alive when its spread (the std of
+    its posterior mean over the images) exceeds ``threshold``, or its KL from the prior
+    exceeds ``kl_threshold``. A collapsed posterior is the prior for every image: a spread
+    near 0 and a KL near 0. On Jaco's frames a fresh VAE first spreads little too, about 0.02
+    for up to 1400 steps, but with a narrow posterior (std about 0.05, KL 2.5-5 nats per
+    dimension), and then spreads by itself (BENCHMARKS.md). The KL tells the two apart.
+    """
+    with torch.no_grad():
+        mean, var = vae.encode(pixels)
+        spread = mean.flatten(0, -2).std(0)
+        kl = (0.5 * (var + mean.pow(2) - 1.0 - var.log())).flatten(0, -2).mean(0)
+    return not bool(((spread > threshold) | (kl > kl_threshold)).any())
+
+
 def fit_vae(
     vae_loss: VAELoss,
     optim: torch.optim.Optimizer,
@@ -471,6 +489,7 @@ def fit_vae(
     batch_size: int = 64,
     warmup: bool = False,
     threshold: float = 0.05,
+    kl_threshold: float = 0.1,
     check_every: int = 100,
     max_restarts: int = 3,
     action: str = "reinit",
@@ -480,8 +499,9 @@ def fit_vae(
 
     KL warm-up (``warmup``): beta rises from 0 over the first half of the steps. Every
     ``check_every`` steps at full beta the guard encodes 256 images and measures each latent
-    dimension's spread. When no dimension's spread exceeds ``threshold`` (every image encodes
-    alike: the posterior has collapsed onto the prior) it acts, at most ``max_restarts``
+    dimension's spread and KL. When no dimension's spread exceeds ``threshold`` and none's KL
+    exceeds ``kl_threshold`` (every image encodes as the prior: the posterior has collapsed,
+    :func:`collapsed`) it acts, at most ``max_restarts``
     times, and the round gets its ``steps`` again. Each time it multiplies beta by ``decay``
     and restarts the KL warm-up; with ``"reinit"`` it first re-initialises the VAE's weights
     and the optimiser state. On real reacher frames a restarted warm-up at the same beta, or at
@@ -497,6 +517,8 @@ def fit_vae(
         batch_size: images per step.
         warmup: ramp beta up from 0 (pretraining).
         threshold: the spread below which a dimension counts as collapsed (0: no guard).
+        kl_threshold: the KL (nats) below which a dimension counts as collapsed; ``inf``
+            judges by the spread alone.
         check_every: steps between checks.
         max_restarts: the most times the guard acts in one round.
         action: ``"reinit"`` or ``"warmup"``.
@@ -523,7 +545,7 @@ def fit_vae(
         # a fresh or warming-up VAE spreads little too: judge only at full beta
         settled = i - start >= max(ramp, check_every)
         check = threshold > 0 and settled and i % check_every == 0 and restarts < max_restarts
-        if check and latent_spread(vae, images(256)["pixels"]).max() <= threshold:
+        if check and collapsed(vae, images(256)["pixels"], threshold, kl_threshold):
             restarts += 1
             if action == "reinit":
                 for module in vae.modules():

@@ -289,6 +289,7 @@ class RIGConfig:
     latent_cache: LatentCache = LatentCache.bulk
     free_bits: float = 0.0
     collapse_threshold: float = 0.05
+    collapse_kl: float = 0.1
     collapse_check_every: int = 100
     collapse_action: CollapseAction = CollapseAction.reinit
     collapse_beta_decay: float = 0.1
@@ -314,7 +315,10 @@ class RIGConfig:
                 f"algo.utd (TD3 updates per env step) must be > 0, got {algo.utd}; "
                 f"the random baseline sets algo.random_policy=true instead."
             )
-        _range_checks(algo, free_bits="nonneg", collapse_threshold="nonneg", vae_blur="nonneg")
+        _range_checks(
+            algo, free_bits="nonneg", collapse_threshold="nonneg", collapse_kl="nonneg",
+            vae_blur="nonneg",
+        )  # fmt: skip
         if not 0 < algo.collapse_beta_decay <= 1:
             raise ValueError(
                 f"algo.collapse_beta_decay must be in (0, 1], got {algo.collapse_beta_decay}."

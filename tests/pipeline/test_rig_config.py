@@ -49,6 +49,7 @@ def test_a_non_numeric_utd_fails_at_composition():
         ("algo.collapse_beta_decay=1.5", "collapse_beta_decay"),
         ("algo.collapse_check_every=0", "collapse_check_every"),
         ("algo.collapse_threshold=-0.1", "collapse_threshold"),
+        ("algo.collapse_kl=-0.1", "collapse_kl"),
         ("algo.free_bits=-1", "free_bits"),
         ("algo.vae_blur=-0.5", "vae_blur"),
     ],

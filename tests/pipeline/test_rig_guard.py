@@ -6,7 +6,7 @@ import pytest
 import torch
 from tensordict import TensorDict
 
-from reverie.algos.rig import fit_vae, latent_spread
+from reverie.algos.rig import collapsed, fit_vae, latent_spread
 from reverie.envs import make_env
 from reverie.losses.vae import VAELoss
 from reverie.modules.vae import VAE
@@ -48,8 +48,11 @@ def test_spread_is_per_dimension_and_zero_for_identical_images(frames):
 @pytest.mark.slow
 def test_beta_2_5_without_warmup_collapses_and_the_guard_acts(frames):
     # KL weight 2.5 without warm-up and without the guard: every image encodes alike
-    _, bare = _fit(frames, threshold=0.0)
+    bare_vae, bare = _fit(frames, threshold=0.0)
     assert bare["restarts"] == 0 and bare["spread"].max() < 0.05, bare["spread"]
+    # the posterior is the prior: its KL is near 0 too, so it counts as collapsed
+    assert bare["kl_per_dim"].max() < 0.1, bare["kl_per_dim"]
+    assert collapsed(bare_vae, frames[:256], 0.05, 0.1)
     # the guard sees it, re-initialises the VAE and restarts the warm-up at beta x 0.1; at
     # this size and budget that is not always enough to recover (seed 0 here did not, seed 1
     # did: BENCHMARKS.md), so this asserts the detection and the action, not the recovery
@@ -63,3 +66,21 @@ def test_beta_2_5_without_warmup_collapses_and_the_guard_acts(frames):
 def test_bad_collapse_action_is_rejected(frames):
     with pytest.raises(ValueError, match="collapse action"):
         _fit(frames[:8], threshold=0.05, steps=1, action="pray")
+
+
+def test_a_narrow_posterior_that_spreads_little_is_not_collapsed(frames):
+    # one frame only and no KL weight: every image encodes alike (spread 0), but the posterior
+    # narrows away from the prior, as a fresh VAE on Jaco's frames does before it spreads
+    one = frames[:1].expand(32, -1, -1, -1)
+    torch.manual_seed(0)
+    vae = VAE(size=48, latent_dim=4, depth=8)
+    loss = VAELoss(vae, beta=0.0)
+    optim = torch.optim.Adam(vae.parameters(), lr=2e-3)
+    for _ in range(60):
+        out = loss(TensorDict(pixels=one, batch_size=[32]))
+        optim.zero_grad()
+        out["loss_vae"].backward()
+        optim.step()
+    assert latent_spread(vae, one).max() < 1e-5
+    assert collapsed(vae, one, 0.05, float("inf"))  # by the spread alone it would count
+    assert not collapsed(vae, one, 0.05, 0.1)  # its KL says the posterior is not the prior
