@@ -427,6 +427,8 @@ def td3_update(
 
 
 COLLAPSE_ACTIONS = ("reinit", "warmup")
+#: The KL (nats) below which a latent dimension counts as collapsed (``algo.collapse_kl``).
+COLLAPSE_KL = 0.1
 
 
 def fit_vae_with(
@@ -449,7 +451,8 @@ def fit_vae_with(
         batch_size=algo.vae_batch_size,
         warmup=warmup,
         threshold=algo.collapse_threshold,
-        kl_threshold=algo.collapse_kl,
+        # a run saved before the key existed gets today's default
+        kl_threshold=algo.get("collapse_kl", COLLAPSE_KL),
         check_every=algo.collapse_check_every,
         action=choice(algo.collapse_action),
         decay=algo.collapse_beta_decay,
@@ -489,7 +492,7 @@ def fit_vae(
     batch_size: int = 64,
     warmup: bool = False,
     threshold: float = 0.05,
-    kl_threshold: float = 0.1,
+    kl_threshold: float = COLLAPSE_KL,
     check_every: int = 100,
     max_restarts: int = 3,
     action: str = "reinit",

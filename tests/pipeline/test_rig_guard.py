@@ -84,3 +84,29 @@ def test_a_narrow_posterior_that_spreads_little_is_not_collapsed(frames):
     assert latent_spread(vae, one).max() < 1e-5
     assert collapsed(vae, one, 0.05, float("inf"))  # by the spread alone it would count
     assert not collapsed(vae, one, 0.05, 0.1)  # its KL says the posterior is not the prior
+
+
+def test_a_config_saved_before_collapse_kl_gets_the_default(frames):
+    from omegaconf import OmegaConf
+
+    from reverie.algos.rig import fit_vae_with
+
+    algo = OmegaConf.create(
+        {
+            "vae_batch_size": 8,
+            "collapse_threshold": 0.05,
+            "collapse_check_every": 1,
+            "collapse_action": "reinit",
+            "collapse_beta_decay": 0.1,
+        }
+    )
+    vae = VAE(size=48, latent_dim=4, depth=8)
+    loss = VAELoss(vae, beta=0.5)
+    optim = torch.optim.Adam(vae.parameters(), lr=1e-3)
+
+    def images(n: int) -> TensorDict:
+        return TensorDict(pixels=frames[:n], batch_size=[n])
+
+    # without the default this raises ConfigAttributeError (rig_goal_space on an older run)
+    out = fit_vae_with(algo, loss, optim, images, 2, beta=0.5, warmup=False)
+    assert out["beta"] == pytest.approx(0.5 * 0.1 ** out["restarts"])
