@@ -312,6 +312,31 @@ def record(out_path: Path, row: dict, command: str) -> None:
     tmp.replace(out_path)
 
 
+def plot(results: Path) -> Path:
+    """The curriculum's level and the recent success at it per run, against primitives."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out = json.loads(results.read_text())
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4))
+    for (learner, runs), colour in zip(sorted(out["runs"].items()), ("C0", "C1", "C2")):
+        for seed, row in sorted(runs.items()):
+            curve = np.array(row["curve"])
+            label = f"{learner}, seed {seed}"
+            axes[0].plot(curve[:, 0] / 1e6, curve[:, 1], color=colour, alpha=0.8, label=label)
+            axes[1].plot(curve[:, 0] / 1e6, curve[:, 2], color=colour, alpha=0.8, label=label)
+    axes[0].set(xlabel="primitive steps (M)", ylabel="LEM mission level", ylim=(0, 1.05))
+    axes[1].set(xlabel="primitive steps (M)", ylabel="success of the last trials at the level")
+    axes[0].legend(fontsize=7)
+    fig.suptitle("Soccer, wide_near: Sarsa(lambda) and the tabular policy gradient")
+    fig.tight_layout()
+    path = results.with_suffix(".png")
+    fig.savefig(path, dpi=100)
+    return path
+
+
 def main() -> None:
     """Train each learner on each seed (``--jobs`` at a time) and record each as it ends."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -320,11 +345,15 @@ def main() -> None:
     parser.add_argument("--primitives", type=int, default=4_000_000, help="per seed")
     parser.add_argument("--jobs", type=int, default=2)
     parser.add_argument("--out", type=Path, default=RESULTS)
+    parser.add_argument("--plot", action="store_true", help="only plot --out's curves")
     for name, field in Settings.__dataclass_fields__.items():
         if name not in ("learner", "seed", "primitives"):
             flag = "--" + name.replace("_", "-")
             parser.add_argument(flag, type=type(field.default), default=field.default)
     args = parser.parse_args()
+    if args.plot:
+        print(plot(args.out))
+        return
     keys = [f for f in Settings.__dataclass_fields__ if f not in ("learner", "seed")]
     runs = [
         Settings(learner=learner, seed=seed, **{f: getattr(args, f) for f in keys})
