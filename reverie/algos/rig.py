@@ -6,6 +6,7 @@ The same loop runs the paper's comparisons by configuration: ``her`` (future rel
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any, NamedTuple
@@ -427,8 +428,11 @@ def td3_update(
 
 
 COLLAPSE_ACTIONS = ("reinit", "warmup")
-#: The KL (nats) below which a latent dimension counts as collapsed (``algo.collapse_kl``).
-COLLAPSE_KL = 0.1
+#: The KL (nats) below which a latent dimension counts as collapsed (``algo.collapse_kl``):
+#: by default none, so the spread alone decides. A KL criterion (0.1) tells a slow start
+#: from a collapse, but in the loop the spread's restart at a lower beta gave Jaco a usable
+#: latent where leaving the slow start alone did not (BENCHMARKS.md).
+COLLAPSE_KL = math.inf
 
 
 def fit_vae_with(
@@ -451,7 +455,7 @@ def fit_vae_with(
         batch_size=algo.vae_batch_size,
         warmup=warmup,
         threshold=algo.collapse_threshold,
-        # a run saved before the key existed gets today's default
+        # a run saved before the key existed gets the default, which is how it ran
         kl_threshold=algo.get("collapse_kl", COLLAPSE_KL),
         check_every=algo.collapse_check_every,
         action=choice(algo.collapse_action),
@@ -470,10 +474,11 @@ def collapsed(vae: VAE, pixels: torch.Tensor, threshold: float, kl_threshold: fl
 
     It has when no latent dimension is alive. A dimension is alive when its spread (the std of
     its posterior mean over the images) exceeds ``threshold``, or its KL from the prior
-    exceeds ``kl_threshold``. A collapsed posterior is the prior for every image: a spread
-    near 0 and a KL near 0. On Jaco's frames a fresh VAE first spreads little too, about 0.02
-    for up to 1400 steps, but with a narrow posterior (std about 0.05, KL 2.5-5 nats per
-    dimension), and then spreads by itself (BENCHMARKS.md). The KL tells the two apart.
+    exceeds ``kl_threshold`` (``inf``: the spread alone decides). A collapsed posterior is the
+    prior for every image: a spread near 0 and a KL near 0. On Jaco's frames a fresh VAE
+    first spreads little too, about 0.02 for up to 1400 steps, but with a narrow posterior
+    (std about 0.05, KL 2.5-5 nats per dimension), and then spreads by itself
+    (BENCHMARKS.md). A finite ``kl_threshold`` tells the two apart.
     """
     with torch.no_grad():
         mean, var = vae.encode(pixels)
@@ -521,7 +526,7 @@ def fit_vae(
         warmup: ramp beta up from 0 (pretraining).
         threshold: the spread below which a dimension counts as collapsed (0: no guard).
         kl_threshold: the KL (nats) below which a dimension counts as collapsed; ``inf``
-            judges by the spread alone.
+            (the default) judges by the spread alone.
         check_every: steps between checks.
         max_restarts: the most times the guard acts in one round.
         action: ``"reinit"`` or ``"warmup"``.

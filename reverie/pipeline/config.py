@@ -289,7 +289,7 @@ class RIGConfig:
     latent_cache: LatentCache = LatentCache.bulk
     free_bits: float = 0.0
     collapse_threshold: float = 0.05
-    collapse_kl: float = 0.1
+    collapse_kl: float = float("inf")
     collapse_check_every: int = 100
     collapse_action: CollapseAction = CollapseAction.reinit
     collapse_beta_decay: float = 0.1

@@ -25,7 +25,7 @@ utd: 1.0  # TD3 updates per env step (rlkit uses 4; 0.2 was the pre-cache recipe
 latent_cache: bulk  # latents kept in replay: bulk (re-encode after each VAE round), lazy or off
 free_bits: 0.0  # KL floor per latent dimension in nats (0: off)
 collapse_threshold: 0.05  # a latent dimension is active if its spread over images exceeds this
-collapse_kl: 0.1  # ... or if its KL from the prior exceeds this (nats); collapse: none active
+collapse_kl: .inf  # ... or if its KL from the prior exceeds this (nats; .inf: spread alone)
 collapse_check_every: 100  # VAE steps between collapse checks
 collapse_action: reinit  # on collapse (no active dim): reinit (weights + warm-up) or warmup
 collapse_beta_decay: 0.1  # factor on beta at each collapse restart (0.5 collapsed again)
