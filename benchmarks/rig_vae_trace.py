@@ -75,7 +75,7 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=1000)
     parser.add_argument("--every", type=int, default=50)
     parser.add_argument("--first", type=int, default=2000, help="frames to train on (0: all)")
-    args = parser.parse_args()
+    args = parser.parse_intermixed_args()
     if args.steps < 2 or args.every < 1 or args.first < 0:
         parser.error("--steps must be >= 2, --every >= 1 and --first >= 0.")
     torch.set_num_threads(1)
