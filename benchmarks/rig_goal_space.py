@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import copy
+import dataclasses
 import json
 import platform
 import sys
@@ -30,13 +31,14 @@ from datetime import date
 from pathlib import Path
 
 import torch
-from omegaconf import OmegaConf
+from omegaconf import OmegaConf, open_dict
 from tensordict import TensorDict
 
 from reverie.algos.rig import build_vae, fit_vae_with
 from reverie.losses.vae import VAELoss
 from reverie.pipeline import builders
 from reverie.pipeline.checkpoint import load_checkpoint
+from reverie.pipeline.config import RIGConfig
 
 sys.path.insert(0, str(Path(__file__).parent))
 from rig_diagnose import goal_space_probe, load_replay  # noqa: E402
@@ -55,10 +57,12 @@ def parse_setting(text: str) -> dict[str, object]:
 def train_setting(cfg, replay: TensorDict, setting: dict, steps: int, seed: int) -> tuple:
     """A fresh VAE with ``setting``'s ``algo`` keys, fitted to the stored frames."""
     cfg = copy.deepcopy(cfg)
+    known = set(cfg.algo) | {f.name for f in dataclasses.fields(RIGConfig)}
     for key, value in setting.items():
-        if key not in cfg.algo:
+        if key not in known:  # a run saved before a key existed may still be given it
             raise KeyError(f"unknown algo key {key!r} in setting {setting}.")
-        cfg.algo[key] = value
+        with open_dict(cfg.algo):
+            cfg.algo[key] = value
     algo = cfg.algo
     torch.manual_seed(seed)
     vae = build_vae(cfg)

@@ -31,3 +31,26 @@ def test_settings_parse_to_numbers_and_bad_items_name_themselves():
     assert setting == {"latent_dim": 8, "beta": 0.05, "collapse_action": "warmup"}
     with pytest.raises(ValueError, match="'beta'"):
         rig_goal_space.parse_setting("latent_dim=8 beta")
+
+
+def test_a_fresh_vae_takes_keys_an_older_run_lacks_but_not_unknown_ones():
+    from hydra import compose, initialize_config_module
+    from omegaconf import OmegaConf
+    from tensordict import TensorDict
+
+    from reverie.pipeline.cli import _register
+
+    _register()
+    with initialize_config_module("reverie.recipes", version_base="1.3"):
+        cfg = compose("config", overrides=["recipe=rig_reacher", "algo.vae_depth=8"])
+    old = OmegaConf.to_container(cfg, resolve=True)
+    del old["algo"]["collapse_kl"]  # as a run saved before the key existed
+    old = OmegaConf.create(old)
+    size = cfg.env.size
+    replay = TensorDict(
+        pixels=torch.randint(0, 255, (16, size, size, 3), dtype=torch.uint8), batch_size=[16]
+    )
+    _, info = rig_goal_space.train_setting(old, replay, {"collapse_kl": 0.1}, 2, 0)
+    assert info["restarts"] == 0 and info["beta_end"] == old.algo.beta
+    with pytest.raises(KeyError, match="unknown algo key 'nonsense'"):
+        rig_goal_space.train_setting(old, replay, {"nonsense": 1}, 2, 0)
