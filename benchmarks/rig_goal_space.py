@@ -54,20 +54,35 @@ def parse_setting(text: str) -> dict[str, object]:
     return OmegaConf.to_container(OmegaConf.from_dotlist(items))
 
 
-def train_setting(cfg, replay: TensorDict, setting: dict, steps: int, seed: int) -> tuple:
-    """A fresh VAE with ``setting``'s ``algo`` keys, fitted to the stored frames."""
+def with_setting(cfg, setting: dict):
+    """A copy of a run's config with ``setting``'s ``algo`` keys set.
+
+    A key the run's config lacks but RIG's schema has (a run saved before it existed) is
+    allowed; any other unknown key raises ``KeyError``.
+    """
     cfg = copy.deepcopy(cfg)
     known = set(cfg.algo) | {f.name for f in dataclasses.fields(RIGConfig)}
     for key, value in setting.items():
-        if key not in known:  # a run saved before a key existed may still be given it
+        if key not in known:
             raise KeyError(f"unknown algo key {key!r} in setting {setting}.")
         with open_dict(cfg.algo):
             cfg.algo[key] = value
-    algo = cfg.algo
+    return cfg
+
+
+def fresh_vae(cfg, seed: int) -> tuple:
+    """A freshly seeded VAE of ``cfg``'s size, with its loss and its optimiser."""
     torch.manual_seed(seed)
     vae = build_vae(cfg)
-    loss = VAELoss(vae, beta=algo.beta, free_bits=algo.free_bits)
-    optim = vae.track(builders.make_optimizer(algo.vae_optim, vae.parameters()))
+    loss = VAELoss(vae, beta=cfg.algo.beta, free_bits=cfg.algo.free_bits)
+    return vae, loss, vae.track(builders.make_optimizer(cfg.algo.vae_optim, vae.parameters()))
+
+
+def train_setting(cfg, replay: TensorDict, setting: dict, steps: int, seed: int) -> tuple:
+    """A fresh VAE with ``setting``'s ``algo`` keys, fitted to the stored frames."""
+    cfg = with_setting(cfg, setting)
+    algo = cfg.algo
+    vae, loss, optim = fresh_vae(cfg, seed)
     gen = torch.Generator().manual_seed(seed)
 
     def images(n: int) -> TensorDict:

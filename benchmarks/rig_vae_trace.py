@@ -23,22 +23,17 @@ import torch
 from omegaconf import OmegaConf
 from tensordict import TensorDict
 
-from reverie.algos.rig import build_vae
-from reverie.losses.vae import VAELoss
-from reverie.pipeline import builders
 from reverie.pipeline.checkpoint import load_checkpoint
 
 sys.path.insert(0, str(Path(__file__).parent))
 from rig_diagnose import load_replay  # noqa: E402
+from rig_goal_space import fresh_vae, with_setting  # noqa: E402
 
 
 def trace(cfg, frames: torch.Tensor, *, steps: int, every: int, seed: int) -> list[dict]:
     """Train a fresh VAE on ``frames`` and return its posterior's statistics every ``every``."""
     algo = cfg.algo
-    torch.manual_seed(seed)
-    vae = build_vae(cfg)
-    loss = VAELoss(vae, beta=algo.beta, free_bits=algo.free_bits)
-    optim = vae.track(builders.make_optimizer(algo.vae_optim, vae.parameters()))
+    vae, loss, optim = fresh_vae(cfg, seed)
     train_gen = torch.Generator().manual_seed(seed)
     probe_gen = torch.Generator().manual_seed(10_000 + seed)
     ramp, rows = steps // 2, []
@@ -81,10 +76,10 @@ def main() -> None:
     torch.set_num_threads(1)
     ckpt = load_checkpoint(args.run)
     cfg = OmegaConf.create(ckpt["config"])
-    for key, value in OmegaConf.from_dotlist(args.overrides).items():
-        if key not in cfg.algo:
-            raise SystemExit(f"unknown algo key {key!r}; the run's algo has {sorted(cfg.algo)}.")
-        cfg.algo[key] = value
+    try:
+        cfg = with_setting(cfg, OmegaConf.to_container(OmegaConf.from_dotlist(args.overrides)))
+    except KeyError as err:
+        raise SystemExit(str(err)) from err
     replay = load_replay(args.run, ckpt)
     frames = (replay[: args.first] if args.first else replay)["pixels"]
     rows = trace(cfg, frames, steps=args.steps, every=args.every, seed=args.seed)
