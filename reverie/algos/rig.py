@@ -64,6 +64,7 @@ __all__ = [
     "td3_update",
     "sample_columns",
     "latent_spread",
+    "collapsed",
     "load_goal_image",
     "reach_goal_image",
 ]
@@ -509,8 +510,8 @@ def fit_vae(
     ``check_every`` steps at full beta the guard encodes 256 images and measures each latent
     dimension's spread and KL. When no dimension's spread exceeds ``threshold`` and none's KL
     exceeds ``kl_threshold`` (every image encodes as the prior: the posterior has collapsed,
-    :func:`collapsed`) it acts, at most ``max_restarts``
-    times, and the round gets its ``steps`` again. Each time it multiplies beta by ``decay``
+    :func:`collapsed`) it acts, at most ``max_restarts`` times, and the round gets its
+    ``steps`` again. Each time it multiplies beta by ``decay``
     and restarts the KL warm-up; with ``"reinit"`` it first re-initialises the VAE's weights
     and the optimiser state. On real reacher frames a restarted warm-up at the same beta, or at
     half of it, collapsed again on every seed (BENCHMARKS.md), hence the lower beta: the KL
