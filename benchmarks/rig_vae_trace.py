@@ -23,6 +23,7 @@ import torch
 from omegaconf import OmegaConf
 from tensordict import TensorDict
 
+from reverie.losses.vae import kl_per_dim
 from reverie.pipeline.checkpoint import load_checkpoint
 
 sys.path.insert(0, str(Path(__file__).parent))
@@ -49,7 +50,7 @@ def trace(cfg, frames: torch.Tensor, *, steps: int, every: int, seed: int) -> li
                 probe = frames[torch.randint(len(frames), (256,), generator=probe_gen)]
                 mean, var = vae.encode(probe)
                 spread, std = mean.std(0), var.sqrt().mean(0)
-                kl = (0.5 * (var + mean.pow(2) - 1.0 - var.log())).mean(0)
+                kl = kl_per_dim(mean, var)
             rows.append(
                 {
                     "step": i,

@@ -24,7 +24,7 @@ from torchrl.objectives import TD3Loss
 
 from reverie._shim import buffer_state, reopen_buffer, storage_column
 from reverie.losses.td3 import ForeachSoftUpdate, LeanTD3Loss
-from reverie.losses.vae import VAELoss
+from reverie.losses.vae import VAELoss, kl_per_dim
 from reverie.modules.actor_critic import make_goal_actor, make_goal_critic
 from reverie.modules.vae import VAE
 from reverie.pipeline import builders
@@ -484,7 +484,7 @@ def collapsed(vae: VAE, pixels: torch.Tensor, threshold: float, kl_threshold: fl
     with torch.no_grad():
         mean, var = vae.encode(pixels)
         spread = mean.flatten(0, -2).std(0)
-        kl = (0.5 * (var + mean.pow(2) - 1.0 - var.log())).flatten(0, -2).mean(0)
+        kl = kl_per_dim(mean, var)
     return not bool(((spread > threshold) | (kl > kl_threshold)).any())
 
 

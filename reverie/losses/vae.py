@@ -15,7 +15,19 @@ from torchrl.objectives import LossModule
 
 from reverie.modules.vae import VAE
 
-__all__ = ["VAELoss"]
+__all__ = ["VAELoss", "kl_per_dim"]
+
+
+def kl_per_dim(mean: torch.Tensor, var: torch.Tensor) -> torch.Tensor:
+    """Each latent dimension's KL (nats) of a diagonal Gaussian posterior from N(0, 1).
+
+    Averaged over every leading dimension of ``mean`` and ``var`` (the images).
+
+    Example:
+        >>> kl_per_dim(torch.zeros(3, 2), torch.ones(3, 2)).tolist()
+        [0.0, 0.0]
+    """
+    return (0.5 * (var + mean.pow(2) - 1.0 - var.log())).flatten(0, -2).mean(0)
 
 
 class VAELoss(LossModule):
@@ -83,7 +95,7 @@ class VAELoss(LossModule):
         recon = self.vae.decode(z)
         target = self.vae.target(pixels)  # the image, through the VAE's blur if it has one
         rec = (recon - target).pow(2).flatten(-3).sum(-1).mean()
-        kl_dim = 0.5 * (var + mean.pow(2) - 1.0 - var.log()).flatten(0, -2).mean(0)
+        kl_dim = kl_per_dim(mean, var)
         kl_floored = torch.maximum(kl_dim, self.free_bits).sum()
         flat = mean.detach().flatten(0, -2)
         spread = flat.std(0) if flat.shape[0] > 1 else torch.zeros_like(flat[0])
