@@ -1,11 +1,19 @@
-"""Soccer learners that do not rank pooled values: Sarsa(lambda) and a tabular policy gradient.
+"""Soccer learners on the camera state: Q-learning, Dyna-Q, Sarsa(lambda), a policy gradient.
 
 The Q-learning recipe converges to values whose greedy policy cycles on the aliased camera
 state (BENCHMARKS.md, "what a value learner converges to"). The POMDP literature names two
 kinds of learner for memoryless policies on such states, and this benchmark measures both on
 the recipe's design (``wide_near``, the ball kept in, the paper's trials), from the same
-demonstrations and curriculum:
+demonstrations and curriculum, beside the paper's update and the model-based option the issue
+names:
 
+- ``q_learning``: the paper's one-step Q-learning, epsilon-greedy, each decision's value moved
+  towards ``gamma ** gap * max_a Q(next, a)`` (the reward at a trial's end);
+- ``dyna_q``: the same real updates plus Dyna-Q's planning (Sutton, 1990). A tabular model
+  counts each (state, action)'s observed outcomes (the next state and the primitives to it, or
+  the trial's end and its reward); after each trial, ``--plan-per-decision`` backups per
+  decision it played, each on a (state, action) drawn uniformly from those seen, set the
+  value to its expected target under the counted outcomes;
 - ``sarsa_lambda``: on-policy Sarsa(lambda) with epsilon-greedy actions (Loch and Singh, 1998,
   found it the best of the value learners for memoryless policies). After each trial every
   decision's value moves towards its lambda-return, computed backwards over the trial: the
@@ -27,11 +35,14 @@ The trials run on the ceiling check's rendering-free player (``soccer_ceiling.Pl
 the budget is counted in primitives: ``--primitives`` per seed (the issue allows 5M). The
 learned table is then played from arbitrary starts (mission 1) on the ceiling check's
 evaluation starts, greedily and sampled (epsilon-greedy at the training epsilon, or the
-softmax), ``--trials`` trials each.
+softmax), ``--trials`` trials each. The greedy trials also say where they stall
+(:func:`stalls`): what is in view when a trial times out, how near the robot is to the ball, how
+many states its last 20 decisions visit, and how often its decisions are the true-state
+controller's.
 
 Usage::
 
-    nice .venv/bin/python benchmarks/soccer_direct.py --learners sarsa_lambda policy_gradient \
+    nice .venv/bin/python benchmarks/soccer_direct.py --learners q_learning dyna_q \
         --seeds 0 1 2 --primitives 4000000 --jobs 2
 """
 
@@ -52,11 +63,14 @@ import numpy as np
 import soccer_ceiling as ceiling
 import torch
 
+from reverie.transforms import DiscretizeState
+
 RESULTS = Path(__file__).parent / "results" / "soccer_direct.json"
-LEARNERS = ("sarsa_lambda", "policy_gradient")
+LEARNERS = ("q_learning", "dyna_q", "sarsa_lambda", "policy_gradient")
 #: The recipe's design and trials: ``wide_near``, the ball kept in (``qlearn_shoot_lem``).
 DESIGN = ("wide_near", ["keep_ball_in=true"])
 BELOW = 1 / 3  # share of training trials that start below the current mission level
+STALL_TAIL = 20  # decisions at a time-out's end whose distinct states are counted
 
 
 @dataclass
@@ -73,10 +87,12 @@ class Settings:
     lem_step: float = 0.1
     lem_window: int = 50
     trials: int = 200
-    # sarsa_lambda
+    # q_learning, dyna_q and sarsa_lambda
     alpha: float = 0.1
     lam: float = 0.9
     epsilon: float = 0.1
+    # dyna_q
+    plan_per_decision: int = 5
     # policy_gradient
     lr: float = 1.0
     init_scale: float = 2.0
@@ -179,6 +195,70 @@ class SarsaLambda:
         return self.q.argmax(1)
 
 
+class QLearning:
+    """Tabular one-step Q-learning, epsilon-greedy, updated after each trial in play order."""
+
+    def __init__(self, n: int, k: int, s: Settings, rng: np.random.Generator):
+        self.q, self.s, self.rng, self.k = np.zeros((n, k)), s, rng, k
+
+    pick = SarsaLambda.pick
+    greedy = SarsaLambda.greedy
+
+    def steps(self, made, end: str, length: int):
+        """Each decision's ``(state, action, next state or -1 at the end, discount, reward)``."""
+        reward = outcome(end, self.s.failure)
+        for i, (s, a, t) in enumerate(made):
+            last = i == len(made) - 1
+            gap = (length if last else made[i + 1][2]) - t
+            yield s, a, -1 if last else made[i + 1][0], self.s.gamma**gap, reward if last else 0.0
+
+    def learn(self, made, end: str, length: int) -> None:
+        """Move each decision's value towards its one-step target, in the order played."""
+        for s, a, nxt, d, r in self.steps(made, end, length):
+            target = d * (r if nxt < 0 else self.q[nxt].max())
+            self.q[s, a] += self.s.alpha * (target - self.q[s, a])
+
+
+class DynaQ(QLearning):
+    """Q-learning plus Dyna-Q's planning on a counted tabular model of the outcomes.
+
+    The model keeps, per (state, action), how often each outcome ``(next state or -1,
+    discount, reward)`` followed it. A planning backup sets a pair's value to the expected
+    target over its outcomes: the value a learner converges to that replays the same data
+    without end, on the model that treats the camera state as Markov.
+    """
+
+    def __init__(self, n: int, k: int, s: Settings, rng: np.random.Generator):
+        super().__init__(n, k, s, rng)
+        self.model: dict[tuple[int, int], Counter] = {}
+        self.pairs: list[tuple[int, int]] = []
+        self.backups = 0
+
+    def backup(self, pair: tuple[int, int]) -> None:
+        """Set ``pair``'s value to its expected target under the model."""
+        outcomes = self.model[pair]
+        total = sum(outcomes.values())
+        target = sum(
+            c * d * (r if nxt < 0 else self.q[nxt].max()) for (nxt, d, r), c in outcomes.items()
+        )
+        self.q[pair] = target / total
+        self.backups += 1
+
+    def learn(self, made, end: str, length: int) -> None:
+        """The real updates, then ``plan_per_decision`` backups per decision of the trial."""
+        steps = list(self.steps(made, end, length))
+        for s, a, nxt, d, r in steps:
+            pair = (s, a)
+            if pair not in self.model:
+                self.model[pair] = Counter()
+                self.pairs.append(pair)
+            self.model[pair][(nxt, d, r)] += 1
+        super().learn(made, end, length)
+        drawn = self.rng.integers(len(self.pairs), size=self.s.plan_per_decision * len(steps))
+        for i in drawn:
+            self.backup(self.pairs[i])
+
+
 class PolicyGradient:
     """A tabular softmax policy learned by REINFORCE with a per-state mean-return baseline."""
 
@@ -217,12 +297,80 @@ class PolicyGradient:
         return self.prefs.argmax(1)
 
 
-def evaluate(design: dict, pick, *, seed: int, trials: int) -> dict:
-    """``trials`` trials of ``pick`` from arbitrary starts: success (%) and how they ended."""
+def stalls(states: DiscretizeState, kinds: int, trials: list[dict]) -> dict:
+    """Where the time-outs of ``trials`` stall, and how often decisions are the controller's.
+
+    Each trial is ``{"end", "states", "agree", "ball_distance"}``: its end, the discrete state
+    of each decision, how many decisions were the true-state controller's primitive, and the
+    robot's distance to the ball (m) at its last decision.
+
+    Returns:
+        ``in_view``: how many time-outs ended with the ball and the goal in view (``both``),
+        one of them, or ``neither``; ``ball_distance_m``: their median robot-ball distance;
+        ``tail_states``: the median number of distinct states in their last
+        :data:`STALL_TAIL` decisions; ``agreement``: the share of all decisions that were the
+        controller's.
+    """
+    in_view: Counter = Counter()
+    timeouts = [t for t in trials if t["end"] == "timeout"]
+    for t in timeouts:
+        seen = {
+            o: sub[0] not in ("lost", "occluded")
+            for o, sub in states.decode(t["states"][-1] // kinds).items()
+            if o in ("ball", "goal")
+        }
+        kind = {(True, True): "both", (True, False): "ball", (False, True): "goal"}
+        in_view[kind.get((seen["ball"], seen["goal"]), "neither")] += 1
+    decisions = sum(len(t["states"]) for t in trials)
+
+    def median(values):
+        return float(np.median(values)) if values else None
+
+    return {
+        "timeouts": len(timeouts),
+        "in_view": dict(in_view),
+        "ball_distance_m": median([t["ball_distance"] for t in timeouts]),
+        "tail_states": median([len(set(t["states"][-STALL_TAIL:])) for t in timeouts]),
+        "agreement": sum(t["agree"] for t in trials) / max(decisions, 1),
+    }
+
+
+KINDS = {
+    "q_learning": QLearning,
+    "dyna_q": DynaQ,
+    "sarsa_lambda": SarsaLambda,
+    "policy_gradient": PolicyGradient,
+}
+
+
+def evaluate(design: dict, pick, *, seed: int, trials: int, diagnose: bool = False) -> dict:
+    """``trials`` trials of ``pick`` from arbitrary starts: success (%) and how they ended.
+
+    With ``diagnose``, ``stalls`` says where the time-outs stall (:func:`stalls`).
+    """
     player = ceiling.Player(design, seed)
-    ends = Counter(Decisions(player).play(pick)[1] for _ in range(trials))
+    ends, played = Counter(), []
+    for _ in range(trials):
+        trial = {"states": [], "agree": 0, "true": None}
+
+        def watched(s, true, trial=trial):
+            a = pick(s, true)
+            trial["states"].append(s)
+            trial["agree"] += a == ceiling.oracle(s, true)
+            trial["true"] = true
+            return a
+
+        made, end, _ = Decisions(player).play(watched if diagnose else pick)
+        ends[end] += 1
+        if diagnose:
+            true = trial["true"]
+            trial.update(end=end, ball_distance=float(np.hypot(*(true[3:5] - true[:2]))))
+            played.append(trial)
+    out = {"success": 100.0 * ends["goal"] / trials, "ends": dict(ends)}
+    if diagnose:
+        out["stalls"] = stalls(player.states, player.kinds, played)
     player.env.close()
-    return {"success": 100.0 * ends["goal"] / trials, "ends": dict(ends)}
+    return out
 
 
 def train(s: Settings) -> dict:
@@ -233,7 +381,7 @@ def train(s: Settings) -> dict:
     player = ceiling.Player(design, 100 + s.seed)
     rng = np.random.default_rng(s.seed)
     n, k = player.num_states, len(ceiling.PRIMITIVES)
-    learner = (SarsaLambda if s.learner == "sarsa_lambda" else PolicyGradient)(n, k, s, rng)
+    learner = KINDS[s.learner](n, k, s, rng)
     play = Decisions(player).play
     # demonstrations: the true-state controller from missions drawn from 0 to 1
     labels, demo_primitives = np.zeros((n, k)), 0
@@ -243,7 +391,7 @@ def train(s: Settings) -> dict:
         demo_primitives += length
         for state, action, _ in made:
             labels[state, action] += 1
-        if s.learner == "sarsa_lambda":
+        if s.learner != "policy_gradient":
             learner.learn(made, end, length)
     if s.learner == "policy_gradient":
         learner.start_from(labels)
@@ -264,7 +412,9 @@ def train(s: Settings) -> dict:
             curve.append([primitives, level, float(np.mean(recent)) if recent else 0.0])
     table = learner.greedy()
     eval_seed = 10_000 + s.seed  # the ceiling check's evaluation starts
-    greedy = evaluate(design, lambda st, _: int(table[st]), seed=eval_seed, trials=s.trials)
+    greedy = evaluate(
+        design, lambda st, _: int(table[st]), seed=eval_seed, trials=s.trials, diagnose=True
+    )
     sampled = evaluate(design, learner.pick, seed=eval_seed, trials=s.trials)
     return {
         "settings": asdict(s),
@@ -275,6 +425,7 @@ def train(s: Settings) -> dict:
         "greedy": greedy,
         "sampled": sampled,
         "curve": curve,
+        "backups": getattr(learner, "backups", 0),
         "seconds": time.perf_counter() - t0,
     }
 
@@ -321,7 +472,7 @@ def plot(results: Path) -> Path:
 
     out = json.loads(results.read_text())
     fig, axes = plt.subplots(1, 2, figsize=(11, 4))
-    for (learner, runs), colour in zip(sorted(out["runs"].items()), ("C0", "C1", "C2")):
+    for (learner, runs), colour in zip(sorted(out["runs"].items()), ("C0", "C1", "C2", "C3")):
         for seed, row in sorted(runs.items()):
             curve = np.array(row["curve"])
             label = f"{learner}, seed {seed}"
@@ -330,7 +481,7 @@ def plot(results: Path) -> Path:
     axes[0].set(xlabel="primitive steps (M)", ylabel="LEM mission level", ylim=(0, 1.05))
     axes[1].set(xlabel="primitive steps (M)", ylabel="success of the last trials at the level")
     axes[0].legend(fontsize=7)
-    fig.suptitle("Soccer, wide_near: Sarsa(lambda) and the tabular policy gradient")
+    fig.suptitle("Soccer, wide_near: the learners' curricula")
     fig.tight_layout()
     path = results.with_suffix(".png")
     fig.savefig(path, dpi=100)
@@ -366,6 +517,8 @@ def main() -> None:
                 f"--primitives must be positive and --epsilon, --lam in [0, 1]; got "
                 f"{s.primitives}, {s.epsilon}, {s.lam}."
             )
+        if s.plan_per_decision < 0:
+            raise SystemExit(f"--plan-per-decision must be 0 or more, got {s.plan_per_decision}.")
     command = " ".join(["python", *map(shlex.quote, sys.argv)])
     with ProcessPoolExecutor(max_workers=args.jobs) as pool:
         for done in as_completed([pool.submit(train, s) for s in runs]):
