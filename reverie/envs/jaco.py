@@ -15,7 +15,7 @@ from dm_control.manipulation.shared import registry
 from reverie.envs._mujoco import FastRenderer, PixelEnv
 from reverie.envs.goals import GoalSampler, jaco_goal_task
 
-__all__ = ["JacoEnv", "TASKS"]
+__all__ = ["CAMERAS", "JacoEnv", "TASKS"]
 
 # Vision tasks whose true state has a fixed layout: the arm, and one target site or one prop.
 TASKS: tuple[str, ...] = (
@@ -24,6 +24,29 @@ TASKS: tuple[str, ...] = (
     "lift_brick_vision",
     "lift_large_box_vision",
 )
+
+#: Cameras Reverie adds to the arena, by name, beside the task's own (``front_close``). The
+#: reach workspace is the box (-0.2, -0.2, 0.02)-(0.2, 0.2, 0.4) m, the arm's base at y = 0.4.
+#: ``front_close`` looks down 43 degrees from 0.6 m in front and shows the hand at the image's
+#: top edge; ``steep`` looks down 63 degrees from nearer and higher, so the whole workspace and
+#: the hand in it are in view (BENCHMARKS.md, "Jaco: a camera that frames the hand").
+CAMERAS: dict[str, dict[str, tuple[float, ...] | float]] = {
+    "steep": {"pos": (0.0, -0.45, 0.95), "xyaxes": (1.0, 0.0, 0.0, 0.0, 0.9, 0.45), "fovy": 45.0},
+    "overhead": {
+        "pos": (0.0, -0.15, 1.05),
+        "xyaxes": (1.0, 0.0, 0.0, 0.0, 1.0, 0.25),
+        "fovy": 45.0,
+    },
+}
+
+
+def _add_camera(task: composer.Task, camera: int | str) -> None:
+    """Add :data:`CAMERAS`' ``camera`` to the task's arena, unless the model has it already."""
+    if not isinstance(camera, str) or camera not in CAMERAS:
+        return
+    model = task.root_entity.mjcf_model
+    if model.find("camera", camera) is None:
+        model.worldbody.add("camera", name=camera, **CAMERAS[camera])
 
 
 def _randomises_mjcf(task: composer.Task) -> bool:
@@ -82,7 +105,8 @@ class _Layout:
 class JacoEnv(PixelEnv):
     """A Jaco arm task of ``dm_control.manipulation`` from pixels, with the true state.
 
-    ``pixels`` (uint8, (size, size, 3)) is the task's ``front_close`` camera, rendered by a
+    ``pixels`` (uint8, (size, size, 3)) is the task's ``front_close`` camera (or ``camera``:
+    another of the model's, or one of :data:`CAMERAS`, which Reverie adds), rendered by a
     persistent :class:`FastRenderer` at any size (84 is the task's native one) instead of by
     composer's camera observable. ``state`` (float32) is the arm and finger joint positions (9)
     and velocities (9), the pinch site position (3), then the target site position (3) for
@@ -103,7 +127,7 @@ class JacoEnv(PixelEnv):
     Args:
         task: one of :data:`TASKS`.
         size: image height and width in pixels.
-        camera: camera index or name in the task's model.
+        camera: camera index or name in the task's model, or a name in :data:`CAMERAS`.
         frame_skip: how many control steps each action is repeated for; rewards are summed and
             one image is rendered, after the last of them.
         fast_render: turn off shadows and multisampling (4-8x faster to render).
@@ -149,6 +173,7 @@ class JacoEnv(PixelEnv):
         self._envs: list[composer.Environment] = []
         for i in range(self._n):
             task_obj = registry.get_constructor(task)()
+            _add_camera(task_obj, camera)
             for observable in task_obj.observables.values():
                 observable.enabled = False
             if fast_render:
@@ -167,6 +192,13 @@ class JacoEnv(PixelEnv):
         self._layouts = [_Layout(env.physics, t) for env, t in zip(self._envs, self._tasks)]
         self.state_slices: dict[str, slice] = self._layouts[0].slices()
         action = self._envs[0].action_spec()
+        model = self._envs[0].physics.model
+        names = [model.id2name(i, "camera") for i in range(model.ncam)]
+        if isinstance(camera, str) and camera not in names:
+            raise ValueError(
+                f"Unknown camera {camera!r} for {task}. Allowed: the model's "
+                f"{', '.join(names)}, or Reverie's {', '.join(CAMERAS)}."
+            )
         # A recompiled model has the same meshes and textures, so the render context stays valid.
         renderer = FastRenderer(
             self._envs[0].physics.model.ptr, size, size, camera, fast=fast_render

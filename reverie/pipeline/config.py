@@ -111,6 +111,7 @@ class JacoEnvConfig:
     name: str = "jaco"
     task: str = "reach_site_vision"
     size: int = 64
+    camera: str = "front_close"  # the task's camera, or one of reverie.envs.jaco.CAMERAS
     time_limit: float = 10.0
     goals: bool = False
 
