@@ -25,11 +25,11 @@ TASKS: tuple[str, ...] = (
     "lift_large_box_vision",
 )
 
-#: Cameras Reverie adds to the arena, by name, beside the task's own (``front_close``). The
-#: reach workspace is the box (-0.2, -0.2, 0.02)-(0.2, 0.2, 0.4) m, the arm's base at y = 0.4.
-#: ``front_close`` looks down 43 degrees from 0.6 m in front and shows the hand at the image's
-#: top edge; ``steep`` looks down 63 degrees from nearer and higher, so the whole workspace and
-#: the hand in it are in view (BENCHMARKS.md, "Jaco: a camera that frames the hand").
+#: Cameras Reverie adds to the arena, by name, beside the task's own ``front_close`` (which
+#: looks down 43 degrees from 0.6 m in front). The reach workspace is the box
+#: (-0.2, -0.2, 0.02)-(0.2, 0.2, 0.4) m, the arm's base at y = 0.4. ``steep`` looks down 63
+#: degrees from nearer and higher, ``overhead`` nearly straight down; both keep the workspace in
+#: view. ``benchmarks/jaco_cameras.py`` compares what each camera's images tell of the hand.
 CAMERAS: dict[str, dict[str, tuple[float, ...] | float]] = {
     "steep": {"pos": (0.0, -0.45, 0.95), "xyaxes": (1.0, 0.0, 0.0, 0.0, 0.9, 0.45), "fovy": 45.0},
     "overhead": {

@@ -154,3 +154,25 @@ def test_time_limit_from_the_config_and_a_bad_one():
     assert td.shape == (5,) and bool(td["next", "truncated"][-1])
     with pytest.raises(ValueError, match="time_limit must be > 0 seconds, got 0"):
         JacoEnv(size=SIZE, time_limit=0)
+
+
+def test_an_added_camera_renders_from_its_pose_and_a_bad_one_is_named():
+    # env.camera reaches the env through the builder; the added camera sits where CAMERAS says
+    from omegaconf import OmegaConf
+
+    from reverie.envs.jaco import CAMERAS
+    from reverie.pipeline import builders
+
+    cfg = OmegaConf.create({"name": "jaco", "task": "reach_site_vision", "size": SIZE,
+                            "time_limit": 0.2, "goals": False, "camera": "steep"})  # fmt: skip
+    steep = builders.make_env(cfg, seed=0)
+    front = JacoEnv(size=SIZE, seed=0)
+    a, b = steep.reset(), front.reset()
+    assert torch.equal(a["state"], b["state"])  # the same arm, seen from elsewhere
+    assert not torch.equal(a["pixels"], b["pixels"]) and a["pixels"].float().std() > 0
+    model, data = steep._physics_instance(0)
+    assert np.allclose(data.cam_xpos[model.camera("steep").id], CAMERAS["steep"]["pos"])
+    assert np.isclose(model.cam_fovy[model.camera("steep").id], CAMERAS["steep"]["fovy"])
+    steep.close(), front.close()
+    with pytest.raises(ValueError, match="Unknown camera 'nope'.*front_close.*steep"):
+        JacoEnv(size=SIZE, camera="nope")
