@@ -57,6 +57,7 @@ __all__ = [
     "build_rig_agent",
     "build_vae",
     "evaluate_rig_run",
+    "draw_goal_images",
     "fit_vae",
     "fit_vae_with",
     "build_td3",
@@ -72,6 +73,7 @@ __all__ = [
 GOAL_STATE = ("goal", "state")
 LATENT_VERSION = "latent_version"
 GOAL_PIXELS = (("goal", "pixels"), ("next", "goal", "pixels"))
+GOAL_IMAGES_SEED = 7919  # offset of the env seed that draws algo.vae_goal_images
 
 
 def build_vae(cfg: DictConfig) -> VAE | None:
@@ -209,13 +211,60 @@ def _restore(ckpt: dict, td3: TD3Parts, vae, vae_optim, rb, buffer_dir: Path) ->
     reopen_buffer(rb, buffer_dir, ckpt["buffer"])
 
 
+def draw_goal_images(cfg: DictConfig, n: int, seed: int) -> torch.Tensor:
+    """``n`` goal images of ``cfg.env``'s goal distribution, one per reset of a fresh env.
+
+    This is rlkit's oracle VAE dataset: images of states drawn as goals are, rather than
+    of where exploration goes. On Jaco, random exploration keeps the arm near its start, and a
+    VAE fitted to its frames places the hand of a goal image worse than one fitted to goal
+    images (``benchmarks/jaco_cameras.py``).
+
+    Raises:
+        ValueError: when the env gives no goal images (``env.goals`` is off).
+
+    Example:
+        >>> from reverie.pipeline.cli import compose_run_config
+        >>> cfg = compose_run_config(["recipe=rig_reacher", "env.size=32"])
+        >>> draw_goal_images(cfg, 3, seed=0).shape
+        torch.Size([3, 32, 32, 3])
+    """
+    env = builders.make_env(cfg.env, seed=seed)
+    try:
+        td = env.reset()
+        if ("goal", "pixels") not in td.keys(True):
+            raise ValueError(
+                f"algo.vae_goal_images={n} needs goal images from the env; env "
+                f"{cfg.env.name!r} gives none (set env.goals=true)."
+            )
+        out = [td["goal", "pixels"]] + [env.reset()["goal", "pixels"] for _ in range(n - 1)]
+    finally:
+        env.close()
+    return torch.stack(out)
+
+
 def _vae_round(
-    algo: DictConfig, vae_loss, vae_optim, rb, steps: int, *, beta: float, warmup: bool
+    algo: DictConfig,
+    vae_loss,
+    vae_optim,
+    rb,
+    steps: int,
+    *,
+    beta: float,
+    warmup: bool,
+    goal_images: torch.Tensor | None = None,
 ) -> dict[str, float]:
-    """One :func:`fit_vae` round on images drawn from the replay, as log entries."""
+    """One :func:`fit_vae` round on images drawn from the replay, as log entries.
+
+    With ``goal_images``, half of every batch (rounded down) is drawn from them instead.
+    """
 
     def images(n: int) -> TensorDictBase:
-        return rb.storage[torch.randint(len(rb), (n,))].select("pixels")
+        own = rb.storage[torch.randint(len(rb), (n,))].select("pixels")
+        if goal_images is None:
+            return own
+        k = n // 2
+        own["pixels"][:k] = goal_images[torch.randint(len(goal_images), (k,))]
+        return own
 
     fit = fit_vae_with(algo, vae_loss, vae_optim, images, steps, beta=beta, warmup=warmup)
     logs = {"train/vae_restarts": fit["restarts"], "train/vae_active_dims": fit["active"]}
@@ -300,9 +349,19 @@ def train_rig(
         seed=cfg.seed + frames,
     )
 
+    # the env's goal distribution for the VAE (rlkit's oracle dataset), drawn again on resume
+    goal_images = (
+        draw_goal_images(cfg, algo.vae_goal_images, seed=cfg.seed + GOAL_IMAGES_SEED)
+        if vae is not None and algo.vae_goal_images > 0 and not algo.random_policy
+        else None
+    )
+
     def train_vae(steps: int, warmup: bool = False) -> dict[str, float]:
         nonlocal vae_beta
-        logs = _vae_round(algo, vae_loss, vae_optim, rb, steps, beta=vae_beta, warmup=warmup)
+        logs = _vae_round(
+            algo, vae_loss, vae_optim, rb, steps, beta=vae_beta, warmup=warmup,
+            goal_images=goal_images,
+        )  # fmt: skip
         vae_beta = logs["train/vae_beta"]  # a beta the guard lowered stays lowered for fine-tuning
         return logs
 

@@ -280,6 +280,7 @@ class RIGConfig:
     vae_optim: OptimConfig = _optim(2e-3)
     explore_frames: int = 2000
     vae_pretrain_steps: int = 1000
+    vae_goal_images: int = 0
     vae_every: int = 2000
     vae_steps: int = 50
     gamma: float = 0.99
@@ -318,7 +319,7 @@ class RIGConfig:
             )
         _range_checks(
             algo, free_bits="nonneg", collapse_threshold="nonneg", collapse_kl="nonneg",
-            vae_blur="nonneg",
+            vae_blur="nonneg", vae_goal_images="nonneg",
         )  # fmt: skip
         if not 0 < algo.collapse_beta_decay <= 1:
             raise ValueError(

@@ -15,6 +15,7 @@ vae_batch_size: 64  # images per VAE step
 vae_optim: {name: adam, lr: 0.002, eps: 1.0e-08, betas: [0.9, 0.999], weight_decay: 0.0, grad_clip: null}  # the VAE's optimiser
 explore_frames: 2000  # frames of the random exploration policy first
 vae_pretrain_steps: 1000  # VAE steps on the exploration images (KL warmed up over the first half)
+vae_goal_images: 0  # goal images drawn from the env first, half of every VAE batch (rlkit's oracle dataset; 0: off)
 vae_every: 2000  # frames between VAE fine-tuning rounds
 vae_steps: 50  # VAE steps per fine-tuning round
 gamma: 0.99  # discount
