@@ -58,6 +58,7 @@ __all__ = [
     "build_vae",
     "evaluate_rig_run",
     "draw_goal_images",
+    "vae_images",
     "fit_vae",
     "fit_vae_with",
     "build_td3",
@@ -242,6 +243,23 @@ def draw_goal_images(cfg: DictConfig, n: int, seed: int) -> torch.Tensor:
     return torch.stack(out)
 
 
+def vae_images(rb, goal_images: torch.Tensor | None = None) -> Callable[[int], TensorDictBase]:
+    """The VAE's batches: ``images(n)`` draws ``n`` stored ``pixels`` from the replay ``rb``.
+
+    With ``goal_images`` (uint8, ``(N, H, W, 3)``), the first ``n // 2`` rows of every batch
+    are drawn from them instead.
+    """
+
+    def images(n: int) -> TensorDictBase:
+        out = rb.storage[torch.randint(len(rb), (n,))].select("pixels")
+        if goal_images is not None:
+            k = n // 2
+            out["pixels"][:k] = goal_images[torch.randint(len(goal_images), (k,))]
+        return out
+
+    return images
+
+
 def _vae_round(
     algo: DictConfig,
     vae_loss,
@@ -253,19 +271,8 @@ def _vae_round(
     warmup: bool,
     goal_images: torch.Tensor | None = None,
 ) -> dict[str, float]:
-    """One :func:`fit_vae` round on images drawn from the replay, as log entries.
-
-    With ``goal_images``, half of every batch (rounded down) is drawn from them instead.
-    """
-
-    def images(n: int) -> TensorDictBase:
-        own = rb.storage[torch.randint(len(rb), (n,))].select("pixels")
-        if goal_images is None:
-            return own
-        k = n // 2
-        own["pixels"][:k] = goal_images[torch.randint(len(goal_images), (k,))]
-        return own
-
+    """One :func:`fit_vae` round on :func:`vae_images`' batches, as log entries."""
+    images = vae_images(rb, goal_images)
     fit = fit_vae_with(algo, vae_loss, vae_optim, images, steps, beta=beta, warmup=warmup)
     logs = {"train/vae_restarts": fit["restarts"], "train/vae_active_dims": fit["active"]}
     logs["train/vae_beta"] = fit["beta"]

@@ -52,6 +52,7 @@ def test_a_non_numeric_utd_fails_at_composition():
         ("algo.collapse_kl=-0.1", "collapse_kl"),
         ("algo.free_bits=-1", "free_bits"),
         ("algo.vae_blur=-0.5", "vae_blur"),
+        ("algo.vae_goal_images=-1", "vae_goal_images"),
     ],
 )
 def test_bad_guard_settings_name_the_key(override, key):

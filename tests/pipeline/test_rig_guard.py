@@ -110,3 +110,26 @@ def test_a_config_saved_before_collapse_kl_gets_the_default(frames):
     # without the default this raises ConfigAttributeError (rig_goal_space on an older run)
     out = fit_vae_with(algo, loss, optim, images, 2, beta=0.5, warmup=False)
     assert out["beta"] == pytest.approx(0.5 * 0.1 ** out["restarts"])
+
+
+def test_goal_images_are_half_of_every_vae_batch_and_need_an_env_with_goals(frames):
+    from omegaconf import open_dict
+    from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+
+    from reverie.algos.rig import draw_goal_images, vae_images
+    from reverie.pipeline.cli import compose_run_config
+
+    cfg = compose_run_config(["recipe=rig_reacher", "env.size=48"])
+    goals = draw_goal_images(cfg, 6, seed=0)
+    assert goals.shape == (6, 48, 48, 3) and goals.dtype == torch.uint8
+    assert len({bytes(g.numpy()) for g in goals}) == 6  # a fresh goal per reset
+    rb = TensorDictReplayBuffer(storage=LazyTensorStorage(100), batch_size=8)
+    rb.extend(TensorDict(pixels=frames[:100], batch_size=[100]))
+    batch = vae_images(rb, goals)(9)["pixels"]
+    from_goals = [any(torch.equal(p, g) for g in goals) for p in batch]
+    assert from_goals == [True] * 4 + [False] * 5
+    assert not any(any(torch.equal(p, g) for g in goals) for p in vae_images(rb)(9)["pixels"])
+    with open_dict(cfg.env):
+        cfg.env.goals = False
+    with pytest.raises(ValueError, match="vae_goal_images=6 needs goal images.*env.goals=true"):
+        draw_goal_images(cfg, 6, seed=0)
