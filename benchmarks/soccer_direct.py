@@ -165,8 +165,8 @@ def lambda_returns(
     return out
 
 
-class SarsaLambda:
-    """Tabular on-policy Sarsa(lambda), epsilon-greedy, updated after each trial."""
+class EpsilonGreedy:
+    """A table of action values played epsilon-greedily: the value learners' common part."""
 
     def __init__(self, n: int, k: int, s: Settings, rng: np.random.Generator):
         self.q, self.s, self.rng, self.k = np.zeros((n, k)), s, rng, k
@@ -177,6 +177,14 @@ class SarsaLambda:
             return int(self.rng.integers(self.k))
         row = self.q[state]
         return int(self.rng.choice(np.flatnonzero(row == row.max())))
+
+    def greedy(self) -> np.ndarray:
+        """The greedy table."""
+        return self.q.argmax(1)
+
+
+class SarsaLambda(EpsilonGreedy):
+    """Tabular on-policy Sarsa(lambda), epsilon-greedy, updated after each trial."""
 
     def learn(self, made, end: str, length: int) -> None:
         """Move every decision's value towards its lambda-return."""
@@ -190,19 +198,9 @@ class SarsaLambda:
         for s, a, g in zip(states, actions, targets):  # in order: a state seen twice moves twice
             self.q[s, a] += self.s.alpha * (g - self.q[s, a])
 
-    def greedy(self) -> np.ndarray:
-        """The greedy table."""
-        return self.q.argmax(1)
 
-
-class QLearning:
+class QLearning(EpsilonGreedy):
     """Tabular one-step Q-learning, epsilon-greedy, updated after each trial in play order."""
-
-    def __init__(self, n: int, k: int, s: Settings, rng: np.random.Generator):
-        self.q, self.s, self.rng, self.k = np.zeros((n, k)), s, rng, k
-
-    pick = SarsaLambda.pick
-    greedy = SarsaLambda.greedy
 
     def steps(self, made, end: str, length: int):
         """Each decision's ``(state, action, next state or -1 at the end, discount, reward)``."""

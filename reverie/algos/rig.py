@@ -215,10 +215,10 @@ def _restore(ckpt: dict, td3: TD3Parts, vae, vae_optim, rb, buffer_dir: Path) ->
 def draw_goal_images(cfg: DictConfig, n: int, seed: int) -> torch.Tensor:
     """``n`` goal images of ``cfg.env``'s goal distribution, one per reset of a fresh env.
 
-    This is rlkit's oracle VAE dataset: images of states drawn as goals are, rather than
-    of where exploration goes. On Jaco, random exploration keeps the arm near its start, and a
-    VAE fitted to its frames places the hand of a goal image worse than one fitted to goal
-    images (``benchmarks/jaco_cameras.py``).
+    This is rlkit's oracle VAE dataset: images of the states the env draws as goals, not of
+    where exploration goes. On Jaco, random exploration keeps the arm near its start; a VAE
+    fitted to goal images places their hand to about 0.1 m (``benchmarks/jaco_cameras.py``),
+    though in RIG's loop that did not bring the hand nearer its goals (BENCHMARKS.md).
 
     Raises:
         ValueError: when the env gives no goal images (``env.goals`` is off).
