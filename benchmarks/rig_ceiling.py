@@ -37,6 +37,11 @@ Two views cross the actor's input with the goal space, to tell which half of RIG
 If a view fails where ``pose`` succeeds, what is missing is in the representation, not in the
 task or the learner. It goes through ``train_rig``'s ``agent`` seam, with public transforms.
 
+``--task jaco`` runs the views that do not read reacher's joints (``state``, ``latent``,
+``rig_image_goals``) on ``rig_jaco``: its oracle is that recipe on true states with the true
+distance as the reward and rollout and future goals (as ``rig_reacher.py --task jaco`` runs
+it), and its RIG is the recipe itself.
+
     python benchmarks/rig_ceiling.py --seeds 0 --frames 15000 --views state position pose latent \
         --vae latent_dim=4,beta=0.5 --vae latent_dim=8,beta=0.05
 """
@@ -54,6 +59,7 @@ from datetime import date
 from pathlib import Path
 
 import torch
+from omegaconf import OmegaConf
 from tensordict import TensorDict
 from torchrl.data import Unbounded
 from torchrl.envs import Compose, Transform
@@ -78,6 +84,15 @@ VIEWS = (
 )
 LATENT_VIEWS = ("latent", "rig_image_goals", "latent_pose_goal", "pose_latent_goal")
 POSE_GOAL_VIEWS = ("pose_goal", "latent_pose_goal")
+#: task -> (the oracle's recipe and overrides, RIG's recipe, the views it can run)
+TASKS = {
+    "reacher": (["recipe=oracle_reacher"], "recipe=rig_reacher", VIEWS),
+    "jaco": (
+        ["recipe=rig_jaco", "algo.reward=state", "algo.relabel=[0.5,0.5,0.0,0.0]"],
+        "recipe=rig_jaco",
+        ("state", "latent", "rig_image_goals"),
+    ),
+}
 
 
 class PoseView(Transform):
@@ -188,7 +203,8 @@ def pretrain_vae(cfg, seed: int) -> tuple[VAE, dict]:
         frames.append(ro["next", "pixels"])
     env.close()
     pixels = torch.cat(frames)[: algo.explore_frames]
-    vae = build_vae(cfg)
+    # the views train the oracle's recipe, which has no VAE of its own: RIG's, of its keys
+    vae = build_vae(OmegaConf.merge(cfg, {"algo": {"reward": "latent"}}))
     fit = fit_vae(
         VAELoss(vae, beta=algo.beta),
         builders.make_optimizer(algo.vae_optim, vae.parameters()),
@@ -235,16 +251,18 @@ def agent_for(view: str, vae: VAE | None):
     return agent
 
 
-def run(view: str, vae_keys: str, seed: int, frames: int, out: Path) -> dict:
+def run(view: str, vae_keys: str, seed: int, frames: int, out: Path, task: str = "reacher") -> dict:
     """Train one view and seed (unless its folder is finished) and read its evaluations."""
     name = f"{view}[{vae_keys}]" if view in LATENT_VIEWS else view
+    name = name if task == "reacher" else f"{task}/{name}"
     folder = "".join(c if c.isalnum() or c in "._" else "_" for c in name)
     run_dir = out / folder / f"seed{seed}"
     vae_info = None
     if not (run_dir / "wall_seconds.txt").exists():
         image_goals = view in ("rig_image_goals", "pose_latent_goal")
+        oracle, rig, _ = TASKS[task]
         overrides = [
-            "recipe=rig_reacher" if image_goals else "recipe=oracle_reacher",
+            *([rig] if image_goals else oracle),
             f"seed={seed}",
             f"total_frames={frames}",
             f"eval_every={max(frames // 10, 1)}",
@@ -320,7 +338,12 @@ def main() -> None:
     parser.add_argument("--out", default="runs/bench_rig_ceiling")
     parser.add_argument("--results", default="benchmarks/results/rig_ceiling.json")
     parser.add_argument("--replot", action="store_true", help="only plot the results file")
+    parser.add_argument("--task", default="reacher", choices=list(TASKS))
     args = parser.parse_args()
+    allowed = TASKS[args.task][2]
+    if not set(args.views) <= set(allowed):
+        bad = sorted(set(args.views) - set(allowed))
+        parser.error(f"views {bad} need reacher's joints; --task {args.task} allows {allowed}.")
     if args.replot:
         plot(
             json.loads(Path(args.results).read_text())["runs"],
@@ -337,7 +360,7 @@ def main() -> None:
     command = " ".join(["python", Path(sys.argv[0]).as_posix(), *sys.argv[1:]])
     results = []
     for view, keys, seed in jobs:
-        results.append(run(view, keys, seed, args.frames, Path(args.out)))
+        results.append(run(view, keys, seed, args.frames, Path(args.out), args.task))
         r = results[-1]
         print(
             f"{r['view']} seed {seed}: final distance {r['curve'][-1][1]:.3f} m, success "
@@ -363,7 +386,12 @@ def main() -> None:
             "command": command,
             "date": str(date.today()),
             "machine": f"{platform.machine()} CPU, {os.cpu_count()} cores, 1 torch thread",
-            "budget": {"env_steps": args.frames, "seeds": args.seeds, "eval_goals": 8},
+            "budget": {
+                "env_steps": args.frames,
+                "seeds": args.seeds,
+                "eval_goals": 8,
+                "task": args.task,
+            },
             "summary": summary,
             "runs": results,
         }
