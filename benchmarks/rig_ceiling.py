@@ -72,6 +72,9 @@ from reverie.pipeline import builders
 from reverie.pipeline.recorder import MetricsCSV
 from reverie.transforms.latent import VAEEncode
 
+sys.path.insert(0, str(Path(__file__).parent))
+from rig_reacher import task_methods  # noqa: E402
+
 VIEWS = (
     "state",
     "position",
@@ -84,14 +87,18 @@ VIEWS = (
 )
 LATENT_VIEWS = ("latent", "rig_image_goals", "latent_pose_goal", "pose_latent_goal")
 POSE_GOAL_VIEWS = ("pose_goal", "latent_pose_goal")
-#: task -> (the oracle's recipe and overrides, RIG's recipe, the views it can run)
+
+
+def _recipe(task: str, method: str) -> list[str]:
+    """``rig_reacher.py``'s recipe and overrides of ``method`` on ``task``, as overrides."""
+    recipe, overrides = task_methods(task)[method]
+    return [f"recipe={recipe}", *overrides]
+
+
+#: task -> (the oracle's recipe and overrides, RIG's, the views it can run)
 TASKS = {
-    "reacher": (["recipe=oracle_reacher"], "recipe=rig_reacher", VIEWS),
-    "jaco": (
-        ["recipe=rig_jaco", "algo.reward=state", "algo.relabel=[0.5,0.5,0.0,0.0]"],
-        "recipe=rig_jaco",
-        ("state", "latent", "rig_image_goals"),
-    ),
+    task: (_recipe(task, "oracle"), _recipe(task, "rig"), views)
+    for task, views in (("reacher", VIEWS), ("jaco", ("state", "latent", "rig_image_goals")))
 }
 
 
@@ -262,7 +269,7 @@ def run(view: str, vae_keys: str, seed: int, frames: int, out: Path, task: str =
         image_goals = view in ("rig_image_goals", "pose_latent_goal")
         oracle, rig, _ = TASKS[task]
         overrides = [
-            *([rig] if image_goals else oracle),
+            *(rig if image_goals else oracle),
             f"seed={seed}",
             f"total_frames={frames}",
             f"eval_every={max(frames // 10, 1)}",
