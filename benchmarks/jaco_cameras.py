@@ -2,8 +2,8 @@
 
 RIG on Jaco ends farther from its goals than a random policy (BENCHMARKS.md), and the
 goal-space probe found why: on the task's ``front_close`` camera the latent distance does not
-order frames by where the hand is (rank correlation 0.06), and the hand shows as a few pixels
-at the image's top edge. This check compares cameras before any training run. For each
+order frames by where the hand is (rank correlation 0.06) on a run's own frames. This check
+compares cameras before any training run. For each
 ``--camera`` (the task's own, or one of ``reverie.envs.jaco.CAMERAS``) it draws ``--frames``
 goal images of the ``rig_jaco`` recipe's env (random arm configurations with the hand in the
 reach workspace), each with the hand's position, and passes them through

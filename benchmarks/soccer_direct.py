@@ -212,7 +212,11 @@ class QLearning(EpsilonGreedy):
 
     def learn(self, made, end: str, length: int) -> None:
         """Move each decision's value towards its one-step target, in the order played."""
-        for s, a, nxt, d, r in self.steps(made, end, length):
+        self.update(list(self.steps(made, end, length)))
+
+    def update(self, steps: list[tuple]) -> None:
+        """The one-step updates of :meth:`steps`' rows, in order."""
+        for s, a, nxt, d, r in steps:
             target = d * (r if nxt < 0 else self.q[nxt].max())
             self.q[s, a] += self.s.alpha * (target - self.q[s, a])
 
@@ -251,7 +255,7 @@ class DynaQ(QLearning):
                 self.model[pair] = Counter()
                 self.pairs.append(pair)
             self.model[pair][(nxt, d, r)] += 1
-        super().learn(made, end, length)
+        self.update(steps)
         drawn = self.rng.integers(len(self.pairs), size=self.s.plan_per_decision * len(steps))
         for i in drawn:
             self.backup(self.pairs[i])
@@ -349,11 +353,10 @@ def evaluate(design: dict, pick, *, seed: int, trials: int, diagnose: bool = Fal
     player = ceiling.Player(design, seed)
     ends, played = Counter(), []
     for _ in range(trials):
-        trial = {"states": [], "agree": 0, "true": None}
+        trial = {"agree": 0, "true": None}
 
         def watched(s, true, trial=trial):
             a = pick(s, true)
-            trial["states"].append(s)
             trial["agree"] += a == ceiling.oracle(s, true)
             trial["true"] = true
             return a
@@ -361,8 +364,12 @@ def evaluate(design: dict, pick, *, seed: int, trials: int, diagnose: bool = Fal
         made, end, _ = Decisions(player).play(watched if diagnose else pick)
         ends[end] += 1
         if diagnose:
-            true = trial["true"]
-            trial.update(end=end, ball_distance=float(np.hypot(*(true[3:5] - true[:2]))))
+            true = trial.pop("true")
+            trial.update(
+                end=end,
+                states=[s for s, _, _ in made],
+                ball_distance=float(np.hypot(*(true[3:5] - true[:2]))),
+            )
             played.append(trial)
     out = {"success": 100.0 * ends["goal"] / trials, "ends": dict(ends)}
     if diagnose:
