@@ -4,6 +4,9 @@ VENV := .venv
 BIN := $(VENV)/bin
 RECIPE ?= bc_wood
 ARGS ?=
+# pytest workers: one per core of the 2-core box the suite is sized for; each test file stays on one
+# worker, so a module's fixtures are built once
+JOBS ?= 2
 
 .PHONY: setup train test lint format bench clean
 
@@ -29,7 +32,7 @@ format: setup
 	$(BIN)/ruff check --fix .
 
 test: lint
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -n $(JOBS) --dist loadfile
 
 bench: setup
 	$(BIN)/python benchmarks/envs.py
