@@ -38,9 +38,9 @@ If a view fails where ``pose`` succeeds, what is missing is in the representatio
 task or the learner. It goes through ``train_rig``'s ``agent`` seam, with public transforms.
 
 ``--task jaco`` runs the views that do not read reacher's joints (``state``, ``latent``,
-``rig_image_goals``) on ``rig_jaco``: its oracle is that recipe on true states with the true
-distance as the reward and rollout and future goals (as ``rig_reacher.py --task jaco`` runs
-it), and its RIG is the recipe itself.
+``rig_image_goals``; all three unless ``--views`` names some) on ``rig_jaco``: its oracle is
+that recipe on true states with the true distance as the reward and rollout and future goals
+(as ``rig_reacher.py --task jaco`` runs it), and its RIG is the recipe itself.
 
     python benchmarks/rig_ceiling.py --seeds 0 --frames 15000 --views state position pose latent \
         --vae latent_dim=4,beta=0.5 --vae latent_dim=8,beta=0.05
@@ -336,21 +336,30 @@ def plot(runs: list[dict], path: Path) -> None:
     plt.close(fig)
 
 
-def main() -> None:
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    """The command line; ``--views`` defaults to every view ``--task`` can run."""
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--seeds", type=int, nargs="+", default=[0])
     parser.add_argument("--frames", type=int, default=15000)
-    parser.add_argument("--views", nargs="+", default=list(VIEWS), choices=VIEWS)
+    parser.add_argument(
+        "--views", nargs="+", default=None, choices=VIEWS, help="default: every view of --task"
+    )
     parser.add_argument("--vae", action="append", default=None, help="algo keys of a latent view")
     parser.add_argument("--out", default="runs/bench_rig_ceiling")
     parser.add_argument("--results", default="benchmarks/results/rig_ceiling.json")
     parser.add_argument("--replot", action="store_true", help="only plot the results file")
     parser.add_argument("--task", default="reacher", choices=list(TASKS))
-    args = parser.parse_args()
+    args = parser.parse_args(argv)
     allowed = TASKS[args.task][2]
+    args.views = args.views or list(allowed)
     if not set(args.views) <= set(allowed):
         bad = sorted(set(args.views) - set(allowed))
         parser.error(f"views {bad} need reacher's joints; --task {args.task} allows {allowed}.")
+    return args
+
+
+def main() -> None:
+    args = parse_args()
     if args.replot:
         plot(
             json.loads(Path(args.results).read_text())["runs"],

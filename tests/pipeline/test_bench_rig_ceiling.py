@@ -31,3 +31,8 @@ def test_a_view_that_reads_reacher_s_joints_is_refused_on_jaco(monkeypatch, caps
     with pytest.raises(SystemExit):
         rig_ceiling.main()
     assert "views ['pose'] need reacher's joints" in capsys.readouterr().err
+
+
+def test_views_default_to_every_view_of_the_task():
+    assert rig_ceiling.parse_args(["--task", "jaco"]).views == list(rig_ceiling.TASKS["jaco"][2])
+    assert rig_ceiling.parse_args([]).views == list(rig_ceiling.VIEWS)
