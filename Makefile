@@ -5,8 +5,10 @@ BIN := $(VENV)/bin
 RECIPE ?= bc_wood
 ARGS ?=
 # pytest workers: one per core of the 2-core box the suite is sized for; each test file stays on one
-# worker, so a module's fixtures are built once
+# worker, so a module's fixtures are built once. The Ray tests run after, alone: their actors and
+# gloo groups must connect within Ray's and torch's timeouts, which a busy second worker can break
 JOBS ?= 2
+RAY_TESTS := tests/pipeline/test_ray_collector.py
 
 .PHONY: setup train test lint format bench clean
 
@@ -32,7 +34,8 @@ format: setup
 	$(BIN)/ruff check --fix .
 
 test: lint
-	$(BIN)/python -m pytest -q -n $(JOBS) --dist loadfile
+	$(BIN)/python -m pytest -q -n $(JOBS) --dist loadfile --ignore=$(RAY_TESTS)
+	$(BIN)/python -m pytest -q $(RAY_TESTS)
 
 bench: setup
 	$(BIN)/python benchmarks/envs.py
