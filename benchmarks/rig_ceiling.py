@@ -65,8 +65,14 @@ from torchrl.data import Unbounded
 from torchrl.envs import Compose, Transform
 from torchrl.envs.utils import RandomPolicy
 
-from reverie.algos.rig import GOAL_STATE, build_rig_agent, build_vae, fit_vae, train_rig
-from reverie.losses.vae import VAELoss
+from reverie.algos.rig import (
+    GOAL_STATE,
+    build_rig_agent,
+    build_vae,
+    build_vae_loss,
+    fit_vae,
+    train_rig,
+)
 from reverie.modules.vae import VAE
 from reverie.pipeline import builders
 from reverie.pipeline.recorder import MetricsCSV
@@ -213,7 +219,7 @@ def pretrain_vae(cfg, seed: int) -> tuple[VAE, dict]:
     # the views train the oracle's recipe, which has no VAE of its own: RIG's, of its keys
     vae = build_vae(OmegaConf.merge(cfg, {"algo": {"reward": "latent"}}))
     fit = fit_vae(
-        VAELoss(vae, beta=algo.beta),
+        build_vae_loss(algo, vae),
         builders.make_optimizer(algo.vae_optim, vae.parameters()),
         lambda n: TensorDict(pixels=pixels[torch.randint(len(pixels), (n,))], batch_size=[n]),
         algo.vae_pretrain_steps,

@@ -34,8 +34,7 @@ import torch
 from omegaconf import OmegaConf, open_dict
 from tensordict import TensorDict
 
-from reverie.algos.rig import build_vae, fit_vae_with
-from reverie.losses.vae import VAELoss
+from reverie.algos.rig import build_vae, build_vae_loss, fit_vae_with
 from reverie.pipeline import builders
 from reverie.pipeline.checkpoint import load_checkpoint
 from reverie.pipeline.config import RIGConfig
@@ -74,7 +73,7 @@ def fresh_vae(cfg, seed: int) -> tuple:
     """A freshly seeded VAE of ``cfg``'s size, with its loss and its optimiser."""
     torch.manual_seed(seed)
     vae = build_vae(cfg)
-    loss = VAELoss(vae, beta=cfg.algo.beta, free_bits=cfg.algo.free_bits)
+    loss = build_vae_loss(cfg.algo, vae)
     return vae, loss, vae.track(builders.make_optimizer(cfg.algo.vae_optim, vae.parameters()))
 
 

@@ -32,6 +32,7 @@ from reverie.pipeline.checkpoint import load_checkpoint, save_checkpoint
 from reverie.pipeline.config import (
     LatentCache,
     LatentMetric,
+    RIGConfig,
     RIGReward,
     choice,
     load_run_config,
@@ -56,6 +57,7 @@ __all__ = [
     "train_rig",
     "build_rig_agent",
     "build_vae",
+    "build_vae_loss",
     "evaluate_rig_run",
     "draw_goal_images",
     "vae_images",
@@ -90,6 +92,18 @@ def build_vae(cfg: DictConfig) -> VAE | None:
         latent_dim=algo.latent_dim,
         depth=algo.vae_depth,
         blur=algo.get("vae_blur", 0.0),  # runs from before the key have no blur
+    )
+
+
+def build_vae_loss(algo: DictConfig, vae: VAE) -> VAELoss:
+    """The loss that trains ``vae``, weighted by the ``algo`` node's keys."""
+    return VAELoss(
+        vae,
+        beta=algo.beta,
+        free_bits=algo.free_bits,
+        # a run saved before the keys existed ran without the term
+        isometry=algo.get("vae_isometry", 0.0),
+        isometry_blur=algo.get("vae_isometry_blur", RIGConfig.vae_isometry_blur),
     )
 
 
@@ -336,7 +350,7 @@ def train_rig(
     relabel.attach(rb)
     # what the update reads; with the latent cache, the stored images stay on disk
     batch_keys = list(dict.fromkeys([*loss.in_keys, *relabel.batch_keys]))
-    vae_loss = VAELoss(vae, beta=algo.beta, free_bits=algo.free_bits) if vae is not None else None
+    vae_loss = build_vae_loss(algo, vae) if vae is not None else None
     # every VAE step bumps vae.version: the cached latents it made stale are re-encoded
     vae_optim = (
         vae.track(builders.make_optimizer(algo.vae_optim, vae.parameters())) if vae else None

@@ -276,6 +276,8 @@ class RIGConfig:
     beta: float = 0.5
     vae_depth: int = 16
     vae_blur: float = 0.0
+    vae_isometry: float = 0.0
+    vae_isometry_blur: float = 8.0
     vae_batch_size: int = 64
     vae_optim: OptimConfig = _optim(2e-3)
     explore_frames: int = 2000
@@ -319,7 +321,8 @@ class RIGConfig:
             )
         _range_checks(
             algo, free_bits="nonneg", collapse_threshold="nonneg", collapse_kl="nonneg",
-            vae_blur="nonneg", vae_goal_images="nonneg",
+            vae_blur="nonneg", vae_goal_images="nonneg", vae_isometry="nonneg",
+            vae_isometry_blur="nonneg",
         )  # fmt: skip
         if not 0 < algo.collapse_beta_decay <= 1:
             raise ValueError(

@@ -11,6 +11,8 @@ latent_dim: 4  # VAE latent size
 beta: 0.5  # weight of the KL term (2.5 collapsed the posterior on reacher)
 vae_depth: 16  # VAE conv width
 vae_blur: 0.0  # std (pixels) of a Gaussian blur the VAE sees and reconstructs its images through (0: none)
+vae_isometry: 0.0  # weight of a term holding latent distances to blurred-image distances (0: off)
+vae_isometry_blur: 8.0  # std (pixels) of that term's blur
 vae_batch_size: 64  # images per VAE step
 vae_optim: {name: adam, lr: 0.002, eps: 1.0e-08, betas: [0.9, 0.999], weight_decay: 0.0, grad_clip: null}  # the VAE's optimiser
 explore_frames: 2000  # frames of the random exploration policy first
