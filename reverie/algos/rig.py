@@ -292,7 +292,7 @@ def _vae_round(
     logs["train/vae_beta"] = fit["beta"]
     logs.update({f"train/vae_spread_{d}": float(v) for d, v in enumerate(fit["spread"])})
     logs.update({f"train/vae_kl_{d}": float(v) for d, v in enumerate(fit["kl_per_dim"])})
-    return {**logs, "loss/vae": fit["loss"]}
+    return {**logs, "loss/vae": fit["loss"], "loss/vae_isometry": fit["loss_isometry"]}
 
 
 def _td3_round(td3: TD3Parts, rb, batch_keys, n: int, updates: int, algo, logs: dict) -> int:
@@ -614,9 +614,9 @@ def fit_vae(
         decay: the factor on beta at each restart.
 
     Returns:
-        ``loss`` (last step), ``kl_per_dim`` and ``spread`` (per dimension, at the end),
-        ``active`` (dimensions with spread above ``threshold``), ``restarts`` and ``beta``
-        (the KL weight the round ended with).
+        ``loss`` and ``loss_isometry`` (last step), ``kl_per_dim`` and ``spread`` (per
+        dimension, at the end), ``active`` (dimensions with spread above ``threshold``),
+        ``restarts`` and ``beta`` (the KL weight the round ended with).
     """
     if action not in COLLAPSE_ACTIONS:
         raise ValueError(f"collapse action must be one of {COLLAPSE_ACTIONS}, got {action!r}.")
@@ -647,6 +647,7 @@ def fit_vae(
     spread = latent_spread(vae, images(256)["pixels"])
     return {
         "loss": out["loss_vae"].item(),
+        "loss_isometry": out["loss_isometry"].item(),
         "kl_per_dim": out["kl_per_dim"],
         "spread": spread,
         "active": int((spread > threshold).sum()),

@@ -6,6 +6,7 @@ import pytest
 from hydra import compose, initialize_config_module
 from hydra.errors import ConfigCompositionException
 
+from reverie.algos.rig import build_vae, build_vae_loss
 from reverie.pipeline.cli import _register, validate
 
 RIG_FAMILY = ["rig_reacher", "her_reacher", "rig_pixel_mse", "oracle_reacher", "rig_pusher"]
@@ -53,6 +54,8 @@ def test_a_non_numeric_utd_fails_at_composition():
         ("algo.free_bits=-1", "free_bits"),
         ("algo.vae_blur=-0.5", "vae_blur"),
         ("algo.vae_goal_images=-1", "vae_goal_images"),
+        ("algo.vae_isometry=-1", "vae_isometry"),
+        ("algo.vae_isometry_blur=-2", "vae_isometry_blur"),
     ],
 )
 def test_bad_guard_settings_name_the_key(override, key):
@@ -63,3 +66,11 @@ def test_bad_guard_settings_name_the_key(override, key):
 def test_unknown_cache_mode_fails_at_composition():
     with pytest.raises(ConfigCompositionException):
         _compose("recipe=rig_reacher", "algo.latent_cache=sometimes")
+
+
+def test_the_isometry_keys_reach_the_vae_loss():
+    cfg = _compose("recipe=rig_reacher", "algo.vae_isometry=100", "algo.vae_isometry_blur=5")
+    validate(cfg)
+    loss = build_vae_loss(cfg.algo, build_vae(cfg))
+    assert (loss.isometry, loss.isometry_blur.sigma) == (100.0, 5.0)
+    assert build_vae_loss(_compose("recipe=rig_reacher").algo, build_vae(cfg)).isometry == 0.0
