@@ -16,6 +16,10 @@ size is the run's: settings cannot change ``env.size``. This checks the represen
 without a policy; a setting that locates the hand here is worth a training run.
 
     python benchmarks/rig_goal_space.py RUN_DIR --steps 3000 --setting "latent_dim=16"
+    python benchmarks/rig_goal_space.py RUN_DIR --pixel-blur 8 --setting "vae_isometry=1000"
+
+``--pixel-blur SIGMA`` adds the raw pixels seen through a Gaussian blur of SIGMA pixels: the
+distance that ``vae_isometry`` holds the latents to.
 """
 
 from __future__ import annotations
@@ -35,12 +39,13 @@ from omegaconf import OmegaConf, open_dict
 from tensordict import TensorDict
 
 from reverie.algos.rig import build_vae, build_vae_loss, fit_vae_with
+from reverie.modules.vae import GaussianBlur, _as_float
 from reverie.pipeline import builders
 from reverie.pipeline.checkpoint import load_checkpoint
 from reverie.pipeline.config import RIGConfig
 
 sys.path.insert(0, str(Path(__file__).parent))
-from rig_diagnose import goal_space_probe, load_replay  # noqa: E402
+from rig_diagnose import goal_space_probe, load_replay, probe_codes, sample_codes  # noqa: E402
 
 
 def parse_setting(text: str) -> dict[str, object]:
@@ -99,6 +104,16 @@ def train_setting(cfg, replay: TensorDict, setting: dict, steps: int, seed: int)
     return vae, info
 
 
+def blurred_pixels_probe(replay: TensorDict, sigma: float, seed: int, threshold: float) -> dict:
+    """The probe's figures for the raw pixels seen through a Gaussian blur of ``sigma`` px.
+
+    The reference for ``vae_isometry``: the distance its latents are held to.
+    """
+    rows, _ = sample_codes(None, replay, seed)
+    images = GaussianBlur(sigma)(_as_float(replay["pixels"][rows]))
+    return probe_codes(images.flatten(1), replay["achieved_goal"][rows].float(), threshold)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("run", type=Path)
@@ -110,6 +125,10 @@ def main() -> None:
         "--first", type=int, default=0,
         help="train the fresh VAEs on the replay's first N frames only (0: all), e.g. the "
         "frames a run pretrains on; the probe still reads the whole replay",
+    )  # fmt: skip
+    parser.add_argument(
+        "--pixel-blur", type=float, action="append", default=[],
+        help="also probe the raw pixels through a Gaussian blur of this many pixels",
     )  # fmt: skip
     parser.add_argument("--json", default=None)
     args = parser.parse_args()
@@ -131,6 +150,10 @@ def main() -> None:
     for row, vae in zip(rows, (None, own)):
         row["goal_space"] = goal_space_probe(vae, replay, args.probe_seed, threshold)
         print(json.dumps(row), flush=True)
+    for sigma in args.pixel_blur:
+        probe = blurred_pixels_probe(replay, sigma, args.probe_seed, threshold)
+        rows.append({"setting": f"raw pixels, blur {sigma:g} px", "goal_space": probe})
+        print(json.dumps(rows[-1]), flush=True)
     write(args, cfg, ckpt, rows)
     fit_on = replay[: args.first] if args.first else replay
     for text in args.setting or []:

@@ -54,3 +54,20 @@ def test_a_fresh_vae_takes_keys_an_older_run_lacks_but_not_unknown_ones():
     assert info["restarts"] == 0 and info["beta_end"] == old.algo.beta
     with pytest.raises(KeyError, match="unknown algo key 'nonsense'"):
         rig_goal_space.train_setting(old, replay, {"nonsense": 1}, 2, 0)
+
+
+def test_blurred_pixels_probe_reads_the_stored_frames():
+    from reverie.envs import make_env
+
+    env = make_env("dmc", domain="reacher", task="easy", size=48, seed=0, goals=True)
+    torch.manual_seed(0)
+    ro = env.rollout(300, break_when_any_done=False)
+    env.close()
+    replay = ro["next"].select("pixels", "achieved_goal")
+    sharp = rig_goal_space.blurred_pixels_probe(replay, 0.0, 0, 0.05)
+    raw = rig_diagnose.goal_space_probe(None, replay, 0, 0.05)  # the same rows, unblurred
+    assert sharp["rank_correlation_median"] == pytest.approx(raw["rank_correlation_median"])
+    assert sharp["knn_r2"] == pytest.approx(raw["knn_r2"])
+    # blurred, the distance keeps growing with the arm's move: it orders the frames better
+    blurred = rig_goal_space.blurred_pixels_probe(replay, 8.0, 0, 0.05)
+    assert blurred["rank_correlation_median"] > sharp["rank_correlation_median"]

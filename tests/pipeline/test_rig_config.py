@@ -74,3 +74,15 @@ def test_the_isometry_keys_reach_the_vae_loss():
     loss = build_vae_loss(cfg.algo, build_vae(cfg))
     assert (loss.isometry, loss.isometry_blur.sigma) == (100.0, 5.0)
     assert build_vae_loss(_compose("recipe=rig_reacher").algo, build_vae(cfg)).isometry == 0.0
+
+
+def test_a_run_saved_before_the_isometry_keys_takes_the_schema_blur():
+    from omegaconf import OmegaConf
+
+    cfg = _compose("recipe=rig_reacher")
+    old = OmegaConf.to_container(cfg, resolve=True)
+    del old["algo"]["vae_isometry"], old["algo"]["vae_isometry_blur"]
+    old = OmegaConf.create(old)
+    assert build_vae_loss(old.algo, build_vae(cfg)).isometry == 0.0
+    old.algo.vae_isometry = 10.0  # as rig_goal_space.py's settings add it
+    assert build_vae_loss(old.algo, build_vae(cfg)).isometry_blur.sigma == 8.0
