@@ -58,6 +58,7 @@ __all__ = [
     "build_rig_agent",
     "build_vae",
     "build_vae_loss",
+    "replay_goal_pool",
     "evaluate_rig_run",
     "draw_goal_images",
     "vae_images",
@@ -214,6 +215,22 @@ def _relabeler(algo: DictConfig, env, vae: VAE | None) -> GoalRelabel:
     )
 
 
+def replay_goal_pool(rb, *, seed: int, key: NestedKey = "pixels") -> Callable[[int], Any]:
+    """A :meth:`LatentGoalSampler.set_goal_pool` draw: ``n`` stored images, uniformly at random.
+
+    It reads only the images' column; before the first transition is stored it returns ``None``
+    (the sampler then draws from the prior).
+    """
+    gen = torch.Generator().manual_seed(seed)
+
+    def draw(n: int) -> torch.Tensor | None:
+        if not len(rb):
+            return None
+        return storage_column(rb, key)[torch.randint(len(rb), (n,), generator=gen)]
+
+    return draw
+
+
 def _restore(ckpt: dict, td3: TD3Parts, vae, vae_optim, rb, buffer_dir: Path) -> None:
     """Load a checkpoint's learner, VAE and replay buffer (the rest is read where it is used)."""
     td3.loss.load_state_dict(ckpt["loss"])
@@ -330,7 +347,7 @@ def train_rig(
     ckpt, frames = start_run(cfg)
     vae = build_vae(cfg)
 
-    env, obs_keys, _ = agent(cfg, vae, seed=cfg.seed + frames, eval_mode=False)
+    env, obs_keys, train_sampler = agent(cfg, vae, seed=cfg.seed + frames, eval_mode=False)
     eval_env, _, _ = agent(cfg, vae, seed=eval_seed(cfg.seed), eval_mode=True)
     td3 = build_td3(algo, env, obs_keys)
     actor, loss = td3.actor, td3.loss
@@ -348,6 +365,10 @@ def train_rig(
     relabel = _relabeler(algo, env, vae)
     rb.append_transform(relabel)
     relabel.attach(rb)
+    # a run saved before the key existed drew its goals from the prior
+    if train_sampler is not None and choice(algo.get("train_goals", "prior")) == "replay":
+        train_sampler.mode = "replay"
+        train_sampler.set_goal_pool(replay_goal_pool(rb, seed=cfg.seed + frames))
     # what the update reads; with the latent cache, the stored images stay on disk
     batch_keys = list(dict.fromkeys([*loss.in_keys, *relabel.batch_keys]))
     vae_loss = build_vae_loss(algo, vae) if vae is not None else None

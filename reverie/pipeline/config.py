@@ -249,6 +249,13 @@ class LatentMetric(str, Enum):
     mahalanobis = "mahalanobis"
 
 
+class TrainGoals(str, Enum):
+    """Where RIG's exploration goals come from in training (``LatentGoalSampler``'s mode)."""
+
+    prior = "prior"  # a draw from the VAE prior: RIG's imagined goal
+    replay = "replay"  # the latent of a stored frame, drawn uniformly
+
+
 class LatentCache(str, Enum):
     """How RIG keeps the latents stored in replay fresh after the VAE changes."""
 
@@ -272,6 +279,7 @@ class RIGConfig:
     reward: RIGReward = RIGReward.latent
     metric: LatentMetric = LatentMetric.euclidean
     relabel: List[float] = field(default_factory=lambda: [0.1, 0.4, 0.5, 0.0])  # noqa: UP006
+    train_goals: TrainGoals = TrainGoals.prior
     latent_dim: int = 4
     beta: float = 0.5
     vae_depth: int = 16

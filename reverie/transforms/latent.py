@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import torch
 from tensordict import TensorDictBase
@@ -133,7 +133,11 @@ class LatentGoalSampler(Transform):
 
     In ``"prior"`` mode (training) the goal is drawn from the VAE prior N(0, I): the imagined
     goal. In ``"image"`` mode (evaluation) it is the encoding of a goal image: the one given with
-    :meth:`set_goal_image`, or else the env's own ``("goal", "pixels")`` at reset.
+    :meth:`set_goal_image`, or else the env's own ``("goal", "pixels")`` at reset. In
+    ``"replay"`` mode (training) it is the encoding of a frame the agent has seen, drawn by the
+    callable given with :meth:`set_goal_pool` (a replay buffer's stored images); while the pool
+    is empty the goal comes from the prior. A prior draw of a low-beta VAE can lie far from every
+    image's latent; a seen frame's latent cannot.
 
     Args:
         vae: the live VAE (for its prior and its encoder).
@@ -155,7 +159,7 @@ class LatentGoalSampler(Transform):
         tensor(True)
     """
 
-    MODES = ("prior", "image")
+    MODES = ("prior", "image", "replay")
 
     def __init__(
         self,
@@ -172,11 +176,12 @@ class LatentGoalSampler(Transform):
         self.goal_pixels_key = goal_pixels_key
         self.generator = generator
         self._goal_image: torch.Tensor | None = None
+        self._pool: Callable[[int], torch.Tensor | None] | None = None
         self.mode = mode
 
     @property
     def mode(self) -> str:
-        """``"prior"`` (imagined goals) or ``"image"`` (goal images)."""
+        """``"prior"`` (imagined goals), ``"image"`` (goal images) or ``"replay"`` (seen frames)."""
         return self._mode
 
     @mode.setter
@@ -200,10 +205,20 @@ class LatentGoalSampler(Transform):
             self.mode = "image"
         self._goal_image = pixels
 
+    def set_goal_pool(self, draw: Callable[[int], torch.Tensor | None] | None) -> None:
+        """Draw ``"replay"`` goals with ``draw(n)``: ``n`` uint8 images, or ``None`` while empty."""
+        self._pool = draw
+
     @torch.no_grad()
     def _new_goal(self, td_reset: TensorDictBase) -> torch.Tensor:
         batch = td_reset.batch_size
-        if self.mode == "prior":
+        if self.mode == "replay":
+            if self._pool is None:
+                raise RuntimeError("'replay' mode needs its pool: call set_goal_pool() first.")
+            images = self._pool(max(batch.numel(), 1))
+            if images is not None:
+                return self.vae.encode(images)[0].reshape(*batch, -1)
+        if self.mode in ("prior", "replay"):
             return self.vae.sample_prior(*batch, generator=self.generator)
         pixels = self._goal_image
         if pixels is None:
