@@ -119,3 +119,26 @@ def test_rig_resumes_with_vae_and_buffer(tmp_path):
     assert ckpt["frames"] == 300 and ckpt["buffer"]["len"] == 300 and ckpt["vae_pretrained"]
     frames = [int(r["frames"]) for r in MetricsCSV(run / "metrics.csv").rows]
     assert frames == sorted(frames)
+
+
+def test_replay_goals_are_stored_frames_latents(tmp_path):
+    from omegaconf import OmegaConf
+    from tensordict import TensorDict
+
+    from reverie.algos.rig import build_vae
+
+    run = tmp_path / "run"
+    frozen = ["algo.vae_every=100000", "algo.train_goals=replay"]  # no VAE change after pretraining
+    out = _cli("train", "recipe=rig_reacher", *TINY, *frozen, f"run_dir={run}")
+    assert out.returncode == 0, out.stderr[-3000:]
+    ckpt = torch.load(run / "checkpoints" / "last.pt", weights_only=False)
+    vae = build_vae(OmegaConf.create(ckpt["config"]))
+    vae.load_state_dict(ckpt["vae"])
+    stored = TensorDict.load_memmap(run / "buffer")[:300]
+    with torch.no_grad():
+        seen = vae.encode(stored["pixels"])[0]
+    gap = torch.cdist(stored["goal", "latent"], seen).min(1).values
+    # the third episode's goal was drawn before the pretraining at frame 100; from the fourth
+    # on, every goal is the latent of a frame stored before it; the exploration's are not
+    assert gap[150:].max() < 1e-3, gap[150:].max()  # batched and single encodings differ a little
+    assert gap[:100].min() > 0.1, gap[:100].min()

@@ -86,3 +86,10 @@ def test_a_run_saved_before_the_isometry_keys_takes_the_schema_blur():
     assert build_vae_loss(old.algo, build_vae(cfg)).isometry == 0.0
     old.algo.vae_isometry = 10.0  # as rig_goal_space.py's settings add it
     assert build_vae_loss(old.algo, build_vae(cfg)).isometry_blur.sigma == 8.0
+
+
+def test_train_goals_takes_prior_or_replay_only():
+    assert _compose("recipe=rig_reacher").algo.train_goals == "prior"
+    validate(_compose("recipe=rig_reacher", "algo.train_goals=replay"))
+    with pytest.raises(ConfigCompositionException):
+        _compose("recipe=rig_reacher", "algo.train_goals=somewhere")

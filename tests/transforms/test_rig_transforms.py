@@ -235,3 +235,30 @@ def test_relabel_reward_scale_multiplies_the_recomputed_reward():
     assert torch.allclose(tenth["next", "reward"], 0.1 * one["next", "reward"])
     with pytest.raises(ValueError, match="reward_scale must be > 0, got 0"):
         GoalRelabel(vae, reward_scale=0)
+
+
+def test_replay_goals_are_latents_of_pool_frames_and_the_prior_while_it_is_empty(base_env, vae):
+    frames = TransformedEnv(base_env, Compose()).rollout(20)["next", "pixels"]
+    pool = {"images": None}
+    sampler = LatentGoalSampler(vae, mode="replay", generator=torch.Generator().manual_seed(0))
+    sampler.set_goal_pool(lambda n: pool["images"])
+    env = TransformedEnv(base_env, Compose(VAEEncode(vae), sampler))
+    with torch.no_grad():
+        known = vae.encode(frames)[0]
+    prior_goal = env.reset()["goal", "latent"]  # the pool is empty: a prior draw
+    assert torch.cdist(prior_goal[None], known).min() > 1e-3
+    rows = iter(range(20))
+    sampler.set_goal_pool(lambda n: frames[[next(rows) for _ in range(n)]])
+    for k in range(3):
+        td = env.reset()
+        assert torch.allclose(td["goal", "latent"], known[k], atol=1e-5), k
+        step = env.rand_step(td)  # the goal holds through the episode
+        assert torch.allclose(step["next", "goal", "latent"], known[k], atol=1e-5)
+
+
+def test_replay_mode_without_a_pool_says_what_it_needs(base_env, vae):
+    env = TransformedEnv(base_env, Compose(VAEEncode(vae), LatentGoalSampler(vae, mode="replay")))
+    with pytest.raises(RuntimeError, match="set_goal_pool"):
+        env.reset()
+    with pytest.raises(ValueError, match="'replay'"):
+        LatentGoalSampler(vae, mode="buffer")
