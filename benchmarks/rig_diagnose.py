@@ -15,7 +15,9 @@ On Visual Reacher also:
   than 0.05 rad; and the **wrist profile**: for pairs of frames with the same shoulder angle
   (within 0.15 rad), the median latent distance per band of wrist error, and the rank
   correlation of the two. A reward that pays for the wrist must keep growing with its error;
-  one that flattens or falls past some error cannot pull a far-off wrist back.
+  one that flattens or falls past some error cannot pull a far-off wrist back. And where the
+  prior's imagined goals fall: how far a prior draw is from the nearest stored frame's latent,
+  and how often that frame has the wrist folded (``prior_goals_nearest``).
 - **Greedy endings**: 24 goals (the env's own goal images, a seed apart from the run's
   evaluation), the deterministic actor, 50 steps; where each episode ends: its final distance,
   the share of episodes that end with the wrist folded against its limit (|wrist| > 2.6 rad;
@@ -113,6 +115,32 @@ def latent_probes(rows: torch.Tensor, z: torch.Tensor, replay: TensorDict) -> di
         "knn_r2": {n: round(float(v), 3) for n, v in zip(names, r2)},
         "nearest_latent_fingertip_error_m": round(float(tip_error), 4),
         "latent_distance_for_one_joint_moved_0.15_to_0.3_rad": sensitivity,
+        "prior_goals": prior_goals_nearest(z, q[:, 1], seed=0),
+    }
+
+
+FOLDED_RAD = 2.6  # |wrist| beyond this is folded against the limit (2.79 rad)
+
+
+def prior_goals_nearest(z: torch.Tensor, wrist: torch.Tensor, seed: int, draws: int = 2000) -> dict:
+    """Where RIG's imagined goals fall among the stored frames' latents ``z`` (N, D).
+
+    ``draws`` goals from the prior N(0, I): the median latent distance to the nearest stored
+    frame, beside the median distance between neighbouring frames, and the share of those
+    nearest frames with the wrist folded (``|wrist| > FOLDED_RAD``), beside the stored frames'
+    own share. A prior goal far from every frame is rewarded by the frame nearest it.
+    """
+    gen = torch.Generator().manual_seed(seed)
+    prior = torch.randn(draws, z.shape[-1], generator=gen)
+    gap = torch.cdist(prior, z).min(1)
+    sub = z[:1000]
+    neighbours = torch.cdist(sub, sub).fill_diagonal_(float("inf")).min(1).values
+    folded = wrist.abs() > FOLDED_RAD
+    return {
+        "prior_to_nearest_frame_median": round(float(gap.values.median()), 3),
+        "frame_to_nearest_frame_median": round(float(neighbours.median()), 3),
+        "nearest_frames_folded_share": round(float(folded[gap.indices].float().mean()), 3),
+        "stored_frames_folded_share": round(float(folded.float().mean()), 3),
     }
 
 

@@ -71,3 +71,17 @@ def test_blurred_pixels_probe_reads_the_stored_frames():
     # blurred, the distance keeps growing with the arm's move: it orders the frames better
     blurred = rig_goal_space.blurred_pixels_probe(replay, 8.0, 0, 0.05)
     assert blurred["rank_correlation_median"] > sharp["rank_correlation_median"]
+
+
+def test_prior_goals_nearest_finds_the_frames_the_prior_lands_on():
+    gen = torch.Generator().manual_seed(0)
+    near_origin = 0.1 * torch.randn(300, 8, generator=gen)
+    far = 6.0 + torch.randn(300, 8, generator=gen)
+    z = torch.cat([near_origin, far])
+    folded_near = torch.cat([torch.full((300,), 3.0), torch.full((300,), 1.0)])
+    out = rig_diagnose.prior_goals_nearest(z, folded_near, seed=0)
+    assert out["stored_frames_folded_share"] == 0.5
+    assert out["nearest_frames_folded_share"] > 0.95
+    assert out["prior_to_nearest_frame_median"] > out["frame_to_nearest_frame_median"]
+    flipped = rig_diagnose.prior_goals_nearest(z, folded_near.flip(0), seed=0)
+    assert flipped["nearest_frames_folded_share"] < 0.05
