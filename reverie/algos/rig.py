@@ -23,6 +23,7 @@ from torchrl.modules import AdditiveGaussianModule
 from torchrl.objectives import TD3Loss
 
 from reverie._shim import buffer_state, reopen_buffer, storage_column
+from reverie.data.goal_pools import SkewedGoalPool, replay_goal_pool
 from reverie.losses.td3 import ForeachSoftUpdate, LeanTD3Loss
 from reverie.losses.vae import VAELoss, kl_per_dim
 from reverie.modules.actor_critic import make_goal_actor, make_goal_critic
@@ -215,20 +216,23 @@ def _relabeler(algo: DictConfig, env, vae: VAE | None) -> GoalRelabel:
     )
 
 
-def replay_goal_pool(rb, *, seed: int, key: NestedKey = "pixels") -> Callable[[int], Any]:
-    """A :meth:`LatentGoalSampler.set_goal_pool` draw: ``n`` stored images, uniformly at random.
-
-    It reads only the images' column; before the first transition is stored it returns ``None``
-    (the sampler then draws from the prior).
-    """
-    gen = torch.Generator().manual_seed(seed)
-
-    def draw(n: int) -> torch.Tensor | None:
-        if not len(rb):
-            return None
-        return storage_column(rb, key)[torch.randint(len(rb), (n,), generator=gen)]
-
-    return draw
+def _goal_pool(algo, rb, vae, relabel: GoalRelabel, *, seed: int):
+    """The training sampler's pool of seen frames for ``algo.train_goals``, or ``None`` (prior)."""
+    # a run saved before the key existed drew its goals from the prior
+    mode = choice(algo.get("train_goals", "prior"))
+    if mode == "replay":
+        return replay_goal_pool(rb, seed=seed)
+    if mode == "skew":
+        return SkewedGoalPool(
+            rb,
+            vae,
+            alpha=algo.goal_skew,
+            neighbours=algo.goal_skew_neighbours,
+            seed=seed,
+            latent_key=relabel.latent_key,
+            refresh=relabel.refresh,
+        )
+    return None
 
 
 def _restore(ckpt: dict, td3: TD3Parts, vae, vae_optim, rb, buffer_dir: Path) -> None:
@@ -365,10 +369,11 @@ def train_rig(
     relabel = _relabeler(algo, env, vae)
     rb.append_transform(relabel)
     relabel.attach(rb)
-    # a run saved before the key existed drew its goals from the prior
-    if train_sampler is not None and choice(algo.get("train_goals", "prior")) == "replay":
-        train_sampler.mode = "replay"
-        train_sampler.set_goal_pool(replay_goal_pool(rb, seed=cfg.seed + frames))
+    if train_sampler is not None:
+        pool = _goal_pool(algo, rb, vae, relabel, seed=cfg.seed + frames)
+        if pool is not None:
+            train_sampler.mode = "replay"
+            train_sampler.set_goal_pool(pool)
     # what the update reads; with the latent cache, the stored images stay on disk
     batch_keys = list(dict.fromkeys([*loss.in_keys, *relabel.batch_keys]))
     vae_loss = build_vae_loss(algo, vae) if vae is not None else None

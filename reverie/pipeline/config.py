@@ -63,13 +63,14 @@ def _range_checks(node: Any, **bounds: str) -> None:
     """Raise naming the first of ``node``'s keys that is outside its range.
 
     Each keyword is ``key="kind"``: ``nonneg`` (>= 0), ``one`` (>= 1), ``unit`` (in [0, 1]) or
-    ``share`` (in [0, 1)).
+    ``share`` (in [0, 1)) or ``nonpos`` (<= 0).
     """
     tests = {
         "nonneg": (lambda v: v >= 0, "must be >= 0"),
         "one": (lambda v: v >= 1, "must be >= 1"),
         "unit": (lambda v: 0 <= v <= 1, "must be in [0, 1]"),
         "share": (lambda v: 0 <= v < 1, "must be in [0, 1)"),
+        "nonpos": (lambda v: v <= 0, "must be <= 0"),
     }
     for key, kind in bounds.items():
         value = getattr(node, key)
@@ -254,6 +255,7 @@ class TrainGoals(str, Enum):
 
     prior = "prior"  # a draw from the VAE prior: RIG's imagined goal
     replay = "replay"  # the latent of a stored frame, drawn uniformly
+    skew = "skew"  # the latent of a stored frame, drawn with Skew-Fit's weights (goal_skew)
 
 
 class LatentCache(str, Enum):
@@ -280,6 +282,8 @@ class RIGConfig:
     metric: LatentMetric = LatentMetric.euclidean
     relabel: List[float] = field(default_factory=lambda: [0.1, 0.4, 0.5, 0.0])  # noqa: UP006
     train_goals: TrainGoals = TrainGoals.prior
+    goal_skew: float = -1.0
+    goal_skew_neighbours: int = 10
     latent_dim: int = 4
     beta: float = 0.5
     vae_depth: int = 16
@@ -330,13 +334,22 @@ class RIGConfig:
         _range_checks(
             algo, free_bits="nonneg", collapse_threshold="nonneg", collapse_kl="nonneg",
             vae_blur="nonneg", vae_goal_images="nonneg", vae_isometry="nonneg",
-            vae_isometry_blur="nonneg",
+            vae_isometry_blur="nonneg", goal_skew="nonpos",
         )  # fmt: skip
         if not 0 < algo.collapse_beta_decay <= 1:
             raise ValueError(
                 f"algo.collapse_beta_decay must be in (0, 1], got {algo.collapse_beta_decay}."
             )
         _range_checks(algo, collapse_check_every="one")
+        if algo.goal_skew_neighbours < 2:
+            raise ValueError(
+                f"algo.goal_skew_neighbours must be >= 2, got {algo.goal_skew_neighbours}."
+            )
+        if choice(algo.train_goals) == "skew" and choice(algo.latent_cache) == "off":
+            raise ValueError(
+                "algo.train_goals=skew weighs stored frames by their cached latents: it needs "
+                "algo.latent_cache bulk or lazy, got off."
+            )
         for where in ("vae_optim", "actor_optim", "critic_optim"):
             check_optim(getattr(algo, where), where)
 

@@ -121,14 +121,16 @@ def test_rig_resumes_with_vae_and_buffer(tmp_path):
     assert frames == sorted(frames)
 
 
-def test_replay_goals_are_stored_frames_latents(tmp_path):
+@pytest.mark.parametrize("goals", ["replay", "skew"])
+def test_replay_goals_are_stored_frames_latents(tmp_path, goals):
     from omegaconf import OmegaConf
     from tensordict import TensorDict
 
     from reverie.algos.rig import build_vae
 
     run = tmp_path / "run"
-    frozen = ["algo.vae_every=100000", "algo.train_goals=replay"]  # no VAE change after pretraining
+    # no VAE change after pretraining
+    frozen = ["algo.vae_every=100000", f"algo.train_goals={goals}"]
     out = _cli("train", "recipe=rig_reacher", *TINY, *frozen, f"run_dir={run}")
     assert out.returncode == 0, out.stderr[-3000:]
     ckpt = torch.load(run / "checkpoints" / "last.pt", weights_only=False)

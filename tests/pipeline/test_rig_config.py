@@ -56,6 +56,8 @@ def test_a_non_numeric_utd_fails_at_composition():
         ("algo.vae_goal_images=-1", "vae_goal_images"),
         ("algo.vae_isometry=-1", "vae_isometry"),
         ("algo.vae_isometry_blur=-2", "vae_isometry_blur"),
+        ("algo.goal_skew=0.5", "goal_skew"),
+        ("algo.goal_skew_neighbours=1", "goal_skew_neighbours"),
     ],
 )
 def test_bad_guard_settings_name_the_key(override, key):
@@ -88,8 +90,15 @@ def test_a_run_saved_before_the_isometry_keys_takes_the_schema_blur():
     assert build_vae_loss(old.algo, build_vae(cfg)).isometry_blur.sigma == 8.0
 
 
-def test_train_goals_takes_prior_or_replay_only():
+def test_train_goals_takes_prior_replay_or_skew_only():
     assert _compose("recipe=rig_reacher").algo.train_goals == "prior"
     validate(_compose("recipe=rig_reacher", "algo.train_goals=replay"))
+    validate(_compose("recipe=rig_reacher", "algo.train_goals=skew", "algo.goal_skew=-0.5"))
     with pytest.raises(ConfigCompositionException):
         _compose("recipe=rig_reacher", "algo.train_goals=somewhere")
+
+
+def test_skewed_goals_without_the_latent_cache_say_what_they_need():
+    cfg = _compose("recipe=rig_reacher", "algo.train_goals=skew", "algo.latent_cache=off")
+    with pytest.raises(ValueError, match="latent_cache bulk or lazy"):
+        validate(cfg)

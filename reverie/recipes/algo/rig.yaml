@@ -7,7 +7,9 @@ name: rig  # learner family
 reward: latent  # latent (RIG), pixel_mse (ablation) or state (oracle)
 metric: euclidean  # latent distance: euclidean or mahalanobis
 relabel: [0.1, 0.4, 0.5, 0.0]  # goal sources in replay: rollout, future, prior, buffer
-train_goals: prior  # exploration goals: prior (RIG's imagined goals) or replay (a stored frame's latent)
+train_goals: prior  # exploration goals: prior (RIG's imagined goals) replay (a stored frame's latent, uniform) or skew (Skew-Fit's weights)
+goal_skew: -1.0  # skew: the exponent alpha on each stored frame's estimated density (0: uniform)
+goal_skew_neighbours: 10  # skew: k of the kNN density estimate in latent space
 latent_dim: 4  # VAE latent size
 beta: 0.5  # weight of the KL term (2.5 collapsed the posterior on reacher)
 vae_depth: 16  # VAE conv width
