@@ -16,7 +16,14 @@ recipe acting at random and on true states (the oracle), into ``rig_pusher.json`
     python benchmarks/rig_reacher.py --merge A/rig_reacher.json B/rig_reacher.json
 
 ``--merge`` joins the results of calls run side by side (each with its own ``--results``)
-into one ``rig_<task>.json`` under ``--results``.
+into one ``rig_<task>.json`` under ``--results`` (``--name`` names the file instead).
+
+Hydra overrides after the flags apply to every method of the call. ``--variant NAME`` files
+the call's runs as ``METHOD_NAME`` with those overrides as the variant's setting, so that a
+comparison of methods under one changed setting can be merged beside the recipe's:
+
+    python benchmarks/rig_reacher.py --methods her --variant isometry_8d --out D --results D \
+        algo.vae_isometry=100 algo.latent_dim=8 algo.beta=0.05
 """
 
 from __future__ import annotations
@@ -133,6 +140,20 @@ def run(
     }
 
 
+def methods_of(results: list[dict]) -> list[str]:
+    """The methods in ``results``: the fixed ones in :data:`METHODS` order, then variants."""
+    found = list(dict.fromkeys(r["method"] for r in results))
+    return [m for m in METHODS if m in found] + [m for m in found if m not in METHODS]
+
+
+def label(method: str) -> str:
+    """A method's legend name; a variant ``METHOD_NAME`` reads ``LABEL, NAME``."""
+    if method in LABELS:
+        return LABELS[method]
+    base = max((m for m in LABELS if method.startswith(f"{m}_")), key=len, default=None)
+    return f"{LABELS[base]}, {method[len(base) + 1 :]}" if base else method
+
+
 def summarise(results: list[dict]) -> dict:
     """Method -> per-seed finals (final distance in metres, success share of the goals).
 
@@ -140,7 +161,7 @@ def summarise(results: list[dict]) -> dict:
     steadier figure than the last one alone (8 goals, one episode each).
     """
     summary = {}
-    for method in METHODS:
+    for method in methods_of(results):
         runs = sorted((r for r in results if r["method"] == method), key=lambda r: r["seed"])
         if runs:
             summary[method] = {
@@ -160,7 +181,7 @@ def plot(results: list[dict], path: Path, frames: int, title: str = "Visual Reac
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(6.5, 4.2))
-    for method in METHODS:
+    for method in methods_of(results):
         runs = [r for r in results if r["method"] == method]
         if not runs:
             continue
@@ -169,7 +190,7 @@ def plot(results: list[dict], path: Path, frames: int, title: str = "Visual Reac
         values = [[r["curve"][i][1] for r in runs] for i in range(length)]
         mean = [statistics.mean(v) for v in values]
         std = [statistics.pstdev(v) for v in values]
-        ax.plot(steps, mean, marker="o", ms=3, label=f"{LABELS[method]} ({len(runs)} seeds)")
+        ax.plot(steps, mean, marker="o", ms=3, label=f"{label(method)} ({len(runs)} seeds)")
         low = [m - s for m, s in zip(mean, std)]
         ax.fill_between(steps, low, [m + s for m, s in zip(mean, std)], alpha=0.15)
     if title == TASKS["reacher"]["title"]:
@@ -226,7 +247,7 @@ def print_table(summary: dict) -> None:
         std = statistics.pstdev(finals) if len(finals) > 1 else 0.0
         seeds = ", ".join(f"{f:.3f}" for f in finals)
         print(
-            f"| {LABELS[method]} | {statistics.mean(finals):.3f} ± {std:.3f} | {seeds} | "
+            f"| {label(method)} | {statistics.mean(finals):.3f} ± {std:.3f} | {seeds} | "
             f"{statistics.mean(row['success']):.2f} |"
         )
 
@@ -248,6 +269,9 @@ def merge(paths: list[Path], out: Path, title: str) -> dict:
     results = sorted(runs.values(), key=lambda r: (r["method"], r["seed"]))
     budget = {**parts[0]["budget"], "runs_done": len(results)}
     budget["seeds"] = sorted({r["seed"] for r in results})
+    settings = {k: v for p in parts for k, v in p["budget"].get("settings", {}).items()}
+    if settings:
+        budget["settings"] = settings
     budget.pop("runs_planned", None)
     # a file merged before counts its own calls (one command each), and its machine once
     commands = [c for p in parts for c in p["command"].split(" ; ")]
@@ -283,13 +307,17 @@ def main() -> None:
     parser.add_argument(
         "--merge", nargs="+", default=None, help="FILE...: join calls' results into --results"
     )
+    parser.add_argument("--variant", default=None, help="NAME: file runs as METHOD_NAME")
+    parser.add_argument("--name", default=None, help="the results file's stem (rig_<task>)")
     args, extra = parser.parse_known_args()
     out, results_dir = Path(args.out), Path(args.results)
     allowed = list(task_methods(args.task))
     args.methods = args.methods or [m for m in ORDER if m in allowed]
     if set(args.methods) - set(allowed):
         parser.error(f"--task {args.task} runs only {allowed}, got --methods {args.methods}.")
-    name = f"rig_{args.task}"
+    name = args.name or f"rig_{args.task}"
+    if args.variant is not None and not args.variant.isidentifier():
+        parser.error(f"--variant must be a name of letters, digits and _, got {args.variant!r}.")
     if args.task != "reacher":
         out = out.parent / f"{out.name}_{args.task}"
     results_dir.mkdir(parents=True, exist_ok=True)
@@ -317,6 +345,8 @@ def main() -> None:
         frames = args.utd4_frames if method == "rig_utd4" and args.utd4_frames else args.frames
         results.append(run(method, seed, frames, out, extra, args.task))
         r = results[-1]
+        if args.variant:
+            r["method"], r["setting"] = f"{method}_{args.variant}", " ".join(extra)
         print(
             f"{method} seed {seed}: final distance {r['curve'][-1][1]:.3f} m, "
             f"success {r['curve'][-1][2]:.2f}, {r['wall_s'] / 60:.1f} min",
@@ -334,6 +364,7 @@ def main() -> None:
                 "success_threshold_m": TASKS[args.task]["threshold"],
                 "runs_done": len(results),
                 "runs_planned": len(jobs),
+                **({"settings": {args.variant: " ".join(extra)}} if args.variant else {}),
             },
             "summary": summarise(results),
             "total_wall_s": time.perf_counter() - t0,

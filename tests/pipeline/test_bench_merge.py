@@ -55,3 +55,17 @@ def test_merging_a_merged_file_again_counts_its_calls_without_nesting(tmp_path):
     assert first["machine"] == "m per call; 2 calls merged, which may have run side by side"
     assert again["machine"] == "m per call; 3 calls merged, which may have run side by side"
     assert again["command"] == "A ; B ; C" and again["budget"]["runs_done"] == 3
+
+
+def test_variants_are_summarised_under_their_names_and_merge_keeps_their_settings(tmp_path):
+    a = _part(tmp_path / "a.json", [_run("rig", 0, 0.2)], command="A")
+    b = _part(tmp_path / "b.json", [_run("her_iso", 0, 0.1), _run("pixel_mse_iso", 0, 0.3)])
+    payload = json.loads(b.read_text())
+    payload["budget"]["settings"] = {"iso": "algo.vae_isometry=100"}
+    b.write_text(json.dumps(payload))
+    merged = rig_reacher.merge([a, b], tmp_path / "out.json", "Visual Reacher")
+    assert list(merged["summary"]) == ["rig", "her_iso", "pixel_mse_iso"]
+    assert merged["summary"]["her_iso"]["final_distance"] == [0.1]
+    assert merged["budget"]["settings"] == {"iso": "algo.vae_isometry=100"}
+    assert rig_reacher.label("pixel_mse_iso") == "pixel MSE, iso"
+    assert rig_reacher.label("rig_utd4") == "RIG, utd 4"  # a fixed method keeps its own
