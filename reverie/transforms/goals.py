@@ -69,7 +69,8 @@ class GoalRelabel(Transform):
         metric: ``"euclidean"`` or ``"mahalanobis"`` (with the encoder's variance).
         reward: ``"latent"`` (``-||z' - z_g||``) or ``"pixel_mse"`` (``-mean((x' - x_g)^2)``,
             with prior and rollout goals decoded to images and stored goals kept as they
-            were seen), the paper's pixel ablation.
+            were seen), the paper's pixel ablation. A rollout goal is decoded once per VAE
+            version: an episode's rows share it.
         max_future: how far ahead (in stored transitions) a future goal is searched.
         pixels_key: the image key (``("next", pixels_key)`` for the next observation).
         latent_key: where observation latents go.
@@ -109,6 +110,9 @@ class GoalRelabel(Transform):
         >>> relabel.refresh()  # re-encode what the update made stale: 5 rows, and their next
         10
     """
+
+    #: rollout goals' decodings kept for the pixel_mse reward before the memo starts again
+    DECODED_GOALS = 4096
 
     def __init__(
         self,
@@ -152,6 +156,8 @@ class GoalRelabel(Transform):
         self.generator = generator
         self.encoded = 0  # images passed through the encoder, for throughput accounting
         self.decoded = 0  # goal latents decoded to images (pixel_mse only)
+        self._decoded: dict[bytes, torch.Tensor] = {}  # rollout goal -> its decoding
+        self._decoded_version: int | None = None
         self._buffer: ReplayBuffer | None = None
 
     def attach(self, buffer: ReplayBuffer) -> GoalRelabel:
@@ -250,6 +256,23 @@ class GoalRelabel(Transform):
             self._write_back(rows, prefix, mean, var)
         return z
 
+    def _rollout_images(self, goals: torch.Tensor) -> torch.Tensor:
+        """Decodings of rollout goals, each decoded once per VAE version (pixel_mse only).
+
+        An episode keeps one goal, so a batch's rollout goals repeat across updates: they are
+        remembered by their exact value until the VAE changes, up to ``DECODED_GOALS`` of them.
+        """
+        if self._decoded_version != self.vae.version or len(self._decoded) > self.DECODED_GOALS:
+            self._decoded, self._decoded_version = {}, self.vae.version
+        unique, inverse = torch.unique(goals, dim=0, return_inverse=True)
+        keys = [row.numpy().tobytes() for row in unique]
+        missing = [i for i, k in enumerate(keys) if k not in self._decoded]
+        if missing:
+            images = self.vae.decode(unique[missing])
+            self.decoded += len(missing)
+            self._decoded.update({keys[i]: img for i, img in zip(missing, images)})
+        return torch.stack([self._decoded[k] for k in keys])[inverse]
+
     @torch.no_grad()
     def refresh(self, chunk: int = 2048) -> int:
         """Bring every stored row's latents up to the VAE's version; return the rows refreshed.
@@ -311,10 +334,12 @@ class GoalRelabel(Transform):
             x_next = self.vae.target(tensordict.get(("next", self.pixels_key)))
             goal_images = torch.empty_like(x_next)
             # only goals without an image of their own (prior, rollout) are decoded to one
-            own = (source == RelabelSource.prior) | (source == RelabelSource.rollout)
-            if own.any():
-                goal_images[own] = self.vae.decode(goal[own])
-                self.decoded += int(own.sum())
+            if prior.any():
+                goal_images[prior] = self.vae.decode(goal[prior])
+                self.decoded += int(prior.sum())
+            rollout = source == RelabelSource.rollout
+            if rollout.any():
+                goal_images[rollout] = self._rollout_images(goal[rollout])
         for src in stored:
             mask = source == src
             if not mask.any():

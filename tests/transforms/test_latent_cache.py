@@ -43,11 +43,14 @@ def _encode_rows(vae: VAE, td: TensorDict) -> TensorDict:
     return td
 
 
-def _buffer(vae: VAE, rollout: TensorDict, *, cache: bool, seed: int = 0, reward="latent"):
+def _buffer(
+    vae: VAE, rollout: TensorDict, *, cache: bool, seed: int = 0, reward="latent",
+    fractions=(0.25, 0.25, 0.25, 0.25),
+):  # fmt: skip
     rb = TensorDictReplayBuffer(storage=LazyTensorStorage(100), batch_size=32)
     relabel = GoalRelabel(
         vae,
-        fractions=[0.25, 0.25, 0.25, 0.25],
+        fractions=fractions,
         reward=reward,
         cache=cache,
         version_key=VERSION,
@@ -179,7 +182,9 @@ def test_pixel_mse_decodes_only_goals_without_an_image(rollout):
     source = batch["relabel_source"]
     own = (source == 0) | (source == 2)  # rollout and prior goals have no image of their own
     assert own.any() and (~own).any()
-    assert relabel.decoded == int(own.sum())
+    # a rollout goal is decoded once: the episode's rows share it
+    rollout_goals = torch.unique(batch["goal", "latent"][source == 0], dim=0)
+    assert relabel.decoded == int((source == 2).sum()) + len(rollout_goals)
     with torch.no_grad():
         x_next = vae.target(batch["next", "pixels"]).flatten(1)
         decoded = vae.decode(batch["goal", "latent"][own]).flatten(1)
@@ -190,3 +195,31 @@ def test_pixel_mse_decodes_only_goals_without_an_image(rollout):
     stored_mse = -torch.cdist(x_next[~own], seen).pow(2) / seen.shape[1]
     gap = (stored_mse - batch["next", "reward"][~own]).abs().min(-1).values
     assert gap.max() < 1e-5, gap.max()
+
+
+def test_pixel_mse_decodes_a_rollout_goal_once_per_vae_version(rollout):
+    torch.manual_seed(0)
+    vae = VAE(size=SIZE, latent_dim=4, depth=8)
+    rows = _encode_rows(vae, rollout)
+    episode = rows["collector", "traj_ids"]
+    rows["goal", "latent"] = vae.sample_prior(2)[episode]  # a goal per episode, as collected
+    rb, relabel = _buffer(vae, rows, cache=True, reward="pixel_mse", fractions=[1, 0, 0, 0])
+    rb.extend(rows)
+
+    def check(batch) -> None:
+        with torch.no_grad():
+            image = vae.decode(batch["goal", "latent"])
+        x_next = vae.target(batch["next", "pixels"])
+        mse = -(x_next - image).pow(2).flatten(1).mean(-1, keepdim=True)
+        torch.testing.assert_close(batch["next", "reward"], mse, atol=1e-5, rtol=0)
+
+    check(rb.sample())
+    assert relabel.decoded == 2  # 32 rows of two episodes: two decodings
+    check(rb.sample())
+    assert relabel.decoded == 2  # remembered
+    with torch.no_grad():  # the VAE changes: the remembered decoding is stale
+        for p in vae.decoder.parameters():
+            p.mul_(0.5)
+    vae.bump()
+    check(rb.sample())
+    assert relabel.decoded == 4
