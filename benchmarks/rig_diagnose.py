@@ -17,7 +17,11 @@ On Visual Reacher also:
   correlation of the two. A reward that pays for the wrist must keep growing with its error;
   one that flattens or falls past some error cannot pull a far-off wrist back. And where the
   prior's imagined goals fall: how far a prior draw is from the nearest stored frame's latent,
-  and how often that frame has the wrist folded (``prior_goals_nearest``).
+  and how often that frame has the wrist folded (``prior_goals_nearest``). And how evenly goals
+  drawn from replay would cover the poses (``replay_goal_coverage``): the total variation to
+  uniform over an 8 x 8 grid of the two joint angles, and the folded share, for frames drawn
+  uniformly and with Skew-Fit's weights (``algo.train_goals=skew``; alpha -1 unless the run
+  sets it), on the same codes.
 - **Greedy endings**: 24 goals (the env's own goal images, a seed apart from the run's
   evaluation), the deterministic actor, 50 steps; where each episode ends: its final distance,
   the share of episodes that end with the wrist folded against its limit (|wrist| > 2.6 rad;
@@ -45,6 +49,7 @@ from tensordict import TensorDict
 from torchrl.envs import ExplorationType, set_exploration_type
 
 from reverie.algos.rig import build_rig_agent, build_td3, build_vae
+from reverie.data.goal_pools import intrinsic_dimension, knn_radius, skew_weights
 from reverie.modules.vae import VAE
 from reverie.pipeline.checkpoint import load_checkpoint
 from reverie.pipeline.config import choice
@@ -117,6 +122,36 @@ def latent_probes(rows: torch.Tensor, z: torch.Tensor, replay: TensorDict) -> di
         "latent_distance_for_one_joint_moved_0.15_to_0.3_rad": sensitivity,
         "prior_goals": prior_goals_nearest(z, q[:, 1], seed=0),
     }
+
+
+WRIST_LIMIT = 2.79  # rad, reacher's wrist range is +-160 degrees
+
+
+def replay_goal_coverage(
+    z: torch.Tensor, q: torch.Tensor, alpha: float, neighbours: int = 10, bins: int = 8
+) -> dict:
+    """How evenly goals drawn from stored frames (codes ``z``, joints ``q``) cover the poses.
+
+    For uniform draws and for :func:`skew_weights` at ``alpha`` (kNN radii among the same
+    codes): the total variation distance between the draws' share of each cell of a
+    ``bins`` x ``bins`` grid of (shoulder, wrist) and the uniform share, and the share with
+    the wrist folded (uniform poses: 7 %).
+    """
+    shoulder = torch.remainder(q[:, 0] + math.pi, 2 * math.pi) / (2 * math.pi)
+    wrist = ((q[:, 1] + WRIST_LIMIT) / (2 * WRIST_LIMIT)).clamp(0, 1 - 1e-6)
+    cell = (shoulder * bins).long().clamp_max(bins - 1) * bins + (wrist * bins).long()
+    radii = knn_radius(z, z, neighbours + 1)[:, 1:]
+    dimension = intrinsic_dimension(radii)
+    folded = (q[:, 1].abs() > FOLDED_RAD).double()
+    out = {"latent_intrinsic_dimension": round(dimension, 2), "alpha": alpha}
+    for name, a in (("uniform", 0.0), ("skewed", alpha)):
+        w = skew_weights(radii[:, -1].double(), dimension, a)
+        share = torch.zeros(bins * bins, dtype=w.dtype).index_add_(0, cell, w)
+        out[name] = {
+            "tv_to_uniform_poses": round(float((share - 1 / bins**2).abs().sum() / 2), 3),
+            "folded_share": round(float((w * folded).sum()), 3),
+        }
+    return out
 
 
 FOLDED_RAD = 2.6  # |wrist| beyond this is folded against the limit (2.79 rad)
@@ -294,6 +329,9 @@ def diagnose(run_dir: Path, episodes: int, seed: int) -> dict:
         out["goal_space"] = probe_codes(z, goal, float(algo.success_threshold))
         if reacher:
             out["latent"] = latent_probes(rows, z, replay)
+            alpha = float(algo.get("goal_skew", -1.0)) or -1.0
+            q = replay["state"][rows][:, :2]
+            out["latent"]["replay_goals"] = replay_goal_coverage(z, q, alpha)
     if reacher:
         out["endings"] = greedy_endings(cfg, vae, ckpt, episodes, seed)
     actions = replay["action"][-3000:]

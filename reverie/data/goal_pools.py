@@ -22,7 +22,13 @@ from tensordict.utils import NestedKey
 
 from reverie._shim import storage_column
 
-__all__ = ["replay_goal_pool", "SkewedGoalPool", "intrinsic_dimension", "knn_radius"]
+__all__ = [
+    "replay_goal_pool",
+    "SkewedGoalPool",
+    "intrinsic_dimension",
+    "knn_radius",
+    "skew_weights",
+]
 
 
 def replay_goal_pool(rb, *, seed: int, key: NestedKey = "pixels") -> Callable[[int], Any]:
@@ -67,6 +73,19 @@ def intrinsic_dimension(radii: torch.Tensor) -> float:
     if not keep.any():
         raise ValueError("intrinsic_dimension: every point has a zero-distance neighbour.")
     return float(1.0 / logs[keep].mean())
+
+
+def skew_weights(
+    radius: torch.Tensor, dimension: float, alpha: float, max_ratio: float = 10.0
+) -> torch.Tensor:
+    """Draw probabilities ``p ** alpha`` from kNN radii, with ``p ~ radius ** -dimension``.
+
+    Normalised, then each capped at ``max_ratio`` times the mean and normalised again.
+    """
+    w = radius.clamp_min(torch.finfo(radius.dtype).tiny) ** (-alpha * dimension)
+    w = w / w.sum()
+    w = torch.minimum(w, torch.full_like(w, max_ratio / len(w)))
+    return w / w.sum()
 
 
 class SkewedGoalPool:
@@ -162,12 +181,7 @@ class SkewedGoalPool:
             self._radius = torch.cat(
                 [self._radius, knn_radius(new, self._ref, self.neighbours + 1)[:, -1]]
             )
-        w = self._radius.clamp_min(torch.finfo(self._radius.dtype).tiny) ** (
-            -self.alpha * self.dimension
-        )
-        w = w / w.sum()
-        w = torch.minimum(w, torch.full_like(w, self.max_ratio / n))
-        return w / w.sum()
+        return skew_weights(self._radius, self.dimension, self.alpha, self.max_ratio)
 
     def __call__(self, n: int) -> torch.Tensor | None:
         """``n`` stored images drawn by :meth:`weights`, or ``None`` while the buffer is empty."""

@@ -85,3 +85,20 @@ def test_prior_goals_nearest_finds_the_frames_the_prior_lands_on():
     assert out["prior_to_nearest_frame_median"] > out["frame_to_nearest_frame_median"]
     flipped = rig_diagnose.prior_goals_nearest(z, folded_near.flip(0), seed=0)
     assert flipped["nearest_frames_folded_share"] < 0.05
+
+
+def test_skewed_replay_goals_cover_the_poses_more_evenly_than_the_frames_do():
+    gen = torch.Generator().manual_seed(0)
+    n = 3000
+    shoulder = torch.rand(n, generator=gen) * 6.28 - 3.14
+    # two thirds of the frames fold the wrist near its limit, as a stuck explorer's would
+    folded = torch.rand(n, generator=gen) < 2 / 3
+    wrist = torch.where(folded, 2.65 + 0.1 * torch.rand(n, generator=gen),
+                        torch.rand(n, generator=gen) * 5.2 - 2.6)  # fmt: skip
+    q = torch.stack([shoulder, wrist], -1)
+    z = torch.stack([shoulder.cos(), shoulder.sin(), wrist / 2], -1)  # a code that shows both
+    out = rig_diagnose.replay_goal_coverage(z, q, alpha=-1.0)
+    assert 1.5 < out["latent_intrinsic_dimension"] < 2.6
+    assert out["uniform"]["folded_share"] == pytest.approx(float(folded.float().mean()), abs=0.02)
+    assert out["skewed"]["folded_share"] < 0.5 * out["uniform"]["folded_share"]
+    assert out["skewed"]["tv_to_uniform_poses"] < 0.6 * out["uniform"]["tv_to_uniform_poses"]
