@@ -32,6 +32,9 @@ On Visual Reacher also:
 Runs made by ``reverie train`` (``build_rig_agent``'s envs), not ``rig_ceiling.py``'s views.
 
     python benchmarks/rig_diagnose.py RUN_DIR [RUN_DIR ...] --json RESULTS.json
+    python benchmarks/rig_diagnose.py RUN_DIR ... --coverage -0.5 -1 --json RESULTS.json
+
+``--coverage ALPHA ...`` runs only the replay-goal coverage, at each alpha given.
 """
 
 from __future__ import annotations
@@ -339,17 +342,38 @@ def diagnose(run_dir: Path, episodes: int, seed: int) -> dict:
     return out
 
 
+def coverage_only(run_dir: Path, alphas: list[float], seed: int) -> dict:
+    """:func:`replay_goal_coverage` alone, at each of ``alphas``, for a reacher run folder."""
+    ckpt = load_checkpoint(run_dir)
+    cfg = OmegaConf.create(ckpt["config"])
+    replay = load_replay(run_dir, ckpt)
+    vae = build_vae(cfg)
+    vae.load_state_dict(ckpt["vae"])
+    vae.eval()
+    rows, z = sample_codes(vae, replay, seed)
+    q = replay["state"][rows][:, :2]
+    return {
+        "run": f"{run_dir.parent.name}/{run_dir.name}",
+        "frames": int(ckpt["frames"]),
+        "replay_goals": [replay_goal_coverage(z, q, a) for a in alphas],
+    }
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("runs", nargs="+", type=Path)
     parser.add_argument("--episodes", type=int, default=24)
     parser.add_argument("--seed", type=int, default=999)
     parser.add_argument("--json", default=None)
+    parser.add_argument("--coverage", type=float, nargs="+", default=None, metavar="ALPHA")
     args = parser.parse_args()
     torch.set_num_threads(1)
     results = []
     for run_dir in args.runs:
-        results.append(diagnose(run_dir, args.episodes, args.seed))
+        if args.coverage:
+            results.append(coverage_only(run_dir, args.coverage, args.seed))
+        else:
+            results.append(diagnose(run_dir, args.episodes, args.seed))
         print(json.dumps(results[-1]), flush=True)
     if args.json:
         payload = {
