@@ -85,9 +85,30 @@ def task_methods(task: str) -> dict[str, tuple[str, list[str]]]:
     }
 
 
+#: the goals of ``--final-eval``: ``reverie eval``'s seed (its goals are those of seed + 7)
+FINAL_EVAL_SEED = 1000
+
+
+def final_eval(run_dir: Path, goals: int) -> dict:
+    """The run's last checkpoint on ``goals`` goals of :data:`FINAL_EVAL_SEED` (kept on disk)."""
+    path = run_dir / f"final_eval_{goals}.json"
+    if not path.exists():
+        from reverie.pipeline.evaluate_run import evaluate_run
+
+        out = evaluate_run(run_dir, {"episodes": goals, "seed": FINAL_EVAL_SEED, "video": False})
+        metrics = out["metrics"]
+        path.write_text(json.dumps({
+            "final_distance": metrics["eval/final_distance"],
+            "success": metrics["eval/success_rate"],
+            "frames": out["frames"],
+        }))  # fmt: skip
+    return json.loads(path.read_text())
+
+
 def run(
-    method: str, seed: int, frames: int, out: Path, extra: list[str], task: str = "reacher"
-) -> dict:
+    method: str, seed: int, frames: int, out: Path, extra: list[str], task: str = "reacher",
+    final_goals: int = 0,
+) -> dict:  # fmt: skip
     """Train one method and seed (unless already done) and read its metrics."""
     recipe, overrides = task_methods(task)[method]
     run_dir = out / method / f"seed{seed}"
@@ -127,7 +148,11 @@ def run(
         if r.get("eval/final_distance") not in (None, "")
     ]
     spreads = [last(f"train/vae_spread_{d}") for d in range(64)]
+    finals = {}
+    if final_goals:
+        finals["final_eval"] = {"goals": final_goals, **final_eval(run_dir, final_goals)}
     return {
+        **finals,
         "method": method,
         "seed": seed,
         "curve": curve,
@@ -158,7 +183,8 @@ def summarise(results: list[dict]) -> dict:
     """Method -> per-seed finals (final distance in metres, success share of the goals).
 
     ``last3_distance`` is the mean final distance of each run's last three evaluations, a
-    steadier figure than the last one alone (8 goals, one episode each).
+    steadier figure than the last one alone (8 goals, one episode each). With ``--final-eval
+    N`` on every seed: ``final_distance_N`` and ``success_N``.
     """
     summary = {}
     for method in methods_of(results):
@@ -170,6 +196,13 @@ def summarise(results: list[dict]) -> dict:
                 "success": [r["curve"][-1][2] for r in runs],
                 "last3_distance": [statistics.mean(p[1] for p in r["curve"][-3:]) for r in runs],
             }
+            # the many-goal evaluation, where every seed has it on the same number of goals
+            evals = [r.get("final_eval") for r in runs]
+            goals = {e["goals"] for e in evals if e}
+            if all(evals) and len(goals) == 1:
+                n = goals.pop()
+                summary[method][f"final_distance_{n}"] = [e["final_distance"] for e in evals]
+                summary[method][f"success_{n}"] = [e["success"] for e in evals]
     return summary
 
 
@@ -309,6 +342,7 @@ def main() -> None:
     )
     parser.add_argument("--variant", default=None, help="NAME: file runs as METHOD_NAME")
     parser.add_argument("--name", default=None, help="the results file's stem (rig_<task>)")
+    parser.add_argument("--final-eval", type=int, default=0, help="N: each run on N goals too")
     args, extra = parser.parse_known_args()
     out, results_dir = Path(args.out), Path(args.results)
     allowed = list(task_methods(args.task))
@@ -343,7 +377,7 @@ def main() -> None:
     results, t0 = [], time.perf_counter()
     for method, seed in jobs:
         frames = args.utd4_frames if method == "rig_utd4" and args.utd4_frames else args.frames
-        results.append(run(method, seed, frames, out, extra, args.task))
+        results.append(run(method, seed, frames, out, extra, args.task, args.final_eval))
         r = results[-1]
         if args.variant:
             r["method"], r["setting"] = f"{method}_{args.variant}", " ".join(extra)

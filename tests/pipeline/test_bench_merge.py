@@ -69,3 +69,13 @@ def test_variants_are_summarised_under_their_names_and_merge_keeps_their_setting
     assert merged["budget"]["settings"] == {"iso": "algo.vae_isometry=100"}
     assert rig_reacher.label("pixel_mse_iso") == "pixel MSE, iso"
     assert rig_reacher.label("rig_utd4") == "RIG, utd 4"  # a fixed method keeps its own
+
+
+def test_the_many_goal_evaluation_is_summarised_only_where_every_seed_has_it(tmp_path):
+    done = [_run("rig", 0, 0.2), _run("rig", 1, 0.1), _run("her", 0, 0.3), _run("her", 1, 0.3)]
+    for r, final in zip(done[:3], (0.18, 0.12, 0.25)):
+        r["final_eval"] = {"goals": 64, "final_distance": final, "success": 0.5}
+    summary = rig_reacher.summarise(done)
+    assert summary["rig"]["final_distance_64"] == [0.18, 0.12]
+    assert summary["rig"]["success_64"] == [0.5, 0.5]
+    assert "final_distance_64" not in summary["her"]  # seed 1 was not evaluated on 64 goals
