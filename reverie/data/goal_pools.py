@@ -118,8 +118,20 @@ class SkewedGoalPool:
         refresh: called before each refit to bring the cached latents up to the VAE.
 
     Example:
-        >>> pool = SkewedGoalPool(rb, vae, alpha=-1.0, seed=0)  # doctest: +SKIP
-        >>> sampler.set_goal_pool(pool)  # doctest: +SKIP
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+        >>> from reverie.modules import VAE
+        >>> from reverie.transforms import LatentGoalSampler
+        >>> vae = VAE(size=48, latent_dim=4)
+        >>> rb = TensorDictReplayBuffer(storage=LazyTensorStorage(100))
+        >>> pixels = torch.zeros(50, 48, 48, 3, dtype=torch.uint8)
+        >>> _ = rb.extend(TensorDict({"pixels": pixels, "latent": torch.randn(50, 4)}, [50]))
+        >>> pool = SkewedGoalPool(rb, vae, alpha=-1.0, seed=0)
+        >>> pool(3).shape
+        torch.Size([3, 48, 48, 3])
+        >>> sampler = LatentGoalSampler(vae, mode="replay")
+        >>> sampler.set_goal_pool(pool)  # each training episode's goal: a skewed stored frame
     """
 
     def __init__(

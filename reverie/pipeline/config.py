@@ -62,7 +62,7 @@ def choice(value: Any) -> str:
 def _range_checks(node: Any, **bounds: str) -> None:
     """Raise naming the first of ``node``'s keys that is outside its range.
 
-    Each keyword is ``key="kind"``: ``nonneg`` (>= 0), ``one`` (>= 1), ``unit`` (in [0, 1]) or
+    Each keyword is ``key="kind"``: ``nonneg`` (>= 0), ``one`` (>= 1), ``unit`` (in [0, 1]),
     ``share`` (in [0, 1)) or ``nonpos`` (<= 0).
     """
     tests = {
