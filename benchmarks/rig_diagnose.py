@@ -319,7 +319,7 @@ def diagnose(run_dir: Path, episodes: int, seed: int) -> dict:
     replay = load_replay(run_dir, ckpt)
     vae = build_vae(cfg)
     out: dict = {
-        "run": f"{run_dir.parent.name}/{run_dir.name}",
+        "run": "/".join(run_dir.parts[-3:]),
         "frames": int(ckpt["frames"]),
         "reward": choice(algo.reward),
     }
@@ -353,7 +353,7 @@ def coverage_only(run_dir: Path, alphas: list[float], seed: int) -> dict:
     rows, z = sample_codes(vae, replay, seed)
     q = replay["state"][rows][:, :2]
     return {
-        "run": f"{run_dir.parent.name}/{run_dir.name}",
+        "run": "/".join(run_dir.parts[-3:]),
         "frames": int(ckpt["frames"]),
         "replay_goals": [replay_goal_coverage(z, q, a) for a in alphas],
     }
