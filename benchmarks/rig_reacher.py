@@ -398,7 +398,12 @@ def main() -> None:
                 "success_threshold_m": TASKS[args.task]["threshold"],
                 "runs_done": len(results),
                 "runs_planned": len(jobs),
-                **({"settings": {args.variant: " ".join(extra)}} if args.variant else {}),
+                # a variant's setting, under each method's name (methods' recipes differ)
+                **(
+                    {"settings": {f"{m}_{args.variant}": " ".join(extra) for m in args.methods}}
+                    if args.variant
+                    else {}
+                ),
             },
             "summary": summarise(results),
             "total_wall_s": time.perf_counter() - t0,
