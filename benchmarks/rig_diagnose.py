@@ -193,6 +193,10 @@ def goal_space_probe(vae: VAE | None, replay: TensorDict, seed: int, threshold: 
     over the other frames of latent distance against true distance, and the chance that a frame
     within ``threshold`` of the goal is nearer in latent space than one beyond 3 ``threshold``
     (1: the latent reward always prefers the reached frame; 0.5: it cannot tell them apart).
+    Near the goal, where a reached goal is told from a near miss: the rank correlation among
+    the frames within 2 ``threshold`` (``local_rank_correlation``), and the chance that a frame
+    within ``threshold``/2 is nearer in latent space than one between 1 and 2 ``threshold``
+    (``near_preferred``).
     Also the 5-nearest-neighbour R² of each goal coordinate from the latents (held-out frames)
     and the true error of the nearest latent neighbour, beside the frames' own spread. With
     ``vae=None`` the flattened raw pixels stand for the latents: the reference of what the
@@ -212,7 +216,7 @@ def probe_codes(z: torch.Tensor, g: torch.Tensor, threshold: float, goals: int =
     fit, test, near = _neighbours(z)
     r2 = _knn_r2(g, fit, test, near)
     true, latent = torch.cdist(g, g), torch.cdist(z, z)
-    corr, prefer = [], []
+    corr, prefer, local, hits = [], [], [], []
     for k in range(min(goals, n)):
         others = torch.ones(n, dtype=torch.bool)
         others[k] = False
@@ -221,6 +225,15 @@ def probe_codes(z: torch.Tensor, g: torch.Tensor, threshold: float, goals: int =
         close, far = d[t < threshold], d[t > 3 * threshold]
         if len(close) and len(far):
             prefer.append(float((close[:, None] < far[None]).float().mean()))
+        # near the goal: the order among frames within 2 thresholds, and whether a frame
+        # within half the threshold beats one between 1 and 2 thresholds (the reward's precision)
+        inside = t < 2 * threshold
+        if int(inside.sum()) >= 10:
+            pair = torch.stack([_ranks(t[inside]), _ranks(d[inside])])
+            local.append(float(torch.corrcoef(pair)[0, 1]))
+        hit, miss = d[t < threshold / 2], d[(t >= threshold) & (t < 2 * threshold)]
+        if len(hit) and len(miss):
+            hits.append(float((hit[:, None] < miss[None]).float().mean()))
 
     def median(values: list[float]) -> float | None:
         return round(sorted(values)[len(values) // 2], 3) if values else None
@@ -236,12 +249,51 @@ def probe_codes(z: torch.Tensor, g: torch.Tensor, threshold: float, goals: int =
         "rank_correlation_median": median(corr),
         "close_preferred_median": median(prefer),
         "close_preferred_goals": len(prefer),
+        "local_rank_correlation_median": median(local),
+        "near_preferred_median": median(hits),
+        "near_preferred_goals": len(hits),
         "threshold_m": threshold,
     }
 
 
 def _ranks(x: torch.Tensor) -> torch.Tensor:
     return x.argsort().argsort().float()
+
+
+def pose_local_order(
+    z: torch.Tensor, q: torch.Tensor, radius: float = 0.5, goals: int = 200
+) -> dict:
+    """How well codes ``z`` order the frames near a goal by their pose (joints ``q``), on reacher.
+
+    The fingertip's neighbourhood mixes poses (the two elbow branches, any shoulder angle near
+    the base); a goal image shows one pose. For each of the first ``goals`` frames, among the
+    frames whose pose lies within ``radius`` rad of it (the norm of the two wrapped joint
+    errors): the rank correlation of code distance against pose distance, and the chance that a
+    frame within ``radius``/4 is nearer in code than one beyond ``radius``/2.
+    """
+    corr, prefer = [], []
+    for g in range(min(goals, len(q))):
+        delta = torch.remainder(q - q[g] + math.pi, 2 * math.pi) - math.pi
+        pose = delta.norm(dim=-1)
+        inside = pose < radius
+        inside[g] = False
+        if int(inside.sum()) < 10:
+            continue
+        t, d = pose[inside], (z[inside] - z[g]).norm(dim=-1)
+        corr.append(float(torch.corrcoef(torch.stack([_ranks(t), _ranks(d)]))[0, 1]))
+        hit, miss = d[t < radius / 4], d[t >= radius / 2]
+        if len(hit) and len(miss):
+            prefer.append(float((hit[:, None] < miss[None]).float().mean()))
+
+    def median(values: list[float]) -> float | None:
+        return round(sorted(values)[len(values) // 2], 3) if values else None
+
+    return {
+        "radius_rad": radius,
+        "rank_correlation_median": median(corr),
+        "near_preferred_median": median(prefer),
+        "goals": len(corr),
+    }
 
 
 def wrist_profile(z: torch.Tensor, q: torch.Tensor, goals: int = 300) -> dict:

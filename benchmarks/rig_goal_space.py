@@ -19,7 +19,9 @@ without a policy; a setting that locates the hand here is worth a training run.
     python benchmarks/rig_goal_space.py RUN_DIR --pixel-blur 8 --setting "vae_isometry=1000"
 
 ``--pixel-blur SIGMA`` adds the raw pixels seen through a Gaussian blur of SIGMA pixels: the
-distance that ``vae_isometry`` holds the latents to.
+distance that ``vae_isometry`` holds the latents to. On reacher every row also orders the
+frames near each goal by pose (``pose_local``, :func:`rig_diagnose.pose_local_order`): a
+fingertip's neighbourhood mixes both elbow branches, and a goal image shows one pose.
 """
 
 from __future__ import annotations
@@ -45,7 +47,13 @@ from reverie.pipeline.checkpoint import load_checkpoint
 from reverie.pipeline.config import RIGConfig
 
 sys.path.insert(0, str(Path(__file__).parent))
-from rig_diagnose import goal_space_probe, load_replay, probe_codes, sample_codes  # noqa: E402
+from rig_diagnose import (  # noqa: E402
+    goal_space_probe,
+    load_replay,
+    pose_local_order,
+    probe_codes,
+    sample_codes,
+)
 
 
 def parse_setting(text: str) -> dict[str, object]:
@@ -104,14 +112,32 @@ def train_setting(cfg, replay: TensorDict, setting: dict, steps: int, seed: int)
     return vae, info
 
 
-def blurred_pixels_probe(replay: TensorDict, sigma: float, seed: int, threshold: float) -> dict:
+def blurred_pixels_probe(
+    replay: TensorDict, sigma: float, seed: int, threshold: float, pose: bool = False
+) -> dict:
     """The probe's figures for the raw pixels seen through a Gaussian blur of ``sigma`` px.
 
     The reference for ``vae_isometry``: the distance its latents are held to.
     """
     rows, _ = sample_codes(None, replay, seed)
     images = GaussianBlur(sigma)(_as_float(replay["pixels"][rows]))
-    return probe_codes(images.flatten(1), replay["achieved_goal"][rows].float(), threshold)
+    return codes_probe(images.flatten(1), rows, replay, threshold, pose)
+
+
+def space_probe(vae, replay: TensorDict, seed: int, threshold: float, pose: bool) -> dict:
+    """:func:`rig_diagnose.goal_space_probe`, plus :func:`pose_local_order` with ``pose``."""
+    if not pose:
+        return goal_space_probe(vae, replay, seed, threshold)
+    rows, z = sample_codes(vae, replay, seed)
+    return codes_probe(z, rows, replay, threshold, pose)
+
+
+def codes_probe(z, rows, replay: TensorDict, threshold: float, pose: bool) -> dict:
+    """The probe's figures for codes ``z`` of the stored ``rows``; reacher's pose order too."""
+    out = probe_codes(z, replay["achieved_goal"][rows].float(), threshold)
+    if pose:
+        out["pose_local"] = pose_local_order(z, replay["state"][rows][:, :2].float())
+    return out
 
 
 def main() -> None:
@@ -146,19 +172,21 @@ def main() -> None:
         raise SystemExit(f"{args.run} is a state run: it has no VAE to probe.")
     own.load_state_dict(ckpt["vae"])
     own.eval()
+    # reacher's joints order the frames near a goal by pose (what a goal image shows)
+    pose = cfg.env.name == "dmc" and cfg.env.get("domain", "reacher") == "reacher"
     rows = [{"setting": "raw pixels"}, {"setting": "the run's own VAE"}]
     for row, vae in zip(rows, (None, own)):
-        row["goal_space"] = goal_space_probe(vae, replay, args.probe_seed, threshold)
+        row["goal_space"] = space_probe(vae, replay, args.probe_seed, threshold, pose)
         print(json.dumps(row), flush=True)
     for sigma in args.pixel_blur:
-        probe = blurred_pixels_probe(replay, sigma, args.probe_seed, threshold)
+        probe = blurred_pixels_probe(replay, sigma, args.probe_seed, threshold, pose)
         rows.append({"setting": f"raw pixels, blur {sigma:g} px", "goal_space": probe})
         print(json.dumps(rows[-1]), flush=True)
     write(args, cfg, ckpt, rows)
     fit_on = replay[: args.first] if args.first else replay
     for text in args.setting or []:
         vae, info = train_setting(cfg, fit_on, parse_setting(text), args.steps, args.seed)
-        probe = goal_space_probe(vae, replay, args.probe_seed, threshold)
+        probe = space_probe(vae, replay, args.probe_seed, threshold, pose)
         rows.append({"setting": text, "steps": args.steps, **info, "goal_space": probe})
         print(json.dumps(rows[-1]), flush=True)
         write(args, cfg, ckpt, rows)

@@ -26,6 +26,19 @@ def test_a_code_that_is_the_goal_orders_frames_perfectly_and_noise_does_not():
     assert max(blind["knn_r2"]) < 0.2 and blind["nearest_latent_goal_error_m"] > 0.2
 
 
+def test_jitter_near_the_goal_keeps_the_global_order_and_loses_the_local_one():
+    g = torch.rand(1500, 2, generator=torch.Generator().manual_seed(0))
+    exact = rig_diagnose.probe_codes(2 * g, g, threshold=0.05, goals=100)
+    assert exact["local_rank_correlation_median"] == pytest.approx(1.0)
+    assert exact["near_preferred_median"] == pytest.approx(1.0)
+    jitter = 0.05 * torch.randn(1500, 2, generator=torch.Generator().manual_seed(2))
+    blurred = rig_diagnose.probe_codes(2 * g + jitter, g, threshold=0.05, goals=100)
+    assert blurred["rank_correlation_median"] > 0.95  # far apart, still in order
+    assert blurred["local_rank_correlation_median"] < 0.7
+    assert blurred["near_preferred_median"] < 0.95
+    assert blurred["near_preferred_goals"] > 50
+
+
 def test_settings_parse_to_numbers_and_bad_items_name_themselves():
     setting = rig_goal_space.parse_setting("latent_dim=8 beta=0.05 collapse_action=warmup")
     assert setting == {"latent_dim": 8, "beta": 0.05, "collapse_action": "warmup"}
@@ -71,6 +84,24 @@ def test_blurred_pixels_probe_reads_the_stored_frames():
     # blurred, the distance keeps growing with the arm's move: it orders the frames better
     blurred = rig_goal_space.blurred_pixels_probe(replay, 8.0, 0, 0.05)
     assert blurred["rank_correlation_median"] > sharp["rank_correlation_median"]
+
+
+def test_pose_local_order_tells_a_pose_code_from_a_fingertip_code():
+    # a 2-link arm: the pose code orders nearby poses; the fingertip alone cannot tell the two
+    # elbow branches apart, so near a goal it mixes poses
+    q = (torch.rand(1500, 2, generator=torch.Generator().manual_seed(0)) * 2 - 1) * 3.0
+    pose = torch.cat([q.cos(), q.sin()], -1)
+    tip = torch.stack(
+        [q[:, 0].cos() + q.sum(-1).cos(), q[:, 0].sin() + q.sum(-1).sin()], -1
+    )  # fmt: skip
+    by_pose = rig_diagnose.pose_local_order(pose, q, goals=100)
+    by_tip = rig_diagnose.pose_local_order(tip, q, goals=100)
+    assert by_pose["goals"] > 50 and by_pose["near_preferred_median"] == pytest.approx(1.0)
+    assert by_pose["rank_correlation_median"] > 0.9
+    assert by_tip["rank_correlation_median"] < by_pose["rank_correlation_median"]
+    noise = torch.randn(1500, 4, generator=torch.Generator().manual_seed(1))
+    blind = rig_diagnose.pose_local_order(noise, q, goals=100)
+    assert abs(blind["rank_correlation_median"]) < 0.2
 
 
 def test_prior_goals_nearest_finds_the_frames_the_prior_lands_on():
