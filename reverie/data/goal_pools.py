@@ -177,9 +177,13 @@ class SkewedGoalPool:
         pick = torch.randperm(n, generator=self.generator)[: min(self.reference, n)]
         self._ref = latents[pick]
         radii = knn_radius(latents, self._ref, self.neighbours + 1)
-        # the k-th neighbour besides itself for a reference row; the (k+1)-th for the others
-        # is close enough at a subsample of thousands
-        self.dimension = intrinsic_dimension(radii[:, 1:]) if n > self.neighbours + 1 else 1.0
+        # the dimension from the reference rows alone, whose nearest is themselves: for the
+        # others the first column is a true neighbour, and dropping it biases the estimate up
+        # (2.5 against 2.0 on a reacher run's 50 000 rows). The radius: the k-th neighbour
+        # besides itself for a reference row; the (k+1)-th for the others is close enough at
+        # a subsample of thousands
+        own = radii[pick][:, 1:]
+        self.dimension = intrinsic_dimension(own) if len(pick) > self.neighbours + 1 else 1.0
         self._radius = radii[:, -1]
         self._version = self.vae.version
 

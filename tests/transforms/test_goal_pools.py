@@ -50,6 +50,15 @@ def test_intrinsic_dimension_reads_a_surface_and_a_curve_in_eight_dimensions():
         assert abs(intrinsic_dimension(radii) - truth) < 0.25 * truth
 
 
+def test_the_pool_reads_the_dimension_of_a_surface_past_its_reference_subsample():
+    # 20 000 rows against a 1000-row reference: most rows are not in it
+    latents = _embed(torch.rand(20000, 2, generator=torch.Generator().manual_seed(3)))
+    pool = SkewedGoalPool(_buffer(latents), VAE(size=48, latent_dim=8), alpha=-1.0, seed=0,
+                          reference=1000)  # fmt: skip
+    pool.weights()
+    assert abs(pool.dimension - 2.0) < 0.25, pool.dimension
+
+
 def test_skewed_draws_spread_towards_uniform_over_the_visited_states():
     latents = _skewed_square(6000)
     rb = _buffer(latents)
