@@ -41,7 +41,7 @@ from omegaconf import OmegaConf, open_dict
 from tensordict import TensorDict
 
 from reverie.algos.rig import build_vae, build_vae_loss, fit_vae_with
-from reverie.modules.vae import GaussianBlur, _as_float
+from reverie.modules.vae import GaussianBlur, as_float
 from reverie.pipeline import builders
 from reverie.pipeline.checkpoint import load_checkpoint
 from reverie.pipeline.config import RIGConfig
@@ -120,7 +120,7 @@ def blurred_pixels_probe(
     The reference for ``vae_isometry``: the distance its latents are held to.
     """
     rows, _ = sample_codes(None, replay, seed)
-    images = GaussianBlur(sigma)(_as_float(replay["pixels"][rows]))
+    images = GaussianBlur(sigma)(as_float(replay["pixels"][rows]))
     return codes_probe(images.flatten(1), rows, replay, threshold, pose)
 
 

@@ -13,7 +13,7 @@ from tensordict import TensorDict, TensorDictBase
 from tensordict.utils import NestedKey
 from torchrl.objectives import LossModule
 
-from reverie.modules.vae import VAE, GaussianBlur, _as_float
+from reverie.modules.vae import VAE, GaussianBlur, as_float
 
 __all__ = ["VAELoss", "kl_per_dim", "pairwise_stress"]
 
@@ -145,7 +145,7 @@ class VAELoss(LossModule):
         iso = torch.zeros((), device=rec.device)
         if self.isometry and flat.shape[0] > 1:
             with torch.no_grad():
-                seen = self.isometry_blur(_as_float(pixels))
+                seen = self.isometry_blur(as_float(pixels))
             iso = self.isometry * pairwise_stress(mean.flatten(0, -2), seen)
         return TensorDict(
             {

@@ -15,7 +15,7 @@ from tensordict.nn import TensorDictModule
 from tensordict.utils import NestedKey
 from torch import nn
 
-__all__ = ["ConvEncoder", "ConvDecoder", "GaussianBlur", "VAE"]
+__all__ = ["ConvEncoder", "ConvDecoder", "GaussianBlur", "VAE", "as_float"]
 
 _SIZES = (48, 64)
 
@@ -70,8 +70,13 @@ class GaussianBlur(nn.Module):
         return nn.functional.conv2d(x, k.view(1, 1, -1, 1).expand(c, 1, -1, 1), groups=c)
 
 
-def _as_float(pixels: torch.Tensor) -> torch.Tensor:
-    """uint8 ``(..., H, W, 3)`` as float ``(N, 3, H, W)`` in [0, 1]."""
+def as_float(pixels: torch.Tensor) -> torch.Tensor:
+    """uint8 ``(..., H, W, 3)`` as float ``(N, 3, H, W)`` in [0, 1], as the VAE reads images.
+
+    Example:
+        >>> as_float(torch.full((2, 5, 4, 4, 3), 255, dtype=torch.uint8)).shape
+        torch.Size([10, 3, 4, 4])
+    """
     return pixels.reshape(-1, *pixels.shape[-3:]).permute(0, 3, 1, 2).float().div(255.0)
 
 
@@ -100,7 +105,7 @@ class ConvEncoder(nn.Module):
     def forward(self, pixels: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Return ``(mean, variance)`` of the posterior for uint8 ``pixels``."""
         batch = pixels.shape[:-3]
-        x = self.blur(_as_float(pixels))
+        x = self.blur(as_float(pixels))
         for conv in self.convs:
             x = torch.relu(conv(x))
         mean, logvar = self.head(x.flatten(1)).chunk(2, -1)
@@ -221,7 +226,7 @@ class VAE(nn.Module):
 
         The image as float in [0, 1], of the same shape, through the encoder's blur.
         """
-        x = self.encoder.module.blur(_as_float(pixels)).permute(0, 2, 3, 1)
+        x = self.encoder.module.blur(as_float(pixels)).permute(0, 2, 3, 1)
         return x.reshape(pixels.shape)
 
     def sample_prior(self, *shape: int, generator: torch.Generator | None = None) -> torch.Tensor:

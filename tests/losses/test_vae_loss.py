@@ -6,7 +6,7 @@ from tensordict import TensorDict
 
 from reverie.envs import make_env
 from reverie.losses.vae import VAELoss, pairwise_stress
-from reverie.modules.vae import VAE, GaussianBlur, _as_float
+from reverie.modules.vae import VAE, GaussianBlur, as_float
 
 
 @pytest.fixture(scope="module")
@@ -81,7 +81,7 @@ def _stress_after(frames, isometry: float, steps: int = 100) -> float:
         opt.step()
     with torch.no_grad():
         z = vae.encode(frames["pixels"])[0]
-        return float(pairwise_stress(z, GaussianBlur(8.0)(_as_float(frames["pixels"]))))
+        return float(pairwise_stress(z, GaussianBlur(8.0)(as_float(frames["pixels"]))))
 
 
 def test_isometry_term_holds_latent_distances_to_blurred_image_distances(frames):
