@@ -40,6 +40,21 @@ CAMERAS: dict[str, dict[str, tuple[float, ...] | float]] = {
 }
 
 
+def _check_camera(model, task: str, camera: int | str) -> None:
+    """Raise ``ValueError`` unless ``camera`` names, or indexes, one of ``model``'s cameras."""
+    names = [model.id2name(i, "camera") for i in range(model.ncam)]
+    if isinstance(camera, str) and camera not in names:
+        raise ValueError(
+            f"Unknown camera {camera!r} for {task}. Allowed: the model's "
+            f"{', '.join(names)}, or Reverie's {', '.join(CAMERAS)}."
+        )
+    if not isinstance(camera, str) and not 0 <= int(camera) < model.ncam:
+        raise ValueError(
+            f"Camera index {camera} is out of range for {task}: its model has {model.ncam} "
+            f"cameras (0 to {model.ncam - 1}), or name one: {', '.join(names)}."
+        )
+
+
 def _add_camera(task: composer.Task, camera: int | str) -> None:
     """Add :data:`CAMERAS`' ``camera`` to the task's arena, unless the model has it already."""
     if not isinstance(camera, str) or camera not in CAMERAS:
@@ -189,16 +204,11 @@ class JacoEnv(PixelEnv):
             )
             self._tasks.append(task_obj)
             self._envs.append(env)
+            if i == 0:  # before building the other envs
+                _check_camera(env.physics.model, task, camera)
         self._layouts = [_Layout(env.physics, t) for env, t in zip(self._envs, self._tasks)]
         self.state_slices: dict[str, slice] = self._layouts[0].slices()
         action = self._envs[0].action_spec()
-        model = self._envs[0].physics.model
-        names = [model.id2name(i, "camera") for i in range(model.ncam)]
-        if isinstance(camera, str) and camera not in names:
-            raise ValueError(
-                f"Unknown camera {camera!r} for {task}. Allowed: the model's "
-                f"{', '.join(names)}, or Reverie's {', '.join(CAMERAS)}."
-            )
         # A recompiled model has the same meshes and textures, so the render context stays valid.
         renderer = FastRenderer(
             self._envs[0].physics.model.ptr, size, size, camera, fast=fast_render

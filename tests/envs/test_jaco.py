@@ -176,3 +176,5 @@ def test_an_added_camera_renders_from_its_pose_and_a_bad_one_is_named():
     steep.close(), front.close()
     with pytest.raises(ValueError, match="Unknown camera 'nope'.*front_close.*steep"):
         JacoEnv(size=SIZE, camera="nope")
+    with pytest.raises(ValueError, match="Camera index 99 is out of range"):
+        JacoEnv(size=SIZE, camera=99, num_envs=2)
