@@ -9,7 +9,10 @@ from hydra.errors import ConfigCompositionException
 from reverie.algos.rig import build_vae, build_vae_loss
 from reverie.pipeline.cli import _register, validate
 
-RIG_FAMILY = ["rig_reacher", "her_reacher", "rig_pixel_mse", "oracle_reacher", "rig_pusher"]
+RIG_FAMILY = [
+    "rig_reacher", "her_reacher", "rig_pixel_mse", "oracle_reacher", "rig_pusher",
+    "rig_reacher_skew",
+]  # fmt: skip
 
 
 def _compose(*overrides: str):
@@ -23,6 +26,16 @@ def test_the_rig_family_trains_at_least_one_update_per_env_step(recipe):
     cfg = _compose(f"recipe={recipe}")
     assert cfg.algo.utd >= 1
     validate(cfg)
+
+
+def test_the_skew_recipe_is_the_setting_measured_in_benchmarks():
+    # rig_reacher_isometry.json's rig_isometry_8d_skew_goals
+    algo = _compose("recipe=rig_reacher_skew").algo
+    assert (algo.latent_dim, algo.beta, algo.vae_isometry, algo.vae_isometry_blur) == (
+        8, 0.05, 100.0, 8.0
+    )  # fmt: skip
+    assert algo.train_goals == "skew" and algo.goal_skew == -1.0
+    assert list(algo.relabel) == [0.5, 0.5, 0.0, 0.0] and algo.latent_cache != "off"
 
 
 def test_utd_takes_fractions_and_rlkit_s_four():
