@@ -21,6 +21,7 @@ in rounds so that a change of load hits both alike:
 from __future__ import annotations
 
 import argparse
+import copy
 import json
 import os
 import platform
@@ -181,7 +182,8 @@ def main() -> None:
     vae.load_state_dict(ckpt["vae"])
     replay = load_replay(args.run, ckpt)
     load = os.getloadavg()[0]
-    parts = {"vae_step": vae_steps(vae, replay, cfg.algo, args.rounds, steps=20)}
+    # the steps train a copy: the run's VAE stays the one its cached latents came from
+    parts = {"vae_step": vae_steps(copy.deepcopy(vae), replay, cfg.algo, args.rounds, steps=20)}
     print(json.dumps(parts), flush=True)
     step_ms = parts["vae_step"]["isometry_ms"]
     parts["skew_refit"] = skew_refit(vae, replay, cfg.algo, args.rounds, step_ms)
