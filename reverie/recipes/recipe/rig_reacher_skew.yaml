@@ -19,5 +19,7 @@ algo:
   latent_dim: 8
   beta: 0.05
   vae_isometry: 100.0  # weight of the stress to the 8 px-blurred images' distances
-  train_goals: skew  # stored frames drawn with density ** goal_skew (-1)
+  # stored frames drawn with density ** goal_skew (-1). The runs in BENCHMARKS.md read the
+  # latents' dimension 2.5 where it is 2.0 (fixed since): their skew was as -1.25 is now
+  train_goals: skew
   relabel: [0.5, 0.5, 0.0, 0.0]  # rollout, future, prior, buffer
