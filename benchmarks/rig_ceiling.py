@@ -79,7 +79,7 @@ from reverie.pipeline.recorder import MetricsCSV
 from reverie.transforms.latent import VAEEncode
 
 sys.path.insert(0, str(Path(__file__).parent))
-from rig_reacher import task_methods  # noqa: E402
+from rig_reacher import final_eval, task_methods  # noqa: E402
 
 VIEWS = (
     "state",
@@ -264,8 +264,15 @@ def agent_for(view: str, vae: VAE | None):
     return agent
 
 
-def run(view: str, vae_keys: str, seed: int, frames: int, out: Path, task: str = "reacher") -> dict:
-    """Train one view and seed (unless its folder is finished) and read its evaluations."""
+def run(
+    view: str, vae_keys: str, seed: int, frames: int, out: Path, task: str = "reacher",
+    final_goals: int = 0,
+) -> dict:  # fmt: skip
+    """Train one view and seed (unless its folder is finished) and read its evaluations.
+
+    With ``final_goals`` (``rig_image_goals`` only) the last checkpoint also faces that many
+    goals of ``rig_reacher.py --final-eval``'s seed.
+    """
     name = f"{view}[{vae_keys}]" if view in LATENT_VIEWS else view
     name = name if task == "reacher" else f"{task}/{name}"
     folder = "".join(c if c.isalnum() or c in "._" else "_" for c in name)
@@ -296,6 +303,7 @@ def run(view: str, vae_keys: str, seed: int, frames: int, out: Path, task: str =
         if view in ("latent", "latent_pose_goal"):
             vae, vae_info = pretrain_vae(cfg, seed)
         run_dir.mkdir(parents=True, exist_ok=True)
+        OmegaConf.save(cfg, run_dir / "config.yaml")  # a run folder `reverie eval` reads
         train_rig(cfg, run_dir, agent=agent_for(view, vae))
         if view in POSE_GOAL_VIEWS:
             tips = fingertip_distance(cfg, run_dir, agent_for(view, vae))
@@ -311,7 +319,25 @@ def run(view: str, vae_keys: str, seed: int, frames: int, out: Path, task: str =
         if r.get("eval/final_distance") not in (None, "")
     ]
     wall = float((run_dir / "wall_seconds.txt").read_text())
-    return {"view": name, "seed": seed, "curve": curve, "wall_s": wall, "vae": vae_info}
+    out = {"view": name, "seed": seed, "curve": curve, "wall_s": wall, "vae": vae_info}
+    if final_goals:
+        out["final_eval"] = {"goals": final_goals, **image_goals_final_eval(run_dir, final_goals)}
+    return out
+
+
+def image_goals_final_eval(run_dir: Path, goals: int) -> dict:
+    """``rig_reacher.py --final-eval``'s figure for a ``rig_image_goals`` run: the same goals.
+
+    The view trains RIG's own agent (only its training goals differ), so the loop's evaluation
+    applies. A folder trained before the config was saved gets it from its checkpoint.
+    """
+    if not (run_dir / "config.yaml").exists():
+        from reverie.pipeline.checkpoint import load_checkpoint
+
+        OmegaConf.save(
+            OmegaConf.create(load_checkpoint(run_dir)["config"]), run_dir / "config.yaml"
+        )
+    return final_eval(run_dir, goals)
 
 
 def plot(runs: list[dict], path: Path) -> None:
@@ -355,7 +381,19 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--results", default="benchmarks/results/rig_ceiling.json")
     parser.add_argument("--replot", action="store_true", help="only plot the results file")
     parser.add_argument("--task", default="reacher", choices=list(TASKS))
+    parser.add_argument(
+        "--final-eval", type=int, default=0, metavar="N",
+        help="rig_image_goals only: also evaluate the last checkpoint on N goals, as "
+        "rig_reacher.py --final-eval does",
+    )  # fmt: skip
     args = parser.parse_args(argv)
+    if args.final_eval < 0:
+        parser.error(f"--final-eval must be >= 0 (0: off), got {args.final_eval}.")
+    if args.final_eval and set(args.views or []) != {"rig_image_goals"}:
+        parser.error(
+            f"--final-eval evaluates RIG's own agent: only --views rig_image_goals, got "
+            f"{args.views}."
+        )
     allowed = TASKS[args.task][2]
     args.views = args.views or list(allowed)
     if not set(args.views) <= set(allowed):
@@ -382,7 +420,9 @@ def main() -> None:
     command = " ".join(["python", Path(sys.argv[0]).as_posix(), *sys.argv[1:]])
     results = []
     for view, keys, seed in jobs:
-        results.append(run(view, keys, seed, args.frames, Path(args.out), args.task))
+        results.append(
+            run(view, keys, seed, args.frames, Path(args.out), args.task, args.final_eval)
+        )
         r = results[-1]
         print(
             f"{r['view']} seed {seed}: final distance {r['curve'][-1][1]:.3f} m, success "
@@ -398,6 +438,12 @@ def main() -> None:
             row["final_distance"].append(res["curve"][-1][1])
             row["success"].append(res["curve"][-1][2])
             row["mean_last3"].append(statistics.mean(c[1] for c in res["curve"][-3:]))
+            if "final_eval" in res:  # the same goals as rig_reacher.py --final-eval N
+                n = res["final_eval"]["goals"]
+                row.setdefault(f"final_distance_{n}", []).append(
+                    res["final_eval"]["final_distance"]
+                )
+                row.setdefault(f"success_{n}", []).append(res["final_eval"]["success"])
             tips = (res["vae"] or {}).get("fingertip_distance")
             if tips:  # pose_goal: its final_distance is in pose-code units
                 row.setdefault("fingertip_distance", []).append(statistics.mean(tips))

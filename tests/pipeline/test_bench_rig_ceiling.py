@@ -36,3 +36,14 @@ def test_a_view_that_reads_reacher_s_joints_is_refused_on_jaco(monkeypatch, caps
 def test_views_default_to_every_view_of_the_task():
     assert rig_ceiling.parse_args(["--task", "jaco"]).views == list(rig_ceiling.TASKS["jaco"][2])
     assert rig_ceiling.parse_args([]).views == list(rig_ceiling.VIEWS)
+
+
+def test_final_eval_takes_only_the_view_that_trains_rig_s_own_agent(capsys):
+    args = rig_ceiling.parse_args(["--views", "rig_image_goals", "--final-eval", "64"])
+    assert args.final_eval == 64
+    with pytest.raises(SystemExit):
+        rig_ceiling.parse_args(["--views", "latent", "rig_image_goals", "--final-eval", "64"])
+    assert "only --views rig_image_goals" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        rig_ceiling.parse_args(["--views", "rig_image_goals", "--final-eval", "-1"])
+    assert "--final-eval must be >= 0" in capsys.readouterr().err
