@@ -269,12 +269,16 @@ def pose_local_order(
     the base); a goal image shows one pose. For each of the first ``goals`` frames, among the
     frames whose pose lies within ``radius`` rad of it (the norm of the two wrapped joint
     errors): the rank correlation of code distance against pose distance, and the chance that a
-    frame within ``radius``/4 is nearer in code than one beyond ``radius``/2.
+    frame within ``radius``/4 is nearer in code than one beyond ``radius``/2. Over all frames, the
+    code distance's profile: its median in each band of :data:`POSE_BANDS` over its median in
+    the last (how much of the distance's range lies near the goal).
     """
-    corr, prefer = [], []
+    corr, prefer, errors, distances = [], [], [], []
     for g in range(min(goals, len(q))):
         delta = torch.remainder(q - q[g] + math.pi, 2 * math.pi) - math.pi
         pose = delta.norm(dim=-1)
+        errors.append(pose)
+        distances.append((z - z[g]).norm(dim=-1))
         inside = pose < radius
         inside[g] = False
         if int(inside.sum()) < 10:
@@ -288,12 +292,26 @@ def pose_local_order(
     def median(values: list[float]) -> float | None:
         return round(sorted(values)[len(values) // 2], 3) if values else None
 
+    # the distance's shape: its median per band of pose error, over its median beyond the last
+    # band's start (a squared distance such as pixel MSE has this profile squared)
+    error, distance = torch.cat(errors), torch.cat(distances)
+    far = distance[error >= POSE_BANDS[-1][0]].median()
+    profile = {}
+    for low, high in POSE_BANDS:
+        band = (error > 0) & (error >= low) & (error < high)
+        if band.any():
+            profile[f"{low}-{high}"] = round(float(distance[band].median() / far), 3)
     return {
         "radius_rad": radius,
         "rank_correlation_median": median(corr),
         "near_preferred_median": median(prefer),
         "goals": len(corr),
+        "distance_by_pose_error_over_far": profile,
     }
+
+
+#: bands of pose error (rad) for :func:`pose_local_order`'s profile; the last is "far"
+POSE_BANDS = ((0.0, 0.1), (0.1, 0.2), (0.2, 0.4), (0.4, 0.8), (0.8, 1.6), (1.6, 10.0))
 
 
 def wrist_profile(z: torch.Tensor, q: torch.Tensor, goals: int = 300) -> dict:

@@ -98,6 +98,8 @@ def test_pose_local_order_tells_a_pose_code_from_a_fingertip_code():
     by_tip = rig_diagnose.pose_local_order(tip, q, goals=100)
     assert by_pose["goals"] > 50 and by_pose["near_preferred_median"] == pytest.approx(1.0)
     assert by_pose["rank_correlation_median"] > 0.9
+    profile = list(by_pose["distance_by_pose_error_over_far"].values())
+    assert profile == sorted(profile) and profile[0] < 0.1 and profile[-1] == 1.0
     assert by_tip["rank_correlation_median"] < by_pose["rank_correlation_median"]
     noise = torch.randn(1500, 4, generator=torch.Generator().manual_seed(1))
     blind = rig_diagnose.pose_local_order(noise, q, goals=100)
