@@ -235,9 +235,7 @@ def probe_codes(z: torch.Tensor, g: torch.Tensor, threshold: float, goals: int =
         if len(hit) and len(miss):
             hits.append(float((hit[:, None] < miss[None]).float().mean()))
 
-    def median(values: list[float]) -> float | None:
-        return round(sorted(values)[len(values) // 2], 3) if values else None
-
+    median = _median
     pairs = torch.triu_indices(min(n, 300), min(n, 300), 1).unbind()
     return {
         "frames": n,
@@ -254,6 +252,16 @@ def probe_codes(z: torch.Tensor, g: torch.Tensor, threshold: float, goals: int =
         "near_preferred_goals": len(hits),
         "threshold_m": threshold,
     }
+
+
+def _median(values: list[float]) -> float | None:
+    """The upper median of ``values``, to 3 decimals (``None`` for none)."""
+    return round(sorted(values)[len(values) // 2], 3) if values else None
+
+
+def is_reacher(cfg) -> bool:
+    """Whether a run's config is dm_control reacher (whose joints the pose probes read)."""
+    return cfg.env.name == "dmc" and cfg.env.get("domain", "reacher") == "reacher"
 
 
 def _ranks(x: torch.Tensor) -> torch.Tensor:
@@ -277,21 +285,20 @@ def pose_local_order(
     for g in range(min(goals, len(q))):
         delta = torch.remainder(q - q[g] + math.pi, 2 * math.pi) - math.pi
         pose = delta.norm(dim=-1)
+        code = (z - z[g]).norm(dim=-1)
         errors.append(pose)
-        distances.append((z - z[g]).norm(dim=-1))
+        distances.append(code)
         inside = pose < radius
         inside[g] = False
         if int(inside.sum()) < 10:
             continue
-        t, d = pose[inside], (z[inside] - z[g]).norm(dim=-1)
+        t, d = pose[inside], code[inside]
         corr.append(float(torch.corrcoef(torch.stack([_ranks(t), _ranks(d)]))[0, 1]))
         hit, miss = d[t < radius / 4], d[t >= radius / 2]
         if len(hit) and len(miss):
             prefer.append(float((hit[:, None] < miss[None]).float().mean()))
 
-    def median(values: list[float]) -> float | None:
-        return round(sorted(values)[len(values) // 2], 3) if values else None
-
+    median = _median
     # the distance's shape: its median per band of pose error, over its median beyond the last
     # band's start (a squared distance such as pixel MSE has this profile squared)
     error, distance = torch.cat(errors), torch.cat(distances)
@@ -393,7 +400,7 @@ def diagnose(run_dir: Path, episodes: int, seed: int) -> dict:
         "frames": int(ckpt["frames"]),
         "reward": choice(algo.reward),
     }
-    reacher = cfg.env.name == "dmc" and cfg.env.get("domain", "reacher") == "reacher"
+    reacher = is_reacher(cfg)
     if vae is not None:
         vae.load_state_dict(ckpt["vae"])
         vae.eval()

@@ -48,7 +48,7 @@ from reverie.pipeline.config import RIGConfig
 
 sys.path.insert(0, str(Path(__file__).parent))
 from rig_diagnose import (  # noqa: E402
-    goal_space_probe,
+    is_reacher,
     load_replay,
     pose_local_order,
     probe_codes,
@@ -126,8 +126,6 @@ def blurred_pixels_probe(
 
 def space_probe(vae, replay: TensorDict, seed: int, threshold: float, pose: bool) -> dict:
     """:func:`rig_diagnose.goal_space_probe`, plus :func:`pose_local_order` with ``pose``."""
-    if not pose:
-        return goal_space_probe(vae, replay, seed, threshold)
     rows, z = sample_codes(vae, replay, seed)
     return codes_probe(z, rows, replay, threshold, pose)
 
@@ -173,7 +171,7 @@ def main() -> None:
     own.load_state_dict(ckpt["vae"])
     own.eval()
     # reacher's joints order the frames near a goal by pose (what a goal image shows)
-    pose = cfg.env.name == "dmc" and cfg.env.get("domain", "reacher") == "reacher"
+    pose = is_reacher(cfg)
     rows = [{"setting": "raw pixels"}, {"setting": "the run's own VAE"}]
     for row, vae in zip(rows, (None, own)):
         row["goal_space"] = space_probe(vae, replay, args.probe_seed, threshold, pose)
